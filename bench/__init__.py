@@ -1,0 +1,1 @@
+"""Experiments and benchmarks; the `impedance` console script."""

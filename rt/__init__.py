@@ -1,0 +1,1 @@
+"""Real-time loop, motor-driver link, watchdog and the simulated torque-controlled arm."""
