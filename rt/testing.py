@@ -63,3 +63,84 @@ class JitterClock(FakeClock):
         self.k += 1
         if deadline_ns + lat > self.t_ns:
             self.t_ns = deadline_ns + lat
+
+
+class TestReading:
+    """What :class:`JointArm.read` returns (the shape of ``rt.sim.SensorReading``)."""
+
+    __test__ = False  # not a pytest class
+
+    def __init__(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, t: float,
+                 seq: int) -> None:
+        self.q, self.v, self.wrench, self.t, self.seq = q, v, wrench, t, seq
+
+
+class JointArm:
+    """A cheap stand-in arm for tests of the drivers: independent pendulum joints.
+
+    Each joint: ``I q'' = tau - b v - m_eff g l sin(q)`` [SI], semi-implicit Euler at ``dt``.
+    ``attach_payload(mass)`` adds ``mass * g * l`` to each joint's gravity torque.
+
+    Args:
+        nv: Number of joints.
+        inertia: Joint inertia I [kg·m²].
+        gravity_torque: Peak gravity torque m g l [N·m].
+        damping: Viscous friction b [N·m·s/rad].
+        dt: Integration step [s].
+    """
+
+    def __init__(self, nv: int = 2, inertia: float = 0.5, gravity_torque: float = 5.0,
+                 damping: float = 0.1, dt: float = 1e-4) -> None:
+        self.nq = self.nv = nv
+        self.inertia = inertia
+        self.gravity_torque = gravity_torque
+        self.damping = damping
+        self.dt = dt
+        self.q = np.zeros(nv)
+        self.v = np.zeros(nv)
+        self.t = 0.0
+        self.seq = 0
+        self.payload = 0.0
+        self.steps = 0
+
+    def reset(self, q0: np.ndarray, v0: np.ndarray | None = None) -> None:
+        self.q[:] = q0
+        self.v[:] = 0.0 if v0 is None else v0
+        self.t = 0.0
+        self.seq = 0
+
+    def read(self) -> TestReading:
+        return TestReading(self.q.copy(), self.v.copy(), np.zeros(6), self.t, self.seq)
+
+    def gravity(self, q: np.ndarray, out: np.ndarray) -> None:
+        """g(q) [N·m] of the nominal arm (no payload), for a watchdog."""
+        np.sin(q, out=out)
+        out *= self.gravity_torque
+
+    def step(self, tau_cmd: np.ndarray, duration: float) -> None:
+        if not np.all(np.isfinite(tau_cmd)):
+            raise ValueError(f"non-finite torque {tau_cmd}")
+        n = max(1, int(round(duration / self.dt)))
+        h = duration / n
+        g = self.gravity_torque + self.payload * 9.81 * 1.0
+        for _ in range(n):
+            a = (tau_cmd - self.damping * self.v - g * np.sin(self.q)) / self.inertia
+            self.v += h * a
+            self.q += h * self.v
+        self.t += duration
+        self.seq += 1
+        self.steps += 1
+
+    def attach_payload(self, mass_kg: float, offset: tuple[float, float, float] = (0, 0, 0)
+                       ) -> None:
+        self.payload = float(mass_kg)
+
+    def endpoint_position(self) -> np.ndarray:
+        return np.array([np.cos(self.q[0]), 0.0, np.sin(self.q[0])])
+
+
+def make_joint_arm(nv: int = 2, q0: float = 0.3) -> JointArm:
+    """A :class:`JointArm` reset at ``q = q0`` (picklable factory for the arm server)."""
+    arm = JointArm(nv)
+    arm.reset(np.full(nv, q0))
+    return arm

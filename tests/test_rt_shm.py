@@ -1,0 +1,203 @@
+"""The shared-memory link: seqlock consistency across processes, and the arm server's faults."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+
+import numpy as np
+import pytest
+
+from rt.clock import MonotonicClock
+from rt.driver import DriverStatus
+from rt.errors import ChannelError, DriverError, RtConfigError
+from rt.loop import ControlLoop
+from rt.realtime import RealtimeConfig
+from rt.shm import SeqlockRegion, SharedBlock, region_nbytes
+from rt.shm_driver import ArmServerConfig, ShmDriver
+from rt.testing import make_joint_arm
+from rt.watchdog import FaultReason, SafeMode, Watchdog, WatchdogConfig
+
+N = 2048  # values per sample: large, so that a copy takes long enough to be torn
+
+
+def _writer(name: str, n: int, count: int, started) -> None:
+    block = SharedBlock(name=name)
+    reg = SeqlockRegion(block.buf, 0, n)
+    vals = np.zeros(n)
+    started.set()
+    for k in range(1, count + 1):
+        vals[:] = k  # every value of sample k equals k
+        reg.write(vals)
+    del reg
+    block.close()
+
+
+def test_reader_never_sees_a_torn_sample_from_a_writer_process_in_a_tight_loop():
+    block = SharedBlock(region_nbytes(N))
+    reg = SeqlockRegion(block.buf, 0, N)
+    ctx = mp.get_context("spawn")
+    started = ctx.Event()
+    count = 200_000
+    proc = ctx.Process(target=_writer, args=(block.name, N, count, started))
+    proc.start()
+    assert started.wait(60)
+    out = np.zeros(N)
+    raw = np.zeros(N)
+    payload = np.ndarray((N,), dtype=np.float64, buffer=block.buf, offset=8)
+    good = torn_raw = 0
+    last = 0.0
+    try:
+        while proc.is_alive() or good == 0:
+            if reg.read(out) >= 0:
+                assert out.min() == out.max(), "torn sample handed out"
+                assert out[0] >= last  # versions only move forward
+                last = out[0]
+                good += 1
+            raw[:] = payload  # an unprotected copy, for comparison only
+            torn_raw += int(raw.min() != raw.max())
+    finally:
+        proc.join(30)
+    assert good > 100
+    assert reg.read(out) >= 0 and out[0] == count
+    print(f"consistent reads {good}, retries {reg.retries}, unprotected torn copies {torn_raw}")
+    del reg, payload
+    block.close()
+
+
+def test_read_during_a_write_reports_failure_instead_of_a_torn_sample():
+    block = SharedBlock(region_nbytes(4))
+    reg = SeqlockRegion(block.buf, 0, 4, max_tries=5)
+    reg.write(np.arange(4.0))
+    payload = reg.begin_write()
+    payload[:2] = 99.0  # half-written
+    out = np.zeros(4)
+    assert reg.read(out) == -1 and reg.failed_reads == 1
+    reg.end_write()
+    assert reg.read(out) == 4 and list(out) == [99.0, 99.0, 2.0, 3.0]
+    del reg, payload
+    block.close()
+
+
+def test_channel_errors_name_the_problem():
+    with pytest.raises(ChannelError, match="does not exist"):
+        SharedBlock(name="impedance-no-such-block")
+    block = SharedBlock(64)
+    with pytest.raises(ChannelError, match="too small"):
+        SeqlockRegion(block.buf, 0, 100)
+    with pytest.raises(RtConfigError, match="offset"):
+        SeqlockRegion(block.buf, 3, 1)
+    block.close()
+
+
+# -- the arm server -------------------------------------------------------------------------
+
+def wait_for(pred, timeout=10.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.002)
+    return False
+
+
+@pytest.fixture
+def driver():
+    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3, max_missed_commands=20))
+    drv.start()
+    yield drv
+    drv.close()
+
+
+def test_server_waits_for_first_command_then_steps_and_applies_last_torque(driver):
+    st = driver.new_state()
+    assert driver.read(st) and st.seq == 0 and st.t == 0.0
+    time.sleep(0.02)
+    assert driver.read(st) and st.seq == 0  # not stepped before control starts
+    tau = np.array([1.5, -0.5])
+    driver.write(tau)
+    assert wait_for(lambda: driver.read(st) and st.seq >= 5)
+    np.testing.assert_array_equal(driver.tau_applied, tau)  # held while no new command
+    assert driver.last_command_applied == 1
+    assert st.status == DriverStatus.OK
+
+
+def test_stalled_controller_faults_arm_to_brake_after_max_missed_commands(driver):
+    st = driver.new_state()
+    driver.write(np.zeros(2))  # the arm falls under gravity with zero torque
+    assert wait_for(lambda: driver.read(st) and st.status == DriverStatus.COMMAND_TIMEOUT, 5)
+    assert driver.missed_commands >= 20
+    driver.read(st)
+    q_fault = st.q.copy()
+    time.sleep(0.2)
+    driver.read(st)
+    assert st.status == DriverStatus.COMMAND_TIMEOUT
+    np.testing.assert_allclose(st.q, q_fault, atol=0.02)  # held by the brake
+    assert np.any(driver.tau_applied != 0.0)
+    # A recover command clears the fault.
+    driver.recover(np.zeros(2))
+    assert wait_for(lambda: driver.read(st) and st.status == DriverStatus.OK, 5)
+
+
+def test_killed_server_is_detected_and_watchdog_goes_to_safe_mode():
+    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3))
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=10,
+                                       safe_mode=SafeMode.ZERO_TORQUE))
+    with drv:
+        loop = ControlLoop(drv, 1e-3, watchdog=wd, clock=MonotonicClock(),
+                           realtime=RealtimeConfig(freeze_gc=False), record_capacity=5000,
+                           fault_hold_cycles=5)
+        tau = np.array([5.0, 5.0])
+
+        def cb(state, period):
+            if loop.cycle == 100:
+                drv.process.kill()
+            return tau
+
+        res = loop.run(cb, max_cycles=3000)
+        assert res.stop_reason == "fault"
+        reasons = {f.reason for f in res.faults}
+        assert reasons & {FaultReason.DRIVER_FAULT, FaultReason.STALE_STATE}
+        assert not drv.is_alive
+        assert any("PEER_DEAD" in f.detail for f in res.faults) or \
+            FaultReason.STALE_STATE in reasons
+
+
+def test_loop_against_server_runs_without_faults_and_never_sends_nan():
+    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3))
+    arm = make_joint_arm()
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=50,
+                                       max_consecutive_misses=0), gravity=arm.gravity)
+    g = np.zeros(2)
+    tau = np.zeros(2)
+    with drv:
+        loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=True))
+
+        def cb(state, period):
+            arm.gravity(state.q, g)  # gravity compensation + PD to q = 0.3
+            np.subtract(0.3, state.q, out=tau)
+            np.multiply(tau, 20.0, out=tau)
+            np.add(tau, g, out=tau)
+            np.subtract(tau, 2.0 * state.v, out=tau)
+            return tau
+
+        res = loop.run(cb, duration_s=0.5)
+        st = loop.state
+    assert res.cycles == 500
+    assert not res.faults, res.faults
+    np.testing.assert_allclose(st.q, 0.3, atol=0.05)
+    assert st.seq > 300  # the server stepped alongside
+
+
+def test_failing_factory_is_reported_with_its_reason():
+    drv = ShmDriver(make_joint_arm, 3, 3)  # the arm has 2 joints
+    with pytest.raises(DriverError, match="nq=3"):
+        drv.start()
+    drv.close()
+
+
+def test_server_config_validation_names_the_value():
+    with pytest.raises(RtConfigError, match="max_missed_commands = 0"):
+        ArmServerConfig(max_missed_commands=0)
+    with pytest.raises(RtConfigError, match="safe_state"):
+        ArmServerConfig(safe_state="float")
