@@ -1,0 +1,255 @@
+"""Shared pieces of the benchmarks: law parameters, input sequences, timing statistics.
+
+Every implementation timed by ``impedance bench`` (ours, the C++ floor, the straightforward
+Pinocchio-Python baseline, MuJoCo) runs the same per-cycle law (SPEC §2, eqs. 2-6) with the same
+parameters (:class:`LawParams`) on the same input sequence (:class:`InputSequence`), so that their
+times can be compared and their torques cross-checked.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+#: Default control period [s] (1 kHz).
+DEFAULT_DT = 1e-3
+#: Target impedance used by the benchmarks: translational inertia [kg], rotational [kg·m²].
+BENCH_INERTIA_KG = 2.0
+BENCH_INERTIA_ROT = 0.05
+BENCH_FREQUENCY_HZ = 1.0
+BENCH_DAMPING_RATIO = 0.4
+
+
+@dataclass
+class LawParams:
+    """Everything the per-cycle law needs besides the model, as plain arrays.
+
+    Read from an :class:`controller.ImpedanceController` by :func:`params_from_controller`, so
+    that every baseline runs the controller's exact gains.
+
+    Attributes:
+        rows: Task rows in the 6-D ``LOCAL_WORLD_ALIGNED`` spatial vector (0-2 linear x, y, z;
+            3-5 angular), shape (m,).
+        pose: True when the task includes orientation (rows 3-5, error by the SO(3) log map).
+        frame_id: Control-point frame id.
+        sensor_frame_id: Force-sensor frame id (the wrench is expressed in this frame).
+        inertia: M_o per task row [kg] (or [kg·m²]).
+        damping: B_o per task row [N·s/m].
+        stiffness: K_o per task row [N/m].
+        kp: K_p per task row [N/m].
+        kv: K_v per task row [N·s/m].
+        ki: K_i per task row [N/(m·s)].
+        integral_clamp: Anti-windup bound on each component of ∫e dt [m·s] (inf: none).
+        tau_limit: Torque limit per joint [N·m], shape (nv,).
+        dt: Control period [s].
+        acc_cutoff_hz: Cut-off of the low-pass filter on the velocity difference [Hz]:
+            ``a ← a + α (Δv/dt − a)``, ``α = 1 − exp(−2π f dt)``.
+        max_dt: Longest period integrated in one step [s].
+    """
+
+    rows: np.ndarray
+    pose: bool
+    frame_id: int
+    sensor_frame_id: int
+    inertia: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    kp: np.ndarray
+    kv: np.ndarray
+    ki: np.ndarray
+    integral_clamp: np.ndarray
+    tau_limit: np.ndarray
+    dt: float = DEFAULT_DT
+    acc_cutoff_hz: float = 40.0
+    max_dt: float = 0.02
+
+    @property
+    def m(self) -> int:
+        """Task dimension."""
+        return int(len(self.rows))
+
+
+def make_controller(robot: Any, task_spec: str = "auto", mode: str = "pid") -> Any:
+    """Our controller on ``robot`` with the benchmarks' target impedance (SPEC §3 design).
+
+    Args:
+        robot: A :class:`controller.Robot`.
+        task_spec: ``"xyz"``, ``"xz"``, ``"pose"`` ..., or ``"auto"``: pose for arms with 6 or
+            more joints, ``xz`` for 2 joints, ``xyz`` otherwise.
+        mode: Compensator mode.
+
+    Returns:
+        An :class:`controller.ImpedanceController` (not reset).
+    """
+    from controller import CompensatorGains, ImpedanceController, TargetImpedance, TaskSpace
+
+    if task_spec == "auto":
+        task_spec = "pose" if robot.nv >= 6 else ("xz" if robot.nv == 2 else "xyz")
+    task = TaskSpace.parse(task_spec)
+    inertia = [BENCH_INERTIA_KG] * task.n_position + [BENCH_INERTIA_ROT] * (3 * task.orientation)
+    imp = TargetImpedance.from_frequency(
+        inertia=inertia, frequency_hz=BENCH_FREQUENCY_HZ, damping_ratio=BENCH_DAMPING_RATIO
+    )
+    comp = CompensatorGains.design(imp, frequency_hz=2.0, damping_ratio=0.7)
+    return ImpedanceController(robot, task, imp, comp, mode=mode)
+
+
+def params_from_controller(ctrl: Any, dt: float = DEFAULT_DT) -> LawParams:
+    """The law parameters an :class:`controller.ImpedanceController` runs with.
+
+    Args:
+        ctrl: The controller.
+        dt: Control period [s].
+
+    Returns:
+        The parameters.
+    """
+    kp, kv, ki = (np.asarray(g, dtype=float).copy() for g in ctrl.compensator.for_mode(ctrl.mode))
+    limit = np.broadcast_to(np.asarray(ctrl.compensator.integral_limit, dtype=float), ki.shape)
+    with np.errstate(divide="ignore"):
+        clamp = np.where(ki > 0.0, limit / np.where(ki > 0.0, ki, 1.0), np.inf)
+    imp = ctrl.impedance
+    return LawParams(
+        rows=np.asarray(ctrl.task.rows, dtype=int),
+        pose=bool(ctrl.task.orientation),
+        frame_id=int(ctrl.frame_id),
+        sensor_frame_id=int(ctrl.sensor_frame_id),
+        inertia=np.asarray(imp.inertia, dtype=float).copy(),
+        damping=np.asarray(imp.damping, dtype=float).copy(),
+        stiffness=np.asarray(imp.stiffness, dtype=float).copy(),
+        kp=kp, kv=kv, ki=ki, integral_clamp=clamp,
+        tau_limit=np.asarray(ctrl.torque_limit, dtype=float).copy(),
+        dt=dt,
+        acc_cutoff_hz=float(ctrl.acceleration_filter_hz),
+        max_dt=float(ctrl.max_dt),
+    )
+
+
+@dataclass
+class InputSequence:
+    """A periodic, smooth sequence of measurements fed to every implementation.
+
+    Attributes:
+        q: Joint positions, shape (n, nq) [rad].
+        v: Joint velocities, shape (n, nv) [rad/s].
+        wrench: Wrench acting on the arm in the sensor frame, shape (n, 6) [N, N·m].
+        dt: Sample period [s].
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    wrench: np.ndarray
+    dt: float
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+
+def make_inputs(
+    model: pin.Model,
+    q_home: np.ndarray,
+    n: int = 2000,
+    dt: float = DEFAULT_DT,
+    amplitude_rad: float = 0.05,
+    force_n: float = 5.0,
+    seed: int = 0,
+) -> InputSequence:
+    """Build one period of a smooth joint motion about ``q_home`` with a varying wrench.
+
+    The motion is ``q(t) = q_home ⊕ A sin(2π t / T + φ_j)`` with ``T = n dt``, so cycling through
+    the samples is continuous at the wrap-around. A small seeded noise is added to v, as a
+    measured velocity would have.
+
+    Args:
+        model: The robot model.
+        q_home: Centre configuration (nq,).
+        n: Number of samples (one period).
+        dt: Sample period [s].
+        amplitude_rad: Joint amplitude [rad].
+        force_n: Force amplitude [N] (moment amplitude is a tenth of it [N·m]).
+        seed: Seed for the phases and the velocity noise.
+
+    Returns:
+        The sequence.
+    """
+    rng = np.random.default_rng(seed)
+    period = n * dt
+    w = 2.0 * math.pi / period
+    t = np.arange(n) * dt
+    phase = rng.uniform(0.0, 2.0 * math.pi, model.nv)
+    dq = amplitude_rad * np.sin(w * t[:, None] + phase[None, :])
+    v = amplitude_rad * w * np.cos(w * t[:, None] + phase[None, :])
+    v = v + rng.normal(0.0, 1e-3, v.shape)  # [rad/s] measurement noise
+    q = np.stack([pin.integrate(model, q_home, dq[k]) for k in range(n)])
+    wph = rng.uniform(0.0, 2.0 * math.pi, 6)
+    amp = np.array([force_n] * 3 + [0.1 * force_n] * 3)
+    wrench = amp[None, :] * np.sin(w * t[:, None] + wph[None, :])
+    return InputSequence(q=q, v=v, wrench=wrench, dt=dt)
+
+
+def percentiles_us(samples_ns: np.ndarray) -> dict[str, float]:
+    """Summarise per-cycle durations.
+
+    Args:
+        samples_ns: Durations [ns].
+
+    Returns:
+        ``{"n", "p50", "p99", "p99_9", "max", "mean"}`` in µs (n is a count).
+    """
+    s = np.asarray(samples_ns, dtype=float) * 1e-3
+    p50, p99, p999 = np.percentile(s, [50.0, 99.0, 99.9])
+    return {
+        "n": int(s.size),
+        "p50": float(p50),
+        "p99": float(p99),
+        "p99_9": float(p999),
+        "max": float(s.max()),
+        "mean": float(s.mean()),
+    }
+
+
+def time_cycles(
+    step: Callable[[int], Any], n_samples: int, warmup: int, cycles: int
+) -> np.ndarray:
+    """Time ``step(k)`` for ``cycles`` calls after ``warmup`` untimed calls.
+
+    Args:
+        step: One control cycle on input sample ``k % n_samples``.
+        n_samples: Length of the input sequence.
+        warmup: Untimed calls first.
+        cycles: Timed calls.
+
+    Returns:
+        Per-call durations [ns], shape (cycles,).
+    """
+    clock = time.perf_counter_ns
+    k = 0
+    for _ in range(warmup):
+        step(k % n_samples)
+        k += 1
+    out = np.empty(cycles, dtype=np.int64)
+    for i in range(cycles):
+        s = k % n_samples
+        t0 = clock()
+        step(s)
+        out[i] = clock() - t0
+        k += 1
+    return out
+
+
+@dataclass
+class Skipped:
+    """A benchmark part that could not run, with the reason and how to fix it."""
+
+    reason: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON form: ``{"skipped": reason, ...}``."""
+        return {"skipped": self.reason, **self.extra}
