@@ -1,0 +1,78 @@
+"""One exception tree for the whole library.
+
+Every error names the file, value or frame at fault and, where there is a finite set of valid
+choices, lists them (pink's ``FrameNotFound(name, frames)`` is the model).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class ImpedanceError(Exception):
+    """Base class of every error this library raises on purpose."""
+
+
+class UrdfError(ImpedanceError, ValueError):
+    """A URDF file is missing, unreadable, malformed or physically invalid."""
+
+    def __init__(self, path: object, reason: str) -> None:
+        self.path = str(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: {reason}")
+
+
+class FrameNotFoundError(ImpedanceError, KeyError):
+    """A frame name does not exist in the model; the message lists the frames that do."""
+
+    def __init__(self, name: str, frames: Iterable[str], source: str = "model") -> None:
+        self.name = name
+        self.frames = sorted(set(frames))
+        self.source = source
+        super().__init__(name)
+
+    def __str__(self) -> str:
+        return (
+            f"frame {self.name!r} not found in {self.source}; "
+            f"available frames: {', '.join(self.frames)}"
+        )
+
+
+class RobotNotFoundError(ImpedanceError, KeyError):
+    """An arm short name is unknown; the message lists the names that exist."""
+
+    def __init__(self, name: str, choices: Iterable[str]) -> None:
+        self.name = name
+        self.choices = sorted(choices)
+        super().__init__(name)
+
+    def __str__(self) -> str:
+        return f"unknown robot {self.name!r}; choose one of: {', '.join(self.choices)}"
+
+
+class InvalidGainError(ImpedanceError, ValueError):
+    """A gain or impedance parameter is out of its valid range."""
+
+    def __init__(self, name: str, value: object, valid: str) -> None:
+        self.name = name
+        self.value = value
+        self.valid = valid
+        super().__init__(f"invalid {name} = {value!r}: {valid}")
+
+
+class InvalidStateError(ImpedanceError, ValueError):
+    """A state handed to the controller (q, v, wrench, dt, target) is malformed or non-finite."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+class ConfigError(ImpedanceError, ValueError):
+    """A configuration (file or object) has a wrong type, unit or a missing key."""
+
+    def __init__(self, source: object, reason: str) -> None:
+        self.source = str(source)
+        self.reason = reason
+        super().__init__(f"{self.source}: {reason}")

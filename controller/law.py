@@ -1,0 +1,477 @@
+"""Torque-based impedance control stabilised by a PID endpoint-motion compensator (SPEC §2).
+
+Per control cycle, with ``â`` the joint acceleration estimated from measured velocities::
+
+    τ = M̂(q) â + ĥ(q, v)                                             (2)  one ``rnea(q, v, â)``
+      + Jᵀ [M_o (Ẍ_d − Ẍ) + B_o (Ẋ_d − Ẋ) + K_o (X_d − X)]            (4)  U_o
+      + Jᵀ [K_p (X_m − X) + K_v (Ẋ_m − Ẋ) + K_i ∫(X_m − X) dt]        (5)  U_c
+    M_o (Ẍ_m − Ẍ_d) + B_o (Ẋ_m − Ẋ_d) + K_o (X_m − X_d) = F_e          (6)  virtual reference
+
+with ``Ẍ = J â + J̇ v`` the classical acceleration of the control frame. Only the transposed
+Jacobian is used: no inverse kinematics, no J⁻¹, no pseudo-inverse.
+
+The virtual reference is kept as its deviation ``δ = X_m − X_d`` from the target, so eq. 6
+becomes ``M_o δ̈ + B_o δ̇ + K_o δ = F_e``, integrated each cycle (semi-implicit Euler). On
+rotational axes (6-D task) δ is a rotation vector: ``R_m = exp(δ) R_d`` and the position-like
+errors are ``log(R_d Rᵀ)`` and ``log(R_m Rᵀ)``, in world axes.
+
+The controller is real-time safe: every buffer is allocated in ``__init__``; ``update`` works in
+place and returns a read-only view of its torque buffer.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from controller.errors import ConfigError, InvalidGainError, InvalidStateError
+from controller.gains import MODES, CompensatorGains, TargetImpedance
+from controller.robots import Robot
+from controller.task import TaskSpace
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_F64 = np.dtype(np.float64)
+_W6 = (6,)
+
+# Rows of the stacked reference / measurement / gain matrices (see ``_ref``).
+_ACC, _VEL, _POS, _EPOS, _EVEL, _EINT = range(6)
+
+
+class ImpedanceController:
+    """The control law of the paper, one instance per arm and task.
+
+    Args:
+        robot: The controller's nominal model, control frame and sensor frame.
+        task: Which task coordinates are controlled.
+        impedance: Target impedance (one value, or one per task axis).
+        compensator: PD/PID gains; defaults to the paper's 2.0 Hz / ζ 0.7 design.
+        mode: ``"conventional"`` (U_c = 0), ``"pd"`` or ``"pid"``.
+        acceleration_filter_hz: Cut-off of the first-order low-pass filter on the finite
+            difference of measured velocities that estimates ``â`` [Hz].
+        joint_damping: Joint-space damping ``−D v`` added to τ [N·m·s/rad] (scalar or (nv,));
+            damps the null space of redundant arms. 0 gives the paper's law exactly.
+        switch_time: Duration of the bumpless ramp between compensator modes [s].
+        max_dt: Longest period integrated in one step [s]; a longer measured period (a stall)
+            is integrated as ``max_dt``.
+        torque_limit: Output torque bound per joint [N·m]; defaults to ``robot.torque_limit``.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        task: TaskSpace,
+        impedance: TargetImpedance,
+        compensator: CompensatorGains | None = None,
+        mode: str = "pid",
+        *,
+        acceleration_filter_hz: float = 40.0,
+        joint_damping: float | Sequence[float] = 0.0,
+        switch_time: float = 0.2,
+        max_dt: float = 0.02,
+        torque_limit: Sequence[float] | None = None,
+    ) -> None:
+        model = robot.model
+        self.robot = robot
+        self.model = model
+        self.data = model.createData()
+        self._data_gravity = model.createData()
+        self.task = task
+        n, nv = task.dim, model.nv
+        if task.orientation and nv < 3:
+            raise ConfigError(robot.name, f"a 6-D pose task needs at least 3 joints, arm has {nv}")
+        self.impedance = impedance.broadcast(n)
+        self.compensator = (
+            compensator if compensator is not None else CompensatorGains.design(self.impedance)
+        ).broadcast(n)
+        if mode not in MODES:
+            raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
+        for name, value in (
+            ("acceleration_filter_hz", acceleration_filter_hz),
+            ("switch_time", switch_time),
+            ("max_dt", max_dt),
+        ):
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidGainError(name, value, "must be a finite value > 0")
+        self.acceleration_filter_hz = float(acceleration_filter_hz)
+        self.switch_time = float(switch_time)
+        self.max_dt = float(max_dt)
+        damping = np.broadcast_to(np.asarray(joint_damping, dtype=float), (nv,)).copy()
+        if not np.all(np.isfinite(damping)) or np.any(damping < 0.0):
+            raise InvalidGainError("joint_damping", joint_damping, "must be finite and >= 0")
+        self.joint_damping = damping
+        limit = robot.torque_limit if torque_limit is None else torque_limit
+        self.torque_limit = np.broadcast_to(np.asarray(limit, dtype=float), (nv,)).copy()
+        if not np.all(np.isfinite(self.torque_limit)) or np.any(self.torque_limit <= 0.0):
+            raise InvalidGainError("torque_limit", limit, "must be finite and > 0 [N·m]")
+
+        self.frame_id = robot.frame_id
+        self.sensor_frame_id = robot.sensor_frame_id
+        self._rows = task.rows
+        self._np = task.n_position
+        # Every selection of axes is a basic slice (x, xz = 0:3:2, xyz, 0:6 ...): views, no gather.
+        self._pos_sl = _as_slice(task.position_axes)
+        self._row_sl = _as_slice(tuple(int(r) for r in task.rows))
+
+        # --- preallocated state -------------------------------------------------------------
+        self._a_hat = np.zeros(nv)  # estimated joint acceleration [rad/s²]
+        self._v_prev = np.zeros(nv)
+        self._tmp_nv = np.zeros(nv)
+        self._tau = np.zeros(nv)
+        self._tau_view = self._tau.view()
+        self._tau_view.flags.writeable = False
+        self._J = np.zeros((n, nv))  # task Jacobian (selected LWA rows)
+        self._ref = np.zeros((6, n))  # [Ẍ_d, Ẋ_d, X_d, X_m, Ẋ_m, ∫e]
+        self._meas = np.zeros((6, n))  # [Ẍ,   Ẋ,   X,   X,   Ẋ,   0 ]
+        self._err = np.zeros((6, n))  # ref − meas
+        self._gain = np.zeros((6, n))  # [M_o, B_o, K_o, K_p, K_v, K_i]
+        self._weighted = np.zeros((6, n))
+        self._force = np.zeros(n)  # task-space force of U_o + U_c [N]
+        self._f_ext = np.zeros(n)  # measured external force, task coordinates [N]
+        self._wrench_world = np.zeros(6)
+        self._delta = np.zeros(n)  # δ = X_m − X_d
+        self._delta_v = np.zeros(n)
+        self._delta_a = np.zeros(n)
+        self._tmp_n = np.zeros(n)
+        self._integral_max = np.zeros(n)
+        self._integral_min = np.zeros(n)
+        self._ones6 = np.ones(6)
+        self._q_shape, self._v_shape = (model.nq,), (nv,)
+        self._gain_from = np.zeros((3, n))
+        self._gain_to = np.zeros((3, n))
+        self._R_d = np.eye(3)
+        self._sat = np.zeros(nv, dtype=bool)
+        m_o = self.impedance
+        self._gain[_ACC] = m_o.inertia
+        self._gain[_VEL] = m_o.damping
+        self._gain[_POS] = m_o.stiffness
+        self._inv_inertia = 1.0 / m_o.inertia
+
+        # Views into Pinocchio's data (stable storage, refreshed in place by each algorithm).
+        self._oMf = self.data.oMf[self.frame_id]
+        self._p = self.data.oMf[self.frame_id].translation
+        self._R = self.data.oMf[self.frame_id].rotation
+        self._R_s = self.data.oMf[self.sensor_frame_id].rotation
+        self._p_s = self.data.oMf[self.sensor_frame_id].translation
+        self._rnea_tau = self.data.tau
+
+        self.mode = mode
+        self._blend = 1.0
+        self.saturated = False
+        self.cycles = 0
+        self._ready = False
+        self._apply_mode_gains(mode, immediate=True)
+
+    # ------------------------------------------------------------------------------------------
+    # lifecycle
+    # ------------------------------------------------------------------------------------------
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Activate at the current state: the target X_d := X(q), X_m := X_d, ∫e := 0, â := 0.
+
+        Raises:
+            InvalidStateError: malformed or non-finite ``q`` / ``v``.
+        """
+        q = self._as_vector("q", _coerce(q), self.model.nq)
+        v = np.zeros(self.model.nv) if v is None else self._as_vector("v", _coerce(v), self.model.nv)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        self._ref.fill(0.0)
+        self._meas.fill(0.0)
+        self._ref[_POS, : self._np] = self._p[self._pos_sl]
+        self._R_d[:] = self._R
+        self._delta.fill(0.0)
+        self._delta_v.fill(0.0)
+        self._a_hat.fill(0.0)
+        self._v_prev[:] = v
+        self._apply_mode_gains(self.mode, immediate=True)
+        self.saturated = False
+        self.cycles = 0
+        self._ready = True
+
+    def set_mode(self, mode: str) -> None:
+        """Switch compensator mode without a torque jump (gains ramp over ``switch_time``)."""
+        if mode not in MODES:
+            raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
+        if mode != self.mode:
+            self.mode = mode
+            self._apply_mode_gains(mode, immediate=not self._ready)
+
+    def set_target(
+        self,
+        x_d: np.ndarray,
+        xd_d: np.ndarray | None = None,
+        xdd_d: np.ndarray | None = None,
+        R_d: np.ndarray | None = None,
+    ) -> None:
+        """Set the target trajectory point X_d, Ẋ_d, Ẍ_d (task coordinates, world axes).
+
+        For a pose task, ``x_d`` holds the position (3,), ``R_d`` the orientation (3×3) and
+        ``xd_d``/``xdd_d`` the full twist and its derivative (6,) [m/s, rad/s].
+        """
+        n, npos = self.task.dim, self._np
+        self._ref[_POS, :npos] = self._as_vector("x_d", _coerce(x_d), npos)
+        self._ref[_VEL] = 0.0 if xd_d is None else self._as_vector("xd_d", _coerce(xd_d), n)
+        self._ref[_ACC] = 0.0 if xdd_d is None else self._as_vector("xdd_d", _coerce(xdd_d), n)
+        if R_d is not None:
+            R = np.asarray(R_d, dtype=float)
+            if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
+                raise InvalidStateError("R_d", "must be a 3×3 rotation matrix")
+            self._R_d[:] = R
+
+    # ------------------------------------------------------------------------------------------
+    # the cycle
+    # ------------------------------------------------------------------------------------------
+    def update(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> np.ndarray:
+        """One control cycle. Allocates nothing of its own.
+
+        Args:
+            q: Measured joint positions (nq,) [rad, m].
+            v: Measured joint velocities (nv,) [rad/s, m/s].
+            wrench: Wrench acting on the arm, measured by the wrist sensor in its own frame:
+                (f_x, f_y, f_z, m_x, m_y, m_z) [N, N·m].
+            dt: Measured period since the previous cycle [s]; 0 on the first cycle.
+
+        Returns:
+            A read-only view (nv,) of the joint torque command [N·m], within ``torque_limit``.
+
+        Raises:
+            InvalidStateError: malformed or non-finite input (nothing is updated then).
+        """
+        self._check(q, v, wrench, dt)
+        model, data = self.model, self.data
+        npos = self._np
+        a_hat, tmp = self._a_hat, self._tmp_nv
+        if dt > 0.0:
+            h = dt if dt < self.max_dt else self.max_dt
+            # â ← â + α ((v − v_prev)/dt − â): first-order low-pass of the velocity difference.
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.acceleration_filter_hz * dt)
+            np.subtract(v, self._v_prev, out=tmp)
+            tmp *= 1.0 / dt
+            tmp -= a_hat
+            tmp *= alpha
+            a_hat += tmp
+        else:
+            h = 0.0
+        self._v_prev[:] = v
+
+        # Kinematics at (q, v, â): placements, velocities, accelerations; then J and Ẍ.
+        pin.forwardKinematics(model, data, q, v, a_hat)
+        pin.computeJointJacobians(model, data)
+        pin.updateFramePlacement(model, data, self.frame_id)
+        if self.sensor_frame_id != self.frame_id:
+            pin.updateFramePlacement(model, data, self.sensor_frame_id)
+        J = self._J
+        J[:] = pin.getFrameJacobian(model, data, self.frame_id, _LWA)[self._row_sl]
+        acc = pin.getFrameClassicalAcceleration(model, data, self.frame_id, _LWA)
+
+        meas, ref = self._meas, self._ref
+        np.dot(J, v, out=meas[_VEL])  # Ẋ = J v
+        meas[_EVEL] = meas[_VEL]
+        if self.task.orientation:
+            meas[_ACC, :3] = acc.linear
+            meas[_ACC, 3:] = acc.angular
+        else:
+            meas[_ACC] = acc.linear[self._pos_sl]
+        meas[_POS, :npos] = self._p[self._pos_sl]
+        meas[_EPOS, :npos] = meas[_POS, :npos]
+
+        # Measured external force in world axes, at the control point.
+        w = self._wrench_world
+        np.dot(self._R_s, wrench[:3], out=w[:3])
+        if self.task.orientation:
+            np.dot(self._R_s, wrench[3:], out=w[3:])
+            if self.sensor_frame_id != self.frame_id:
+                # moment about the control point: m_e = m_s + (p_s − p_e) × f
+                w[3:] += np.cross(self._p_s - self._p, w[:3])
+        self._f_ext[:] = w[self._row_sl]
+
+        # Virtual reference (eq. 6): M_o δ̈ + B_o δ̇ + K_o δ = F_e.
+        if h > 0.0:
+            da, t = self._delta_a, self._tmp_n
+            np.multiply(self._gain[_VEL], self._delta_v, out=da)
+            np.multiply(self._gain[_POS], self._delta, out=t)
+            da += t
+            np.subtract(self._f_ext, da, out=da)
+            da *= self._inv_inertia
+            da *= h
+            self._delta_v += da
+            np.multiply(self._delta_v, h, out=t)
+            self._delta += t
+        np.add(ref[_POS], self._delta, out=ref[_EPOS])
+        np.add(ref[_VEL], self._delta_v, out=ref[_EVEL])
+
+        # Errors of every term at once: rows [Ẍ_d−Ẍ, Ẋ_d−Ẋ, X_d−X, e, ė, ∫e].
+        err = self._err
+        np.subtract(ref, meas, out=err)
+        if self.task.orientation:
+            R_cur_T = self._R.T
+            err[_POS, 3:] = pin.log3(self._R_d @ R_cur_T)
+            err[_EPOS, 3:] = pin.log3(pin.exp3(self._delta[3:]) @ self._R_d @ R_cur_T)
+        if h > 0.0:
+            if self._blend < 1.0:
+                self._advance_blend(h)
+            if not self.saturated:  # anti-windup: integrate only while the output is free
+                np.multiply(err[_EPOS], h, out=self._tmp_n)
+                ref[_EINT] += self._tmp_n
+                np.minimum(ref[_EINT], self._integral_max, out=ref[_EINT])
+                np.maximum(ref[_EINT], self._integral_min, out=ref[_EINT])
+            err[_EINT] = ref[_EINT]
+
+        # F = M_o(Ẍ_d−Ẍ) + B_o(Ẋ_d−Ẋ) + K_o(X_d−X) + K_p e + K_v ė + K_i ∫e ; τ = rnea + Jᵀ F.
+        np.multiply(self._gain, err, out=self._weighted)
+        np.dot(self._ones6, self._weighted, out=self._force)
+        pin.rnea(model, data, q, v, a_hat)
+        tau = self._tau
+        np.dot(self._force, self._J, out=tau)
+        tau += self._rnea_tau
+        np.multiply(self.joint_damping, v, out=tmp)
+        tau -= tmp
+
+        # Output bounds; a non-finite value never leaves (cannot happen for checked inputs).
+        np.abs(tau, out=tmp)
+        np.greater(tmp, self.torque_limit, out=self._sat)
+        self.saturated = bool(self._sat.any())
+        if self.saturated:
+            np.clip(tau, -self.torque_limit, self.torque_limit, out=tau)
+        if not math.isfinite(tau.dot(tau)):
+            tau.fill(0.0)
+        self.cycles += 1
+        return self._tau_view
+
+    # ------------------------------------------------------------------------------------------
+    # helpers for safe modes and inspection
+    # ------------------------------------------------------------------------------------------
+    def gravity_torque(self, q: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """ĝ(q) of the controller's model into ``out`` (nv,) [N·m] (for safe modes)."""
+        out[:] = pin.computeGeneralizedGravity(self.model, self._data_gravity, q)
+        return out
+
+    @property
+    def x(self) -> np.ndarray:
+        """Measured task position X of the last cycle (position axes) [m]."""
+        return self._meas[_POS, : self._np].copy()
+
+    @property
+    def x_d(self) -> np.ndarray:
+        """Target X_d (position axes) [m]."""
+        return self._ref[_POS, : self._np].copy()
+
+    @property
+    def x_m(self) -> np.ndarray:
+        """Virtual reference X_m (position axes) [m]."""
+        return (self._ref[_POS, : self._np] + self._delta[: self._np]).copy()
+
+    @property
+    def error(self) -> np.ndarray:
+        """e = X_m − X of the last cycle, every task axis [m, rad]."""
+        return self._err[_EPOS].copy()
+
+    @property
+    def integral(self) -> np.ndarray:
+        """∫e dt of the compensator [m·s]."""
+        return self._ref[_EINT].copy()
+
+    @property
+    def task_force(self) -> np.ndarray:
+        """Task-space force of U_o + U_c of the last cycle [N, N·m]."""
+        return self._force.copy()
+
+    @property
+    def acceleration_estimate(self) -> np.ndarray:
+        return self._a_hat.copy()
+
+    @property
+    def compensator_gains(self) -> np.ndarray:
+        """(K_p, K_v, K_i) in effect now, shape (3, n) (ramping during a mode switch)."""
+        return self._gain[_EPOS:].copy()
+
+    def __repr__(self) -> str:
+        return (
+            f"ImpedanceController({self.robot.name!r}, task={self.task}, mode={self.mode!r}, "
+            f"{self.impedance}, {self.compensator})"
+        )
+
+    # ------------------------------------------------------------------------------------------
+    # internals
+    # ------------------------------------------------------------------------------------------
+    def _apply_mode_gains(self, mode: str, immediate: bool) -> None:
+        kp, kv, ki = self.compensator.for_mode(mode)
+        self._gain_from[:] = self._gain[_EPOS:]
+        self._gain_to[0], self._gain_to[1], self._gain_to[2] = kp, kv, ki
+        with np.errstate(divide="ignore"):
+            np.divide(self.compensator.integral_limit, np.where(ki > 0, ki, 1.0), out=self._integral_max)
+        self._integral_max[ki <= 0] = np.inf
+        np.negative(self._integral_max, out=self._integral_min)
+        if immediate:
+            self._blend = 1.0
+            self._gain[_EPOS:] = self._gain_to
+            if np.all(ki <= 0):
+                self._ref[_EINT] = 0.0
+        else:
+            self._blend = 0.0
+
+    def _advance_blend(self, h: float) -> None:
+        s = min(1.0, self._blend + h / self.switch_time)
+        self._blend = s
+        g = self._gain[_EPOS:]
+        np.subtract(self._gain_to, self._gain_from, out=g)
+        g *= s
+        g += self._gain_from
+        if s >= 1.0 and not np.any(self._gain_to[2] > 0):
+            self._ref[_EINT] = 0.0  # integral fully faded out: forget it
+
+    def _check(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> None:
+        if not self._ready:
+            raise InvalidStateError("controller", "call reset(q, v) before update()")
+        ndarray = np.ndarray
+        if not (
+            type(q) is ndarray and type(v) is ndarray and type(wrench) is ndarray
+            and q.dtype is _F64 and v.dtype is _F64 and wrench.dtype is _F64
+            and q.shape == self._q_shape and v.shape == self._v_shape and wrench.shape == _W6
+        ):
+            model = self.model
+            for name, arr, size in (("q", q, model.nq), ("v", v, model.nv), ("wrench", wrench, 6)):
+                self._as_vector(name, arr, size)  # raises with the precise reason
+        s = q.dot(q) + v.dot(v) + wrench.dot(wrench)
+        if not math.isfinite(s):
+            for name, arr in (("q", q), ("v", v), ("wrench", wrench)):
+                self._as_vector(name, arr, arr.shape[0])
+            raise InvalidStateError("q, v, wrench", "values too large to be physical (overflow)")
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise InvalidStateError("dt", f"measured period must be finite and >= 0 s, got {dt!r}")
+
+    @staticmethod
+    def _as_vector(name: str, value: object, size: int) -> np.ndarray:
+        if type(value) is not np.ndarray:
+            raise InvalidStateError(
+                name, f"expected a numpy float64 array of shape ({size},), got {type(value).__name__}"
+            )
+        if value.dtype != _F64:
+            raise InvalidStateError(name, f"expected dtype float64, got {value.dtype}")
+        if value.shape != (size,):
+            raise InvalidStateError(name, f"expected shape ({size},), got {value.shape}")
+        bad = np.flatnonzero(~np.isfinite(value))
+        if bad.size:
+            raise InvalidStateError(
+                name, f"non-finite value {value[bad[0]]} at index {int(bad[0])}"
+            )
+        return value
+
+
+def _coerce(value: object) -> object:
+    """Array-likes become float64 arrays outside the hot path; anything else is left to fail."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return value
+
+
+def _as_slice(indices: tuple[int, ...]) -> slice:
+    """(0, 2) -> 0:3:2; every ordered, evenly spaced selection is a basic slice."""
+    if len(indices) == 1:
+        return slice(indices[0], indices[0] + 1)
+    step = indices[1] - indices[0]
+    if step <= 0 or any(b - a != step for a, b in zip(indices, indices[1:])):
+        raise ConfigError("task", f"axes {indices} are not evenly spaced")
+    return slice(indices[0], indices[-1] + 1, step)

@@ -1,0 +1,72 @@
+"""Task spaces: which world-aligned coordinates of the control point the law acts on."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from controller.errors import ConfigError
+
+_AXIS = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpace:
+    """A selection of the 6 rows of the ``LOCAL_WORLD_ALIGNED`` frame Jacobian.
+
+    Attributes:
+        position_axes: World axes of the position that are controlled (subset of x, y, z).
+        orientation: Whether the orientation (3 rotational axes, SO(3) log-map error) is too.
+    """
+
+    position_axes: tuple[int, ...]
+    orientation: bool = False
+
+    def __post_init__(self) -> None:
+        axes = tuple(self.position_axes)
+        if len(set(axes)) != len(axes) or any(a not in (0, 1, 2) for a in axes):
+            raise ConfigError("task", f"position axes must be distinct among x, y, z; got {axes}")
+        if not axes and not self.orientation:
+            raise ConfigError("task", "a task needs at least one axis")
+        object.__setattr__(self, "position_axes", tuple(sorted(axes)))
+
+    @classmethod
+    def position(cls, axes: str = "xyz") -> TaskSpace:
+        """Position task on the named world axes, e.g. ``"xz"`` (the paper's vertical plane)."""
+        try:
+            idx = tuple(_AXIS[c] for c in axes.lower())
+        except KeyError:
+            raise ConfigError("task", f"axes {axes!r}: use letters among 'x', 'y', 'z'") from None
+        return cls(idx)
+
+    @classmethod
+    def pose(cls) -> TaskSpace:
+        """6-D pose task: position (x, y, z) and orientation."""
+        return cls((0, 1, 2), orientation=True)
+
+    @classmethod
+    def parse(cls, spec: str) -> TaskSpace:
+        """``"xz"``, ``"xyz"`` or ``"pose"``."""
+        return cls.pose() if spec.lower() in ("pose", "6d", "6") else cls.position(spec)
+
+    @property
+    def n_position(self) -> int:
+        return len(self.position_axes)
+
+    @property
+    def dim(self) -> int:
+        return self.n_position + (3 if self.orientation else 0)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """Row indices into a 6×nv LOCAL_WORLD_ALIGNED Jacobian (linear rows 0–2, angular 3–5)."""
+        return np.array(self.position_axes + ((3, 4, 5) if self.orientation else ()), dtype=np.intp)
+
+    @property
+    def labels(self) -> list[str]:
+        names = ["x", "y", "z"]
+        return [names[a] for a in self.position_axes] + (["rx", "ry", "rz"] if self.orientation else [])
+
+    def __str__(self) -> str:
+        return "pose" if self.orientation else "".join(self.labels)
