@@ -30,7 +30,6 @@ class DriverStatus(IntEnum):
     OK = 0
     COMMAND_TIMEOUT = 1  # too many consecutive cycles without a new command: arm in safe state
     PEER_DEAD = 2  # the other process is gone
-    READ_FAILED = 3  # no consistent sample could be read this cycle (seqlock kept changing)
     ARM_ERROR = 4  # the simulated arm raised (e.g. a non-finite torque reached it)
 
 
@@ -90,8 +89,10 @@ class Driver(abc.ABC):
         """Fill ``state`` with the newest sample; allocate nothing.
 
         Returns:
-            True if ``state`` was updated with a consistent sample. False leaves ``state`` as it
-            was except :attr:`RobotState.status` (a torn or missing sample is never used).
+            True if ``state`` was updated with a consistent sample. False leaves the previous
+            sample in ``state`` (a torn or missing sample is never used), possibly with a new
+            :attr:`RobotState.status`; the unchanged sequence number lets the watchdog count it
+            as stale.
         """
 
     @abc.abstractmethod

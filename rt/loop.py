@@ -235,15 +235,18 @@ class ControlLoop:
     def read_once(self) -> RobotState:
         """Read the newest sample into :attr:`state` and check it.
 
-        Sets :attr:`state_ok`: True when the controller may use the sample (a consistent read,
-        finite, fresh, no arm-side fault, watchdog not faulted).
+        Sets :attr:`read_ok` (the driver delivered a new consistent sample) and :attr:`state_ok`
+        (the controller may run on :attr:`state`: the watchdog has not faulted, and there is a
+        sample). A read that fails leaves the previous sample in place; the controller runs on
+        it and the watchdog counts its repeated sequence number against ``stale_cycles``.
         """
         self.read_ok = self.driver.read(self.state)
         wd = self.watchdog
+        have_sample = self.state.seq >= 0
         if wd is None:
-            self.state_ok = self.read_ok
+            self.state_ok = have_sample
         else:
-            self.state_ok = wd.check_state(self.state, self.cycle) and self.read_ok
+            self.state_ok = wd.check_state(self.state, self.cycle) and have_sample
         return self.state
 
     def write_once(self, command: Torques | np.ndarray | None) -> np.ndarray:
@@ -269,13 +272,19 @@ class ControlLoop:
     # -- fixed-period form -----------------------------------------------------------------
 
     def run(self, callback: Callback, *, max_cycles: int | None = None,
-            duration_s: float | None = None) -> LoopResult:
+            duration_s: float | None = None,
+            start_ns: int | Callable[[int], int] | None = None) -> LoopResult:
         """Run ``callback`` every period until it says finished, a limit, a stop or a fault.
 
         Args:
             callback: ``callback(state, period_s) -> Torques | ndarray``.
             max_cycles: Stop after this many cycles.
             duration_s: Stop after ``round(duration_s / period)`` cycles.
+            start_ns: Deadline 0 on the loop's clock [ns], or a function of the clock's time
+                returning it (called once the real-time settings are in force, since
+                ``mlockall`` and the gc freeze can take tens of milliseconds); default: the
+                clock's time at start. Used to put the loop at a chosen phase of another
+                periodic process.
 
         Returns:
             The :class:`LoopResult`.
@@ -295,7 +304,7 @@ class ControlLoop:
             limit = max_cycles if limit is None else min(limit, max_cycles)
         self._stop = False
         with RealtimeSession(self.realtime) as rt_report:
-            reason, cycles = self._run(callback, limit)
+            reason, cycles = self._run(callback, limit, start_ns)
         faults = list(self.watchdog.faults) if self.watchdog is not None else []
         result = LoopResult(cycles, reason, faults, self.recorder.summary(), rt_report)
         if faults and self.raise_on_fault:
@@ -306,7 +315,8 @@ class ControlLoop:
                 faults, result.timing)
         return result
 
-    def _run(self, callback: Callback, limit: int | None) -> tuple[str, int]:
+    def _run(self, callback: Callback, limit: int | None,
+             start_ns: int | Callable[[int], int] | None) -> tuple[str, int]:
         clock = self.clock
         sched = self.schedule
         rec = self.recorder
@@ -315,7 +325,13 @@ class ControlLoop:
         fault_cycles = 0
         cycles = 0
         prev_wake = -1
-        sched.start(clock.now_ns())
+        now = clock.now_ns()
+        if start_ns is None:
+            sched.start(now)
+        elif callable(start_ns):
+            sched.start(int(start_ns(now)))
+        else:
+            sched.start(int(start_ns))
         while True:
             deadline = sched.deadline_ns
             clock.sleep_until_ns(deadline)

@@ -5,6 +5,8 @@
 - CPU affinity (``os.sched_setaffinity``): pin the loop to a core (ideally an isolated one).
 - ``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ``ctypes``: no page faults on the hot path; refused
   beyond ``RLIMIT_MEMLOCK`` without ``CAP_IPC_LOCK``.
+- The timer slack (``prctl(PR_SET_TIMERSLACK)``): the kernel may delay a normal thread's timer
+  wake-up by up to this much (50 µs by default) to batch wake-ups; 1 ns asks for none.
 - The garbage collector frozen (``gc.freeze``: everything alive is moved to a permanent generation)
   and disabled while the loop runs, so that no collection pause lands in a cycle.
 
@@ -25,6 +27,8 @@ from rt.errors import RtConfigError
 
 MCL_CURRENT = 1  # Linux <sys/mman.h>
 MCL_FUTURE = 2
+PR_SET_TIMERSLACK = 29  # Linux <linux/prctl.h>
+PR_GET_TIMERSLACK = 30
 
 
 @dataclass(frozen=True)
@@ -36,12 +40,14 @@ class RealtimeConfig:
         cpus: CPUs to pin the process to, or None to leave the affinity alone.
         lock_memory: Call ``mlockall``.
         freeze_gc: Freeze and disable the garbage collector while the loop runs.
+        timer_slack_ns: Timer slack to set [ns] (>= 1), or None to leave it alone.
     """
 
     fifo_priority: int | None = None
     cpus: tuple[int, ...] | None = None
     lock_memory: bool = False
     freeze_gc: bool = True
+    timer_slack_ns: int | None = None
 
     def __post_init__(self) -> None:
         if self.fifo_priority is not None and not (
@@ -54,6 +60,10 @@ class RealtimeConfig:
                 raise RtConfigError("cpus", self.cpus,
                                     "None or a non-empty tuple of CPU indices >= 0")
             object.__setattr__(self, "cpus", cpus)
+        if self.timer_slack_ns is not None and not (
+                isinstance(self.timer_slack_ns, int) and self.timer_slack_ns >= 1):
+            raise RtConfigError("timer_slack_ns", self.timer_slack_ns,
+                                "None or an integer >= 1 [ns]")
 
 
 @dataclass
@@ -66,6 +76,7 @@ class RealtimeReport:
         affinity: The CPUs the process may run on, after the request.
         mlockall: ``mlockall`` succeeded.
         gc_frozen: The garbage collector was frozen and disabled.
+        timer_slack_ns: The thread's timer slack after the request [ns] (-1: unknown).
         messages: Why a requested setting did not take effect.
     """
 
@@ -74,13 +85,15 @@ class RealtimeReport:
     affinity: list[int] = field(default_factory=list)
     mlockall: bool = False
     gc_frozen: bool = False
+    timer_slack_ns: int = -1
     messages: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         """The report as JSON-ready values."""
         return {"sched_fifo": self.sched_fifo, "priority": self.priority,
                 "affinity": list(self.affinity), "mlockall": self.mlockall,
-                "gc_frozen": self.gc_frozen, "messages": list(self.messages)}
+                "gc_frozen": self.gc_frozen, "timer_slack_ns": self.timer_slack_ns,
+                "messages": list(self.messages)}
 
 
 def _libc() -> ctypes.CDLL | None:
@@ -143,6 +156,29 @@ def lock_memory() -> tuple[bool, str]:
     return True, ""
 
 
+def get_timer_slack() -> int:
+    """The calling thread's timer slack [ns], or -1 where it cannot be read."""
+    libc = _libc()
+    if libc is None or not hasattr(libc, "prctl"):
+        return -1
+    return int(libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
+
+
+def set_timer_slack(slack_ns: int) -> tuple[bool, str]:
+    """Try ``prctl(PR_SET_TIMERSLACK, slack_ns)``.
+
+    Returns:
+        (took effect, reason if not).
+    """
+    libc = _libc()
+    if libc is None or not hasattr(libc, "prctl"):
+        return False, "prctl unavailable (no libc)"
+    if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) != 0:
+        err = ctypes.get_errno()
+        return False, f"timer slack {slack_ns} ns refused: {os.strerror(err)} (errno {err})"
+    return True, ""
+
+
 def unlock_memory() -> None:
     """``munlockall()``; errors are ignored."""
     libc = _libc()
@@ -170,6 +206,7 @@ class RealtimeSession:
         self._old_param: Any = None
         self._old_affinity: list[int] | None = None
         self._gc_was_enabled = True
+        self._old_slack = -1
 
     def __repr__(self) -> str:
         return f"RealtimeSession({self.config!r})"
@@ -205,6 +242,12 @@ class RealtimeSession:
             rep.mlockall = ok
             if msg:
                 rep.messages.append(msg)
+        if cfg.timer_slack_ns is not None:
+            self._old_slack = get_timer_slack()
+            ok, msg = set_timer_slack(cfg.timer_slack_ns)
+            if msg:
+                rep.messages.append(msg)
+        rep.timer_slack_ns = get_timer_slack()
         if cfg.freeze_gc:
             self._gc_was_enabled = gc.isenabled()
             gc.collect()
@@ -222,6 +265,8 @@ class RealtimeSession:
                 gc.enable()
         if rep.mlockall:
             unlock_memory()
+        if self.config.timer_slack_ns is not None and self._old_slack > 0:
+            set_timer_slack(self._old_slack)
         if self._old_affinity is not None:
             set_affinity(tuple(self._old_affinity))
         if rep.sched_fifo and self._old_policy is not None and self.config.fifo_priority:

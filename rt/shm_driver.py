@@ -335,6 +335,7 @@ class ShmDriver(Driver):
         server_misses: The server's own deadline misses so far.
         missed_commands: The server's current count of consecutive missed commands.
         last_command_applied: Sequence number of the last command the server took.
+        failed_reads: Reads that found no consistent sample (the previous one was kept).
     """
 
     def __init__(self, factory: ArmFactory, nq: int, nv: int,
@@ -357,6 +358,7 @@ class ShmDriver(Driver):
         self.missed_commands = 0
         self.last_command_applied = 0
         self._cmd_seq = 0
+        self.failed_reads = 0
         self._reads = 0
         self._dead = False
 
@@ -399,7 +401,13 @@ class ShmDriver(Driver):
         ctx = mp.get_context("spawn")
         self.process = ctx.Process(target=arm_server_main, name="arm-server", daemon=True,
                                    args=(self._block.name, self.factory, self.config))
-        self.process.start()
+        try:
+            self.process.start()
+        except Exception as exc:
+            del lay
+            self.process = None
+            self.close()
+            raise DriverError(f"could not start the arm server process: {exc}") from exc
         lay.header[H_PID] = self.process.pid
         t_end = time.monotonic() + self.start_timeout_s
         while lay.header[H_READY] == READY_NO and self.process.is_alive():
@@ -428,9 +436,9 @@ class ShmDriver(Driver):
     def read(self, state: RobotState) -> bool:
         """Copy the newest consistent sample into ``state``.
 
-        Returns False (and sets ``state.status``) if the sample could not be read consistently
-        (``READ_FAILED``) or the server process is gone (``PEER_DEAD``); ``state`` keeps its
-        previous sample then.
+        Returns False if no consistent sample could be read this time (the writer kept changing
+        it: ``state`` keeps its previous sample, whose sequence number the watchdog then counts as
+        stale), or if the server process is gone (``state.status`` is then ``PEER_DEAD``).
         """
         lay = self._lay
         if lay is None:
@@ -442,7 +450,7 @@ class ShmDriver(Driver):
             state.status = int(DriverStatus.PEER_DEAD)
             return False
         if lay.state.read(self._in.buf) < 0:
-            state.status = int(DriverStatus.READ_FAILED)
+            self.failed_reads += 1
             return False
         buf = self._in.buf
         state.q[:] = self._in.q

@@ -274,3 +274,15 @@ def test_real_clock_loop_runs_and_records_without_timing_assertions():
     arr = loop.recorder.arrays()
     assert np.all(arr["wake_latency_ns"] >= 0)
     assert np.all(np.diff(arr["deadline_ns"]) % 1_000_000 == 0)
+
+
+def test_start_ns_puts_deadline_zero_there_and_accepts_a_function_of_now():
+    clock = FakeClock(1_000)
+    loop = make_loop(clock)
+    loop.run(lambda s, p: np.zeros(2), max_cycles=3, start_ns=5_500_000)
+    np.testing.assert_array_equal(loop.recorder.arrays()["deadline_ns"],
+                                  5_500_000 + PERIOD_NS * np.arange(3))
+    loop2 = make_loop(clock)
+    loop2.run(lambda s, p: np.zeros(2), max_cycles=2, start_ns=lambda now: now + 250)
+    d = loop2.recorder.arrays()["deadline_ns"]
+    assert d[1] - d[0] == PERIOD_NS and d[0] == 7_500_000 + 250

@@ -55,3 +55,12 @@ def test_invalid_config_names_the_value():
         RealtimeConfig(fifo_priority=120)
     with pytest.raises(RtConfigError, match="cpus"):
         RealtimeConfig(cpus=(-1,))
+
+
+def test_timer_slack_is_set_and_restored():
+    before = realtime.get_timer_slack()
+    with RealtimeSession(RealtimeConfig(timer_slack_ns=1, freeze_gc=False)) as rep:
+        assert rep.timer_slack_ns == 1 or rep.messages
+    assert realtime.get_timer_slack() == before
+    with pytest.raises(RtConfigError, match="timer_slack_ns = 0"):
+        RealtimeConfig(timer_slack_ns=0)
