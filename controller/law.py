@@ -53,6 +53,11 @@ class ImpedanceController:
             difference of measured velocities that estimates ``â`` [Hz].
         joint_damping: Joint-space damping ``−D v`` added to τ [N·m·s/rad] (scalar or (nv,));
             damps the null space of redundant arms. 0 gives the paper's law exactly.
+        posture_stiffness: Opt-in joint-space posture term ``K_q (q_posture − q)`` added to τ
+            [N·m/rad] (scalar or (nv,)); with ``joint_damping`` it holds the null space of a
+            redundant arm without inverting J (docs/VALIDATION.md). 0 (default): no term.
+            Needs ``nq == nv`` (no continuous joints) when non-zero.
+        q_posture: Posture of that term (nq,) [rad]; ``None``: the configuration at ``reset``.
         switch_time: Duration of the bumpless ramp between compensator modes [s].
         max_dt: Longest period integrated in one step [s]; a longer measured period (a stall)
             is integrated as ``max_dt``.
@@ -69,6 +74,8 @@ class ImpedanceController:
         *,
         acceleration_filter_hz: float = 40.0,
         joint_damping: float | Sequence[float] = 0.0,
+        posture_stiffness: float | Sequence[float] = 0.0,
+        q_posture: Sequence[float] | None = None,
         switch_time: float = 0.2,
         max_dt: float = 0.02,
         torque_limit: Sequence[float] | None = None,
@@ -102,6 +109,20 @@ class ImpedanceController:
         if not np.all(np.isfinite(damping)) or np.any(damping < 0.0):
             raise InvalidGainError("joint_damping", joint_damping, "must be finite and >= 0")
         self.joint_damping = damping
+        k_q = np.broadcast_to(np.asarray(posture_stiffness, dtype=float), (nv,)).copy()
+        if not np.all(np.isfinite(k_q)) or np.any(k_q < 0.0):
+            raise InvalidGainError("posture_stiffness", posture_stiffness, "must be finite and >= 0")
+        if k_q.any() and model.nq != model.nv:
+            raise ConfigError(robot.name, "posture_stiffness needs nq == nv (no continuous joints)")
+        self.posture_stiffness = k_q
+        self._posture_on = bool(k_q.any())
+        self._q_posture_fixed = q_posture is not None
+        self._q_posture = np.zeros(model.nq)
+        if q_posture is not None:
+            qp = np.asarray(q_posture, dtype=float)
+            if qp.shape != (model.nq,) or not np.all(np.isfinite(qp)):
+                raise InvalidGainError("q_posture", q_posture, f"must be {model.nq} finite values")
+            self._q_posture[:] = qp
         limit = robot.torque_limit if torque_limit is None else torque_limit
         self.torque_limit = np.broadcast_to(np.asarray(limit, dtype=float), (nv,)).copy()
         if not np.all(np.isfinite(self.torque_limit)) or np.any(self.torque_limit <= 0.0):
@@ -184,6 +205,8 @@ class ImpedanceController:
         self._delta_v.fill(0.0)
         self._a_hat.fill(0.0)
         self._v_prev[:] = v
+        if not self._q_posture_fixed:
+            self._q_posture[:] = q
         self._apply_mode_gains(self.mode, immediate=True)
         self.saturated = False
         self.cycles = 0
@@ -327,6 +350,10 @@ class ImpedanceController:
         tau += self._rnea_tau
         np.multiply(self.joint_damping, v, out=tmp)
         tau -= tmp
+        if self._posture_on:  # K_q (q_posture − q), nq == nv checked in __init__
+            np.subtract(self._q_posture, q, out=tmp)
+            tmp *= self.posture_stiffness
+            tau += tmp
 
         # Output bounds; a non-finite value never leaves (cannot happen for checked inputs).
         np.abs(tau, out=tmp)
