@@ -75,7 +75,7 @@ class LawParams:
         return int(len(self.rows))
 
 
-def make_controller(robot: Any, task_spec: str = "auto", mode: str = "pid") -> Any:
+def make_controller(robot: Any, task_spec: str = "auto", mode: str = "pid", **kwargs: Any) -> Any:
     """Our controller on ``robot`` with the benchmarks' target impedance (SPEC §3 design).
 
     Args:
@@ -83,6 +83,7 @@ def make_controller(robot: Any, task_spec: str = "auto", mode: str = "pid") -> A
         task_spec: ``"xyz"``, ``"xz"``, ``"pose"`` ..., or ``"auto"``: pose for arms with 6 or
             more joints, ``xz`` for 2 joints, ``xyz`` otherwise.
         mode: Compensator mode.
+        **kwargs: Passed on to :class:`controller.ImpedanceController` (e.g. ``torque_limit``).
 
     Returns:
         An :class:`controller.ImpedanceController` (not reset).
@@ -97,7 +98,7 @@ def make_controller(robot: Any, task_spec: str = "auto", mode: str = "pid") -> A
         inertia=inertia, frequency_hz=BENCH_FREQUENCY_HZ, damping_ratio=BENCH_DAMPING_RATIO
     )
     comp = CompensatorGains.design(imp, frequency_hz=2.0, damping_ratio=0.7)
-    return ImpedanceController(robot, task, imp, comp, mode=mode)
+    return ImpedanceController(robot, task, imp, comp, mode=mode, **kwargs)
 
 
 def params_from_controller(ctrl: Any, dt: float = DEFAULT_DT) -> LawParams:

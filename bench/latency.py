@@ -1,0 +1,236 @@
+"""Per-cycle latency of one full control cycle: ours against the C++ floor, MuJoCo and naive Python.
+
+Every implementation runs the same law with the controller's own parameters on the same input
+sequence (:mod:`bench.common`); their torques are cross-checked against ours before timing
+(``agreement``: max |τ − τ_ours| over the sequence [N·m]). Python implementations are timed in
+interleaved blocks (ours, naive, MuJoCo, ours, ...) so that a noisy neighbour slows all of them
+alike; the C++ floor runs as a subprocess once per block. The garbage collector is disabled while
+timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
+"""
+
+from __future__ import annotations
+
+import gc
+import tracemalloc
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from bench import cpp_floor
+from bench.baselines import MujocoLaw, NaivePinocchioLaw, mujoco_available
+from bench.common import (
+    InputSequence,
+    Skipped,
+    make_controller,
+    make_inputs,
+    params_from_controller,
+    percentiles_us,
+    time_cycles,
+)
+
+ROBOTS = ("artra3", "ur5", "panda")
+STAT_KEYS = ("p50", "p99", "p99_9", "max")
+
+
+def _stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
+    q, v, w, dt = inputs.q, inputs.v, inputs.wrench, inputs.dt
+    update = law.update
+
+    def step(k: int) -> Any:
+        return update(q[k], v[k], w[k], dt)
+
+    return step
+
+
+def _run_sequence(law: Any, inputs: InputSequence) -> np.ndarray:
+    law.reset(inputs.q[0], inputs.v[0])
+    out = np.empty((len(inputs), inputs.v.shape[1]))
+    for k in range(len(inputs)):
+        out[k] = law.update(inputs.q[k], inputs.v[k], inputs.wrench[k], 0.0 if k == 0 else inputs.dt)
+    return out
+
+
+def allocations_per_cycle(step: Callable[[int], Any], n_samples: int, cycles: int) -> dict[str, float]:
+    """Python-heap allocations of ``step`` measured with ``tracemalloc``.
+
+    Args:
+        step: One cycle on sample ``k``.
+        n_samples: Length of the input sequence.
+        cycles: Cycles measured (after as many warm-up cycles).
+
+    Returns:
+        ``net_bytes_per_cycle`` (memory retained per cycle; 0 for a leak-free cycle),
+        ``peak_transient_bytes`` (largest excursion above the starting level: temporaries) and
+        ``blocks_per_cycle`` (allocations still alive per cycle, from the snapshot difference).
+    """
+    for k in range(cycles):
+        step(k % n_samples)
+    was_tracing = tracemalloc.is_tracing()
+    if not was_tracing:
+        tracemalloc.start()
+    try:
+        gc.collect()
+        snap0 = tracemalloc.take_snapshot()
+        tracemalloc.reset_peak()
+        base, _ = tracemalloc.get_traced_memory()
+        for k in range(cycles):
+            step(k % n_samples)
+        cur, peak = tracemalloc.get_traced_memory()
+        snap1 = tracemalloc.take_snapshot()
+    finally:
+        if not was_tracing:
+            tracemalloc.stop()
+    diff = snap1.compare_to(snap0, "lineno")
+    blocks = sum(max(0, d.count_diff) for d in diff if "tracemalloc" not in str(d.traceback))
+    return {
+        "cycles": cycles,
+        "net_bytes_per_cycle": (cur - base) / cycles,
+        "peak_transient_bytes": float(max(0, peak - base)),
+        "blocks_per_cycle": blocks / cycles,
+    }
+
+
+def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: bool,
+                alloc_cycles: int) -> dict[str, Any]:
+    """Latency of every implementation on one robot.
+
+    Args:
+        name: Robot short name (``load_robot``).
+        cycles: Timed cycles per implementation (split over ``blocks``).
+        warmup: Untimed cycles before each block.
+        blocks: Interleaved blocks.
+        allow_build: Build the C++ floor if it is not cached.
+        alloc_cycles: Cycles for the tracemalloc measurement.
+
+    Returns:
+        The robot's section of the JSON report.
+    """
+    from controller import load_robot
+
+    robot = load_robot(name)
+    ctrl = make_controller(robot)
+    params = params_from_controller(ctrl)
+    inputs = make_inputs(robot.model, robot.q_home)
+    laws: dict[str, Any] = {"ours": ctrl, "naive_python": NaivePinocchioLaw(robot.model, params)}
+    skipped: dict[str, Skipped] = {}
+    mj_reason = mujoco_available()
+    if mj_reason is None:
+        laws["mujoco"] = MujocoLaw(robot.model, params)
+    else:
+        skipped["mujoco"] = Skipped(mj_reason)
+    exe = cpp_floor.ensure_built(allow_build)
+    if isinstance(exe, Skipped):
+        skipped["cpp_floor"] = exe
+
+    # Cross-check: same torques from every implementation on the same sequence.
+    ref = _run_sequence(ctrl, inputs)
+    agreement: dict[str, float] = {}
+    for key, law in laws.items():
+        if key != "ours":
+            agreement[key] = float(np.abs(_run_sequence(law, inputs) - ref).max())
+    if not isinstance(exe, Skipped):
+        try:
+            tau = cpp_floor.run(exe, robot.model, params, inputs, "check")["tau"]
+            agreement["cpp_floor"] = float(np.abs(tau - ref).max())
+        except RuntimeError as exc:
+            skipped["cpp_floor"] = Skipped(str(exc))
+            exe = skipped["cpp_floor"]
+
+    samples: dict[str, list[np.ndarray]] = {k: [] for k in laws}
+    if not isinstance(exe, Skipped):
+        samples["cpp_floor"] = []
+    per_block = max(1, cycles // blocks)
+    for law in laws.values():
+        law.reset(inputs.q[0], inputs.v[0])
+    steps = {k: _stepper(law, inputs) for k, law in laws.items()}
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(blocks):
+            for key, step in steps.items():
+                samples[key].append(time_cycles(step, len(inputs), warmup, per_block))
+            if not isinstance(exe, Skipped):
+                out = cpp_floor.run(exe, robot.model, params, inputs, "time", warmup, per_block)
+                samples["cpp_floor"].append(out["ns"])
+    finally:
+        if gc_was:
+            gc.enable()
+
+    impls: dict[str, Any] = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
+    impls.update({k: s.to_json() for k, s in skipped.items()})
+    ours = impls["ours"]
+    ratio: dict[str, Any] = {}
+    for key, st in impls.items():
+        if key != "ours" and "p50" in st:
+            ratio[key] = {s: st[s] / ours[s] for s in STAT_KEYS}
+    allocations = {
+        key: allocations_per_cycle(steps[key], len(inputs), alloc_cycles)
+        for key in laws
+    }
+    return {
+        "nq": robot.nq,
+        "nv": robot.nv,
+        "task": str(ctrl.task),
+        "task_dim": int(ctrl.task.dim),
+        "mode": ctrl.mode,
+        "implementations": impls,
+        "ratio_to_ours": ratio,
+        "agreement_max_abs_tau_Nm": agreement,
+        "allocations": allocations,
+    }
+
+
+def run(quick: bool = False, robots: tuple[str, ...] = ROBOTS) -> dict[str, Any]:
+    """The latency benchmark.
+
+    Args:
+        quick: Short mode (2 000 cycles per implementation, C++ floor only if already built).
+        robots: Robots to measure.
+
+    Returns:
+        The ``latency`` section of the report.
+    """
+    cycles = 2000 if quick else 20000
+    warmup = 200 if quick else 1000
+    blocks = 2 if quick else 5
+    alloc_cycles = 200 if quick else 1000
+    out: dict[str, Any] = {
+        "config": {"cycles": cycles, "warmup_per_block": warmup, "blocks": blocks,
+                   "dt_s": 1e-3, "gc": "disabled while timing", "quick": quick,
+                   "clock": "time.perf_counter_ns / std::chrono::steady_clock"},
+        "robots": {},
+    }
+    for name in robots:
+        out["robots"][name] = bench_robot(name, cycles, warmup, blocks, not quick, alloc_cycles)
+    return out
+
+
+def format_report(section: dict[str, Any]) -> str:
+    """Human-readable table of a latency section."""
+    lines = ["latency: one control cycle [µs] (ratio = implementation / ours)"]
+    for name, r in section["robots"].items():
+        lines.append(f"  {name} (nv={r['nv']}, task {r['task']}, {r['mode']}):")
+        for key, st in r["implementations"].items():
+            if "skipped" in st:
+                lines.append(f"    {key:<13} skipped: {st['skipped']}")
+                continue
+            rat = r["ratio_to_ours"].get(key)
+            rtxt = ("  ratio p50 {p50:.2f} p99 {p99:.2f} p99.9 {p99_9:.2f} max {max:.2f}"
+                    .format(**rat)) if rat else ""
+            lines.append(
+                f"    {key:<13} p50 {st['p50']:8.2f}  p99 {st['p99']:8.2f}  p99.9 {st['p99_9']:8.2f}"
+                f"  max {st['max']:9.2f}  (n={st['n']}){rtxt}"
+            )
+        cpp = r["implementations"].get("cpp_floor", {})
+        if "p50" in cpp:
+            lines.append(f"    ours / C++ floor at p50: {r['implementations']['ours']['p50'] / cpp['p50']:.1f}x")
+        ag = ", ".join(f"{k} {v:.1e}" for k, v in r["agreement_max_abs_tau_Nm"].items())
+        lines.append(f"    torque agreement with ours, max |Δτ| [N·m]: {ag}")
+        for key, a in r["allocations"].items():
+            lines.append(
+                f"    alloc {key:<13} net {a['net_bytes_per_cycle']:8.1f} B/cycle, "
+                f"peak transient {a['peak_transient_bytes']:8.0f} B, "
+                f"{a['blocks_per_cycle']:.2f} live blocks/cycle"
+            )
+    return "\n".join(lines)

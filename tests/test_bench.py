@@ -1,0 +1,195 @@
+"""Smoke test of ``impedance bench all --quick --json``: structure and finiteness, never timings.
+
+Plus the behaviour the benchmarks rely on: every implementation computes the same torques, the
+cyclictest parser and the JSON comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+STATS = ("n", "p50", "p99", "p99_9", "max")
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.setdefault("MPLBACKEND", "Agg")
+    return env
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check_stats(st: dict[str, Any], where: str) -> None:
+    if "skipped" in st:
+        assert isinstance(st["skipped"], str) and st["skipped"], where
+        return
+    for key in STATS:
+        assert _finite(st[key]), f"{where}.{key} = {st.get(key)!r}"
+    assert st["n"] > 0, where
+    assert st["p50"] <= st["p99"] <= st["p99_9"] <= st["max"], where
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("bench")
+    path = out / "out.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "bench", "all", "--quick", "--json", str(path),
+         "--plot", str(out / "figs")],
+        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = json.loads(path.read_text())
+    report["_figs"] = sorted(p.name for p in (out / "figs").glob("*.png"))
+    report["_stdout"] = proc.stdout
+    return report
+
+
+def test_quick_report_has_every_section_and_figure(quick_report: dict[str, Any]) -> None:
+    for section in ("latency", "jitter", "singularity", "scale", "machine"):
+        assert section in quick_report
+    assert quick_report["_figs"] == ["jitter.png", "latency.png", "scale.png",
+                                     "singularity_tau_vs_sigma.png"]
+    for word in ("latency:", "jitter:", "singularity:", "scale:"):
+        assert word in quick_report["_stdout"]
+
+
+def test_latency_section_structure_and_finiteness(quick_report: dict[str, Any]) -> None:
+    lat = quick_report["latency"]
+    assert set(lat["robots"]) >= {"artra3", "ur5", "panda"}
+    for name, r in lat["robots"].items():
+        impls = r["implementations"]
+        assert set(impls) >= {"ours", "naive_python", "mujoco", "cpp_floor"}
+        assert "skipped" not in impls["ours"]
+        for key, st in impls.items():
+            _check_stats(st, f"latency.{name}.{key}")
+        for key, ratio in r["ratio_to_ours"].items():
+            assert all(_finite(v) and v > 0 for v in ratio.values()), (name, key)
+        for key, alloc in r["allocations"].items():
+            assert _finite(alloc["net_bytes_per_cycle"]) and _finite(alloc["peak_transient_bytes"])
+        # Every implementation computes the same law: same torques as ours.
+        for key, diff in r["agreement_max_abs_tau_Nm"].items():
+            assert _finite(diff) and diff < (1e-5 if key == "mujoco" else 1e-8), (name, key, diff)
+
+
+def test_jitter_section_compares_with_cyclictest(quick_report: dict[str, Any]) -> None:
+    jit = quick_report["jitter"]
+    assert set(jit["periods"]) == {"1000Hz", "4000Hz"}
+    for key, p in jit["periods"].items():
+        _check_stats(p["cyclictest"], f"jitter.{key}.cyclictest")
+        _check_stats(p["ours"], f"jitter.{key}.ours")
+        if "skipped" not in p["ours"]:
+            assert p["ours"]["missed_deadlines"] >= 0
+        if "skipped" not in p["ours"] and "skipped" not in p["cyclictest"]:
+            assert p["ratio_ours_to_cyclictest"] is not None
+
+
+def test_singularity_section_keeps_our_law_finite(quick_report: dict[str, Any]) -> None:
+    sing = quick_report["singularity"]
+    assert set(sing["scenes"]) == {"artra3_elbow_stretched", "artra3_first_axis", "ur5_wrist"}
+    for key, sc in sing["scenes"].items():
+        assert set(sc["laws"]) == {"ours_JT", "ours_JT_unclamped", "J_pinv", "dls_0.01", "dls_0.2"}
+        for law, r in sc["laws"].items():
+            assert isinstance(r["nonfinite_count"], int)
+            assert _finite(r["peak_qdot_rad_s"]), (key, law)
+            assert len(r["series"]["sigma_min"]) == len(r["series"]["tau_abs_max_Nm"])
+        ours = sc["laws"]["ours_JT"]
+        assert ours["nonfinite_count"] == 0 and ours["diverged_at_s"] is None, key
+        assert _finite(ours["peak_tau_Nm"]) and ours["peak_tau_fraction_of_limit"] <= 1.0 + 1e-9
+        assert _finite(ours["sigma_min_min"])
+
+
+def test_scale_section_covers_every_arm(quick_report: dict[str, Any]) -> None:
+    from controller import robot_names
+
+    rows = quick_report["scale"]["rows"]
+    assert {r["robot"] for r in rows} == set(robot_names())
+    assert {r["nv"] for r in rows} >= {2, 3, 6, 7, 9}
+    assert {r["task_dim"] for r in rows} >= {3, 6}
+    for r in rows:
+        _check_stats(r["ours"], f"scale.{r['robot']}.{r['task']}")
+        _check_stats(r["cpp_floor"], f"scale.{r['robot']}.{r['task']}.cpp")
+
+
+def test_compare_sets_two_reports_side_by_side(tmp_path: Path) -> None:
+    from bench.report import compare
+
+    a = {"latency": {"robots": {"ur5": {"implementations": {"ours": {"p50": 10.0, "p99": 20.0}}}}}}
+    b = {"latency": {"robots": {"ur5": {"implementations": {"ours": {"p50": 15.0, "p99": 20.0}}}}}}
+    (tmp_path / "a.json").write_text(json.dumps(a))
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    text = compare(tmp_path / "a.json", tmp_path / "b.json")
+    line = next(ln for ln in text.splitlines() if ln.startswith("latency.robots.ur5.implementations.ours.p50"))
+    assert line.split()[1:] == ["10", "15", "1.50"]
+
+
+def test_cyclictest_histogram_parser_counts_overflows() -> None:
+    from bench.jitter import parse_cyclictest
+
+    text = "\n".join(
+        ["# /dev/cpu_dma_latency set to 0us", "# Histogram"]
+        + [f"{i:06d} {c:06d}" for i, c in enumerate([0, 0, 50, 40, 5, 3])]
+        + ["# Total: 000000100", "# Min Latencies: 00002", "# Avg Latencies: 00003",
+           "# Max Latencies: 00950", "# Histogram Overflows: 00002"]
+    )
+    st = parse_cyclictest(text)
+    assert st["n"] == 100 and st["overflows"] == 2
+    assert st["p50"] == 2.0 and st["p99"] == 950.0 and st["max"] == 950.0
+
+
+def test_python_baselines_match_the_controller_torques() -> None:
+    from bench.baselines import MujocoLaw, NaivePinocchioLaw, mujoco_available
+    from bench.common import make_controller, make_inputs, params_from_controller
+    from controller import load_robot
+
+    for name in ("artra3", "kinova"):  # kinova: continuous joints (nq = 9, nv = 6), pose task
+        robot = load_robot(name)
+        ctrl = make_controller(robot)
+        params = params_from_controller(ctrl)
+        inputs = make_inputs(robot.model, robot.q_home, n=300)
+        laws = [ctrl, NaivePinocchioLaw(robot.model, params)]
+        if mujoco_available() is None:
+            laws.append(MujocoLaw(robot.model, params))
+        taus = []
+        for law in laws:
+            law.reset(inputs.q[0], inputs.v[0])
+            taus.append(np.array([
+                np.array(law.update(inputs.q[k], inputs.v[k], inputs.wrench[k],
+                                    0.0 if k == 0 else inputs.dt))
+                for k in range(len(inputs))
+            ]))
+        np.testing.assert_allclose(taus[1], taus[0], atol=1e-9)
+        if len(taus) > 2:
+            np.testing.assert_allclose(taus[2], taus[0], atol=1e-5)
+
+
+def test_cpp_floor_matches_the_controller_torques() -> None:
+    from bench import cpp_floor
+    from bench.common import Skipped, make_controller, make_inputs, params_from_controller
+    from controller import load_robot
+
+    exe = cpp_floor.ensure_built(allow_build=True)  # about a minute the first time, then cached
+    if isinstance(exe, Skipped):
+        pytest.skip(exe.reason)
+    for name in ("artra3", "ur5"):
+        robot = load_robot(name)
+        ctrl = make_controller(robot)
+        inputs = make_inputs(robot.model, robot.q_home, n=300)
+        tau_cpp = cpp_floor.run(exe, robot.model, params_from_controller(ctrl), inputs, "check")["tau"]
+        ctrl.reset(inputs.q[0], inputs.v[0])
+        for k in range(len(inputs)):
+            tau = ctrl.update(inputs.q[k], inputs.v[k], inputs.wrench[k], 0.0 if k == 0 else inputs.dt)
+            np.testing.assert_allclose(tau_cpp[k], tau, atol=1e-9)
