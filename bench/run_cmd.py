@@ -204,7 +204,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         z_ref = float(z[before][-1]) if np.any(before) else float(z[0])
         x_ref = float(x[before][-1]) if np.any(before) else float(x[0])
         dz = z - z_ref
-        response = {"final_dz_mm": 1e3 * float(np.mean(dz[t >= t[-1] - 0.5])),
+        response = {"sim_time_s": float(t[-1]),
+                    "final_dz_mm": 1e3 * float(np.mean(dz[t >= t[-1] - 0.5])),
                     "max_abs_dx_mm": 1e3 * float(np.max(np.abs(x - x_ref)))}
         ideal = _ideal_vertical(imp, args.load, args.load_at, t) if args.load > 0 else None
         if ideal is not None:

@@ -37,6 +37,7 @@ class RobotState:
     """A preallocated sensor sample, filled in place by :meth:`Driver.read`.
 
     Attributes:
+        data: The one buffer behind q, v and wrench (nq + nv + 6,).
         q: Joint positions (nq,) [rad].
         v: Joint velocities (nv,) [rad/s].
         wrench: Wrist wrench (6,) [N, N·m] acting on the arm, in the sensor frame.
@@ -45,12 +46,14 @@ class RobotState:
         status: The arm side's :class:`DriverStatus` code.
     """
 
-    __slots__ = ("q", "v", "wrench", "t", "seq", "status")
+    __slots__ = ("data", "q", "v", "wrench", "t", "seq", "status")
 
     def __init__(self, nq: int, nv: int) -> None:
-        self.q = np.zeros(nq)
-        self.v = np.zeros(nv)
-        self.wrench = np.zeros(6)
+        # One buffer, so that a single check covers q, v and the wrench; fill the views in place.
+        self.data = np.zeros(nq + nv + 6)
+        self.q = self.data[:nq]
+        self.v = self.data[nq:nq + nv]
+        self.wrench = self.data[nq + nv:]
         self.t = 0.0
         self.seq = -1
         self.status = int(DriverStatus.OK)

@@ -16,7 +16,9 @@ standing in for holding brakes) or ``"zero_torque"``. A command with the ``RECOV
 the fault.
 
 The server does not step the arm until the first command arrives, so that simulated time 0 is the
-start of control. It exits when told to (``SHUTDOWN`` flag), or when its parent process dies.
+start of control. From then on simulated time follows wall time: a server cycle that comes late
+steps the arm by every period since the previous step (up to 20), as a real arm keeps moving
+while its driver is late. It exits when told to (``SHUTDOWN`` flag), or when its parent process dies.
 
 Shared block layout (all little-endian, 8-byte aligned)::
 
@@ -64,6 +66,7 @@ C_SEQ, C_FLAGS = 0, 1
 C_ARRAYS = 2
 FLAG_SHUTDOWN = 1
 FLAG_RECOVER = 2
+MAX_CATCH_UP = 20  # at most this many periods of simulated time in one server cycle
 
 
 def state_size(nq: int, nv: int) -> int:
@@ -248,6 +251,7 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
     missed = 0
     started = False
     faulted = False
+    last_index = -1
     sample(status, last_cmd, misses, missed)
     with RealtimeSession(cfg.realtime):
         sched.start(clock.now_ns())
@@ -297,8 +301,12 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
                         arm.attach_payload(mass)
                     elif hasattr(arm, "detach_payload"):
                         arm.detach_payload()
+                # Simulated time follows wall time: after a late cycle whose skipped periods the
+                # arm would have lived through, step by all of them (at most MAX_CATCH_UP).
+                n_periods = min(sched.index - last_index, MAX_CATCH_UP) if last_index >= 0 else 1
+                last_index = sched.index
                 try:
-                    arm.step(tau_apply, cfg.period_s)
+                    arm.step(tau_apply, n_periods * cfg.period_s)
                 except Exception as exc:  # noqa: BLE001 - reported in every sample
                     status = int(DriverStatus.ARM_ERROR)
                     _write_error(lay, f"arm.step failed: {type(exc).__name__}: {exc}")

@@ -57,6 +57,9 @@ class PlantConfig:
         velocity_noise: Standard deviation of the measured joint velocity [rad/s].
         force_noise: Standard deviation of the measured force [N] (moments: × 0.1 m).
         force_resolution: Force quantisation [N] (moments: × 0.1 m).
+        force_filter_hz: Bandwidth of the force sensor (first-order low-pass of the wrench,
+            integrated at ``physics_dt``: a sensor's own dynamics or its driver's filter) [Hz];
+            ``None`` (default): the sensor reads the true wrench.
     """
 
     physics_dt: float = 1e-4
@@ -72,6 +75,7 @@ class PlantConfig:
     velocity_noise: float = 2e-3
     force_noise: float = 0.05
     force_resolution: float = 0.02
+    force_filter_hz: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("physics_dt", "mass_scale"):
@@ -85,6 +89,8 @@ class PlantConfig:
                 raise ConfigError("PlantConfig", f"{name} = {value!r} must be finite and >= 0")
         if self.torque_lag_hz is not None and not (self.torque_lag_hz > 0.0):
             raise ConfigError("PlantConfig", f"torque_lag_hz = {self.torque_lag_hz!r} must be > 0")
+        if self.force_filter_hz is not None and not (self.force_filter_hz > 0.0):
+            raise ConfigError("PlantConfig", f"force_filter_hz = {self.force_filter_hz!r} must be > 0")
         if self.stiction_ratio < 1.0:
             raise ConfigError("PlantConfig", f"stiction_ratio = {self.stiction_ratio} must be >= 1")
 
@@ -171,6 +177,7 @@ class SimulatedArm:
         self._f_env = np.zeros(3)
         self._reading = SensorReading(self.q.copy(), self.v.copy(), np.zeros(6))
         self._tau_ext = np.zeros(nv)
+        self._wrench_filtered = np.zeros(6)  # sensor state when force_filter_hz is set
 
     # ------------------------------------------------------------------------------------------
     def reset(self, q0: np.ndarray | None = None, v0: np.ndarray | None = None) -> None:
@@ -186,6 +193,7 @@ class SimulatedArm:
         # Start with the actuators already holding the arm against gravity, as after a brake
         # release under gravity compensation.
         self.tau_actuator = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
+        self._wrench_filtered[:] = self.true_wrench()
 
     def attach_payload(self, mass_kg: float, offset: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         """Rigidly attach a point mass at ``offset`` [m] from the tool frame (tool axes)."""
@@ -218,9 +226,12 @@ class SimulatedArm:
         h = duration / n
         tau_ref = self._actuator_output(tau_cmd)
         lag = 1.0 if cfg.torque_lag_hz is None else 1.0 - math.exp(-2 * math.pi * cfg.torque_lag_hz * h)
+        beta = 0.0 if cfg.force_filter_hz is None else 1.0 - math.exp(-2 * math.pi * cfg.force_filter_hz * h)
         for _ in range(n):
             self.tau_actuator += lag * (tau_ref - self.tau_actuator)
             self._substep(h)
+            if beta:
+                self._wrench_filtered += beta * (self.true_wrench() - self._wrench_filtered)
         self.seq += 1
 
     def _actuator_output(self, tau_cmd: np.ndarray) -> np.ndarray:
@@ -285,7 +296,7 @@ class SimulatedArm:
         r.v[:] = self.v
         if cfg.velocity_noise > 0.0:
             r.v += rng.normal(0.0, cfg.velocity_noise, self.model.nv)
-        r.wrench[:] = self.true_wrench()
+        r.wrench[:] = self.true_wrench() if cfg.force_filter_hz is None else self._wrench_filtered
         if cfg.force_noise > 0.0:
             r.wrench[:3] += rng.normal(0.0, cfg.force_noise, 3)
             r.wrench[3:] += rng.normal(0.0, 0.1 * cfg.force_noise, 3)

@@ -87,10 +87,12 @@ class JointArm:
         gravity_torque: Peak gravity torque m g l [N·m].
         damping: Viscous friction b [N·m·s/rad].
         dt: Integration step [s].
+        nan_from_seq: From this sample number on, :meth:`read` reports a NaN joint angle (a
+            broken encoder, for fault injection); None never.
     """
 
     def __init__(self, nv: int = 2, inertia: float = 0.5, gravity_torque: float = 5.0,
-                 damping: float = 0.1, dt: float = 1e-4) -> None:
+                 damping: float = 0.1, dt: float = 1e-4, nan_from_seq: int | None = None) -> None:
         self.nq = self.nv = nv
         self.inertia = inertia
         self.gravity_torque = gravity_torque
@@ -102,6 +104,7 @@ class JointArm:
         self.seq = 0
         self.payload = 0.0
         self.steps = 0
+        self.nan_from_seq = nan_from_seq
 
     def reset(self, q0: np.ndarray, v0: np.ndarray | None = None) -> None:
         self.q[:] = q0
@@ -110,7 +113,10 @@ class JointArm:
         self.seq = 0
 
     def read(self) -> TestReading:
-        return TestReading(self.q.copy(), self.v.copy(), np.zeros(6), self.t, self.seq)
+        q = self.q.copy()
+        if self.nan_from_seq is not None and self.seq >= self.nan_from_seq:
+            q[0] = np.nan
+        return TestReading(q, self.v.copy(), np.zeros(6), self.t, self.seq)
 
     def gravity(self, q: np.ndarray, out: np.ndarray) -> None:
         """g(q) [N·m] of the nominal arm (no payload), for a watchdog."""
@@ -139,8 +145,8 @@ class JointArm:
         return np.array([np.cos(self.q[0]), 0.0, np.sin(self.q[0])])
 
 
-def make_joint_arm(nv: int = 2, q0: float = 0.3) -> JointArm:
+def make_joint_arm(nv: int = 2, q0: float = 0.3, nan_from_seq: int | None = None) -> JointArm:
     """A :class:`JointArm` reset at ``q = q0`` (picklable factory for the arm server)."""
-    arm = JointArm(nv)
+    arm = JointArm(nv, nan_from_seq=nan_from_seq)
     arm.reset(np.full(nv, q0))
     return arm

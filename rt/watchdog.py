@@ -134,6 +134,7 @@ class WatchdogConfig:
 @dataclass
 class _Counters:
     last_seq: int = -1
+    last_cycle: int = -1
     unchanged: int = 0
     have_good_q: bool = False
     faults: list[FaultRecord] = field(default_factory=list)
@@ -171,6 +172,8 @@ class Watchdog:
         self._tau_ro.flags.writeable = False
         self._abs = np.zeros(self.nv)
         self._over = np.zeros(self.nv, dtype=np.bool_)
+        self._finite_tau = np.zeros(self.nv, dtype=np.bool_)
+        self._finite_state = np.zeros(self.nq + self.nv + 6, dtype=np.bool_)
         self._damp = np.zeros(self.nv)
         self._q_good = np.zeros(self.nq)
         self._state_trusted = False
@@ -218,15 +221,16 @@ class Watchdog:
         watchdog has not faulted.
         """
         c = self._c
-        finite = (math.isfinite(state.q.sum()) and math.isfinite(state.v.sum())
-                  and math.isfinite(state.wrench.sum()) and math.isfinite(state.t))
+        finite = bool(np.isfinite(state.data, out=self._finite_state).all()) and math.isfinite(
+            state.t)
         if finite:
             self._q_good[:] = state.q
             c.have_good_q = True
         else:
             self.fault(FaultReason.NONFINITE_STATE, cycle, state.t, self._nonfinite_detail(state))
         if state.seq == c.last_seq:
-            c.unchanged += 1
+            if cycle != c.last_cycle:  # a re-read within the same cycle is not staleness
+                c.unchanged += 1
             if c.unchanged >= self.config.stale_cycles:
                 self.fault(FaultReason.STALE_STATE, cycle, state.t,
                            f"sequence number stuck at {state.seq} for {c.unchanged} cycles "
@@ -234,6 +238,7 @@ class Watchdog:
         else:
             c.unchanged = 0
             c.last_seq = state.seq
+        c.last_cycle = cycle
         if state.status != DriverStatus.OK:
             try:
                 name = DriverStatus(state.status).name
@@ -283,7 +288,7 @@ class Watchdog:
             if tau.shape != (self.nv,):
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"torque of shape {tau.shape}, expected ({self.nv},)")
-            elif not math.isfinite(tau.sum()):
+            elif not np.isfinite(tau, out=self._finite_tau).all():
                 bad = np.flatnonzero(~np.isfinite(tau))
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"non-finite torque tau[{', '.join(map(str, bad))}] = "
@@ -318,6 +323,6 @@ class Watchdog:
             np.multiply(self.damping, state.v, out=self._damp)
             out -= self._damp
         np.clip(out, self._neg_limit, self.torque_limit, out=out)
-        if not math.isfinite(out.sum()):
+        if not np.isfinite(out, out=self._finite_tau).all():
             out[:] = 0.0
         return self._tau_ro

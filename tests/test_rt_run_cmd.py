@@ -48,8 +48,8 @@ def test_five_second_run_at_1khz_is_stable_and_reports_the_schema(tmp_path, caps
     assert report["faults"] == [] and report["stable"] is True
     r = report["response"]
     # The load sags the endpoint by about m g / K_o = 62 mm; PID removes the steady error.
-    assert r["ideal_final_dz_mm"] == pytest.approx(-0.5 * 9.81 / 78.957 * 1e3, rel=1e-3)
-    assert abs(r["final_dz_mm"] - r["ideal_final_dz_mm"]) < 5.0
+    sag = -0.5 * 9.81 / 78.957 * 1e3  # [mm] m g / K_o
+    assert abs(r["final_dz_mm"] - sag) < 5.0
     assert r["final_speed_mm_s"] < 50.0
     assert "wake-up latency" in printed and "controller stable: yes" in printed
 

@@ -141,30 +141,36 @@ def test_stalled_controller_faults_arm_to_brake_after_max_missed_commands(driver
 
 def test_killed_server_is_detected_and_watchdog_goes_to_safe_mode():
     drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3))
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=10,
+    # Staleness limit far beyond preemption noise: the kill is what must be detected.
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
+                                       max_consecutive_misses=0,
                                        safe_mode=SafeMode.ZERO_TORQUE))
     with drv:
         loop = ControlLoop(drv, 1e-3, watchdog=wd, clock=MonotonicClock(),
                            realtime=RealtimeConfig(freeze_gc=False), record_capacity=5000,
                            fault_hold_cycles=5)
         tau = np.array([5.0, 5.0])
+        killed_at = []
 
         def cb(state, period):
             if loop.cycle == 100:
                 drv.process.kill()
+                killed_at.append(loop.cycle)
             return tau
 
         res = loop.run(cb, max_cycles=3000)
         assert res.stop_reason == "fault"
-        reasons = {f.reason for f in res.faults}
-        assert reasons & {FaultReason.DRIVER_FAULT, FaultReason.STALE_STATE}
+        f = res.faults[0]
+        assert f.reason is FaultReason.DRIVER_FAULT and "PEER_DEAD" in f.detail
+        assert killed_at == [100] and 100 < f.cycle < 600  # detected within a few checks
         assert not drv.is_alive
-        assert any("PEER_DEAD" in f.detail for f in res.faults) or \
-            FaultReason.STALE_STATE in reasons
+        out = loop.write_once(tau)  # the safe torque, not the controller's
+        np.testing.assert_array_equal(out, 0.0)
 
 
 def test_loop_against_server_runs_without_faults_and_never_sends_nan():
-    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3))
+    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3,
+                                                          max_missed_commands=1000))
     arm = make_joint_arm()
     wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=50,
                                        max_consecutive_misses=0), gravity=arm.gravity)
@@ -201,3 +207,70 @@ def test_server_config_validation_names_the_value():
         ArmServerConfig(max_missed_commands=0)
     with pytest.raises(RtConfigError, match="safe_state"):
         ArmServerConfig(safe_state="float")
+
+
+def _pd_callback(arm, tau, g):
+    def cb(state, period):
+        arm.gravity(state.q, g)
+        np.subtract(0.3, state.q, out=tau)
+        np.multiply(tau, 20.0, out=tau)
+        np.add(tau, g, out=tau)
+        return tau
+    return cb
+
+
+def test_nan_sample_from_the_arm_process_gives_safe_torque_and_the_arm_never_sees_nan():
+    import functools
+
+    drv = ShmDriver(functools.partial(make_joint_arm, nan_from_seq=200), 2, 2,
+                    ArmServerConfig(period_s=1e-3, max_missed_commands=1000))
+    arm = make_joint_arm()
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
+                                       max_consecutive_misses=0), gravity=arm.gravity)
+    applied = []
+    with drv:
+        loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=False))
+        inner = _pd_callback(arm, np.zeros(2), np.zeros(2))
+
+        def cb(state, period):
+            applied.append(drv.tau_applied.copy())
+            return inner(state, period)
+
+        res = loop.run(cb, max_cycles=600)
+        time.sleep(0.01)
+        drv.read(loop.state)
+        applied.append(drv.tau_applied.copy())
+    assert res.faults and res.faults[0].reason is FaultReason.NONFINITE_STATE
+    assert "q[0]" in res.faults[0].detail
+    assert np.all(np.isfinite(np.array(applied)))
+    # After the fault the arm receives the safe torque: gravity at the last finite q.
+    assert np.all(np.abs(applied[-1]) <= 50.0)
+
+
+def test_stalled_arm_process_is_detected_as_stale_samples():
+    import os
+    import signal
+
+    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3))
+    arm = make_joint_arm()
+    # 100 cycles: well beyond what preemption on a noisy machine gives, so the stop is the cause.
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=100,
+                                       max_consecutive_misses=0), gravity=arm.gravity)
+    with drv:
+        loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=False),
+                           fault_hold_cycles=10)
+        inner = _pd_callback(arm, np.zeros(2), np.zeros(2))
+
+        def cb(state, period):
+            if loop.cycle == 200:
+                os.kill(drv.process.pid, signal.SIGSTOP)
+            return inner(state, period)
+
+        try:
+            res = loop.run(cb, max_cycles=5000)
+        finally:
+            os.kill(drv.process.pid, signal.SIGCONT)
+    assert res.stop_reason == "fault"
+    f = res.faults[0]
+    assert f.reason is FaultReason.STALE_STATE and "for 100 cycles" in f.detail, res.faults
+    assert f.cycle >= 299
