@@ -27,9 +27,11 @@ from collections.abc import Sequence
 import numpy as np
 import pinocchio as pin
 
+from controller.allocation import AllocationConfig, TorqueAllocator, compute_minverse
 from controller.errors import ConfigError, InvalidGainError, InvalidStateError
 from controller.gains import MODES, CompensatorGains, TargetImpedance
 from controller.robots import Robot
+from controller.schedule import GainSchedule
 from controller.task import TaskSpace
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -62,6 +64,18 @@ class ImpedanceController:
         max_dt: Longest period integrated in one step [s]; a longer measured period (a stall)
             is integrated as ``max_dt``.
         torque_limit: Output torque bound per joint [N·m]; defaults to ``robot.torque_limit``.
+        schedule: Opt-in contact gain schedule (paper §IV(4), :class:`GainSchedule`): each cycle
+            it turns the measured task force magnitude into a scale s and the compensator gains
+            are ``s · (K_p, K_v, K_i)`` (on top of the mode ramp). When s changes, the integral
+            state is rescaled by s_old/s_new so that K_i ∫e — and the torque — stays continuous,
+            and its anti-windup bound becomes ``integral_limit / (s K_i)``. None: fixed gains.
+        allocation: Opt-in torque allocation under actuator limits
+            (:class:`~controller.allocation.AllocationConfig`: ``"clip"`` or the proxsuite QP
+            of least endpoint-acceleration distortion, with optional rate limit), M⁻¹ from
+            Pinocchio; ``saturated`` (anti-windup) follows the allocator's status. The QP is
+            told the commanded endpoint acceleration
+            ``Ẍ_cmd = Ẍ + J M̂⁻¹ (τ_cmd − rnea(q, v, â) + Jᵀ F_e)`` so it keeps its direction.
+            None (default): per-joint clipping to ``torque_limit``, allocation-free.
     """
 
     def __init__(
@@ -79,6 +93,8 @@ class ImpedanceController:
         switch_time: float = 0.2,
         max_dt: float = 0.02,
         torque_limit: Sequence[float] | None = None,
+        schedule: GainSchedule | None = None,
+        allocation: AllocationConfig | None = None,
     ) -> None:
         model = robot.model
         self.robot = robot
@@ -169,6 +185,22 @@ class ImpedanceController:
         self._gain[_VEL] = m_o.damping
         self._gain[_POS] = m_o.stiffness
         self._inv_inertia = 1.0 / m_o.inertia
+        # Compensator rows before the schedule's scale: the gain matrix itself without a schedule.
+        self._schedule = schedule
+        self._gc = self._gain[_EPOS:] if schedule is None else np.zeros((3, n))
+        self._imax_base = self._integral_max if schedule is None else np.zeros(n)
+        self._scale_now = 1.0 if schedule is None else schedule.scale
+        self._f_lin = self._f_ext[: self._np]
+        self._alloc: TorqueAllocator | None = None
+        if allocation is not None:
+            self._alloc = TorqueAllocator(allocation, nv, n)
+            self.torque_limit = np.array(self._alloc.torque_limit, dtype=float)
+            self._data_minv = model.createData()
+            self._Minv = np.zeros((nv, nv))
+            self._tau_cmd = np.zeros(nv)
+            self._tau_prev = np.zeros(nv)
+            self._xdd_cmd = np.zeros(n)
+            self._tmp_nv2 = np.zeros(nv)
 
         # Views into Pinocchio's data (stable storage, refreshed in place by each algorithm).
         self._oMf = self.data.oMf[self.frame_id]
@@ -207,6 +239,12 @@ class ImpedanceController:
         self._v_prev[:] = v
         if not self._q_posture_fixed:
             self._q_posture[:] = q
+        if self._schedule is not None:
+            self._schedule.reset()
+            self._scale_now = self._schedule.scale
+        if self._alloc is not None:
+            self._alloc.status.saturated = False
+            self._tau_prev[:] = pin.computeGeneralizedGravity(self.model, self._data_gravity, q)
         self._apply_mode_gains(self.mode, immediate=True)
         self.saturated = False
         self.cycles = 0
@@ -334,6 +372,8 @@ class ImpedanceController:
         if h > 0.0:
             if self._blend < 1.0:
                 self._advance_blend(h)
+            if self._schedule is not None:
+                self._apply_schedule(h)
             if not self.saturated:  # anti-windup: integrate only while the output is free
                 np.multiply(err[_EPOS], h, out=self._tmp_n)
                 ref[_EINT] += self._tmp_n
@@ -356,11 +396,14 @@ class ImpedanceController:
             tau += tmp
 
         # Output bounds; a non-finite value never leaves (cannot happen for checked inputs).
-        np.abs(tau, out=tmp)
-        np.greater(tmp, self.torque_limit, out=self._sat)
-        self.saturated = bool(self._sat.any())
-        if self.saturated:
-            np.clip(tau, -self.torque_limit, self.torque_limit, out=tau)
+        if self._alloc is not None:
+            self._allocate(q, dt)
+        else:
+            np.abs(tau, out=tmp)
+            np.greater(tmp, self.torque_limit, out=self._sat)
+            self.saturated = bool(self._sat.any())
+            if self.saturated:
+                np.clip(tau, -self.torque_limit, self.torque_limit, out=tau)
         if not math.isfinite(tau.dot(tau)):
             tau.fill(0.0)
         self.cycles += 1
@@ -409,6 +452,16 @@ class ImpedanceController:
         return self._a_hat.copy()
 
     @property
+    def gain_scale(self) -> float:
+        """Scale of the compensator gains applied by the schedule now (1.0 without one)."""
+        return self._scale_now
+
+    @property
+    def allocation_status(self) -> object | None:
+        """The allocator's :class:`~controller.allocation.AllocationStatus` (None: clipping)."""
+        return None if self._alloc is None else self._alloc.status
+
+    @property
     def compensator_gains(self) -> np.ndarray:
         """(K_p, K_v, K_i) in effect now, shape (3, n) (ramping during a mode switch)."""
         return self._gain[_EPOS:].copy()
@@ -424,24 +477,64 @@ class ImpedanceController:
     # ------------------------------------------------------------------------------------------
     def _apply_mode_gains(self, mode: str, immediate: bool) -> None:
         kp, kv, ki = self.compensator.for_mode(mode)
-        self._gain_from[:] = self._gain[_EPOS:]
+        self._gain_from[:] = self._gc
         self._gain_to[0], self._gain_to[1], self._gain_to[2] = kp, kv, ki
         with np.errstate(divide="ignore"):
-            np.divide(self.compensator.integral_limit, np.where(ki > 0, ki, 1.0), out=self._integral_max)
-        self._integral_max[ki <= 0] = np.inf
+            np.divide(self.compensator.integral_limit, np.where(ki > 0, ki, 1.0), out=self._imax_base)
+        self._imax_base[ki <= 0] = np.inf
         np.negative(self._integral_max, out=self._integral_min)
         if immediate:
             self._blend = 1.0
-            self._gain[_EPOS:] = self._gain_to
+            self._gc[:] = self._gain_to
             if np.all(ki <= 0):
                 self._ref[_EINT] = 0.0
         else:
             self._blend = 0.0
+        if self._schedule is not None:
+            self._scale_gains()
+
+    def _scale_gains(self) -> None:
+        """Effective compensator rows s · base and the integral bound limit / (s K_i)."""
+        s = self._scale_now
+        np.multiply(self._gc, s, out=self._gain[_EPOS:])
+        np.multiply(self._imax_base, 1.0 / s, out=self._integral_max)
+        np.negative(self._integral_max, out=self._integral_min)
+
+    def _apply_schedule(self, h: float) -> None:
+        """Advance the gain schedule on the measured force; bumpless in the integral term."""
+        assert self._schedule is not None
+        f = self._f_lin
+        s_new = self._schedule.update(math.sqrt(f.dot(f)), h)
+        if s_new != self._scale_now:
+            self._ref[_EINT] *= self._scale_now / s_new  # s_old K_i ∫e_old = s_new K_i ∫e_new
+            self._scale_now = s_new
+        self._scale_gains()
+
+    def _allocate(self, q: np.ndarray, dt: float) -> None:
+        """Feasible torque from the allocator; ``saturated`` from its status (anti-windup)."""
+        alloc = self._alloc
+        assert alloc is not None
+        tau, cmd, J = self._tau, self._tau_cmd, self._J
+        cmd[:] = tau
+        compute_minverse(self.model, self._data_minv, q, self._Minv)
+        # Ẍ_cmd = Ẍ + J M̂⁻¹ (τ_cmd − rnea(q, v, â) + Jᵀ F_e): the endpoint acceleration τ_cmd asks for.
+        tmp = self._tmp_nv
+        np.subtract(cmd, self._rnea_tau, out=tmp)
+        t2 = self._tmp_nv2
+        np.dot(self._f_ext, J, out=t2)
+        tmp += t2
+        np.dot(self._Minv, tmp, out=t2)
+        xdd = self._xdd_cmd
+        np.dot(J, t2, out=xdd)
+        xdd += self._meas[_ACC]
+        alloc.allocate(cmd, J, self._Minv, self._tau_prev, dt, out=tau, xdd_cmd=xdd)
+        self.saturated = alloc.status.saturated
+        self._tau_prev[:] = tau
 
     def _advance_blend(self, h: float) -> None:
         s = min(1.0, self._blend + h / self.switch_time)
         self._blend = s
-        g = self._gain[_EPOS:]
+        g = self._gc
         np.subtract(self._gain_to, self._gain_from, out=g)
         g *= s
         g += self._gain_from
