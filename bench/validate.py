@@ -1,0 +1,889 @@
+"""``impedance validate``: the controller against arms built differently from its model.
+
+For each arm, the controller runs on the arm's nominal model while the simulated plant
+(:class:`rt.sim.SimulatedArm`) is a different arm: link masses +10 % (``mass_scale``), unmodelled
+reflected rotor inertia (armature), joint friction, the 20 Hz actuator torque lag, torque
+non-linearity and noisy, quantised sensors — plus, with ``--plant-variant``, one of the
+perturbations of :mod:`controller.variants` (masses ±20 %, a 5 kg payload, a longer forearm, more
+friction). The fixed battery, each run in the three modes (conventional, PD, PID):
+
+1. **hold** a pose for ``HOLD_S``: the steady-state error ``‖X − X_d‖`` under the model error
+   (mean over the last 0.5 s);
+2. **force step**: a constant *sensed* force ``F`` (world −z, or the task's last position axis) at
+   the endpoint; the realised stiffness ``|F| / |Δx|`` along the force (quasi-static: after
+   ``FORCE_S``) is compared with ``K_o`` on that axis;
+3. **track** a slow trajectory (a raised-cosine stroke of a few cm at 0.25 Hz): RMS ``‖X − X_d‖``;
+4. **approach a singular pose**: the target follows the forward kinematics of a joint path from
+   home to the most singular configuration one joint can reach (elbow stretched, wrist axes
+   aligned...), found by a scan of ``σ_min(J)``: the command stays finite and bounded (Jᵀ only).
+
+Timing **[choice]**: control at 1 kHz, plant physics at ``PHYSICS_DT`` = 5e-4 s (coarser than the
+simulator's default 1e-4 s, to keep a full ``--all`` sweep to minutes; the torque lag and the
+friction are still resolved, 10 and 100 physics steps per lag time constant and per control
+cycle... see docs/VALIDATION.md).
+
+Gains per arm are derived from the arm (no per-arm tuning table), see :func:`design`.
+
+The sweep runs on a local process pool (progress on stderr) or, with ``--scheduler
+tcp://HOST:PORT``, on a Dask distributed cluster (``pip install 'impedance-pid[dask]'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from controller import (
+    CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace, load_robot, load_urdf,
+    robot_names,
+)
+from controller.variants import VARIANTS, apply_variant
+from rt.sim import PlantConfig, SimulatedArm
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+MODES = ("conventional", "pd", "pid")
+
+#: Control period [s] (1 kHz) and plant integration step [s] (see the module docstring).
+CONTROL_DT = 1e-3
+PHYSICS_DT = 5e-4
+#: Durations of the battery [s].
+HOLD_S = 2.5
+FORCE_S = 2.5
+TRACK_S = 4.0
+SINGULAR_S = 3.0
+#: Steady-state windows [s].
+WINDOW_S = 0.5
+
+#: Pass thresholds.
+STIFFNESS_TOL_PCT = 5.0  # PID realised stiffness within 5 % of K_o
+SSE_RATIO = 0.1  # PID steady-state error below 10 % of conventional's ...
+SSE_FLOOR_M = 2e-4  # ... or below 0.2 mm (when conventional's is itself tiny)
+SATURATION_MAX = 0.01  # PID runs saturate the torque on < 1 % of cycles
+NULL_DRIFT_MAX_RAD = 0.1  # redundant arms: joint drift while holding (PID)
+
+#: Arms of ``--all`` (every registered arm except the 9-DOF Panda variant with its fingers, whose
+#: finger joints are prismatic grippers rather than arm joints) and the arms the variants apply to.
+ALL_ARMS = tuple(n for n in robot_names() if n != "panda_fingers")
+VARIANT_ARMS = ("artra3", "artra2")
+
+
+# ----------------------------------------------------------------------------------------------
+# what to run
+# ----------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class ArmJob:
+    """One arm of the sweep (picklable: the worker loads the URDFs itself).
+
+    Attributes:
+        robot: Short name (``load_robot``), or ``None`` with ``urdf``.
+        urdf: URDF path (with ``frame``).
+        frame: Control frame of ``urdf``.
+        variant: Plant variant (:data:`controller.variants.VARIANTS`).
+        seed: Seed of the plant's noise and torque non-linearity.
+    """
+
+    robot: str | None = None
+    urdf: str | None = None
+    frame: str | None = None
+    variant: str = "nominal"
+    seed: int = 0
+
+    @property
+    def label(self) -> str:
+        base = self.robot or Path(self.urdf or "?").stem
+        return base if self.variant == "nominal" else f"{base}+{self.variant}"
+
+    def load(self) -> Robot:
+        """The controller's nominal model of this arm."""
+        if self.robot is not None:
+            return load_robot(self.robot)
+        if self.urdf is None or self.frame is None:
+            raise ValueError("an ArmJob needs robot, or urdf and frame")
+        robot = load_urdf(self.urdf, frame=self.frame)
+        q_home = _non_singular_home(robot)
+        return dataclasses.replace(robot, q_home=q_home)
+
+
+def all_jobs(seed: int = 0) -> list[ArmJob]:
+    """``--all``: every arm, plus every variant of the paper's arm (3-DOF and 2-DOF)."""
+    jobs = [ArmJob(robot=name, seed=seed) for name in ALL_ARMS]
+    jobs += [ArmJob(robot=arm, variant=v, seed=seed) for arm in VARIANT_ARMS for v in VARIANTS
+             if v != "nominal"]
+    return jobs
+
+
+# ----------------------------------------------------------------------------------------------
+# design from the arm
+# ----------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """Everything the battery needs for one arm, derived from its nominal model.
+
+    Attributes:
+        task: The task space: 6-D pose for arms with ≥ 6 joints, else position on the axes the
+            arm can move (``xz`` for the paper's 2-DOF arm).
+        impedance: Target impedance.
+        compensator: PD/PID gains (paper: error dynamics 2.0 Hz, ζ 0.7).
+        joint_damping: Null-space damping D [N·m·s/rad] (0 for non-redundant tasks).
+        posture_stiffness: Null-space posture stiffness K_q [N·m/rad] (0 for non-redundant).
+        reach: Distance from the first joint to the endpoint at home [m].
+        force: Sensed force of the force step, world axes [N].
+        force_axis: Task row of the force step.
+        stroke: Trajectory stroke, world axes [m].
+        q_singular: The singular configuration approached.
+        armature: The plant's reflected rotor inertia [kg·m²], (nv,).
+        mu_max: Largest eigenvalue μ of Λ̂⁻¹ M_o at home (SPEC §2), for the report.
+    """
+
+    task: TaskSpace
+    impedance: TargetImpedance
+    compensator: CompensatorGains
+    joint_damping: np.ndarray
+    posture_stiffness: np.ndarray
+    reach: float
+    force: np.ndarray
+    force_axis: int
+    stroke: np.ndarray
+    q_singular: np.ndarray
+    armature: np.ndarray
+    mu_max: float
+
+
+#: Nominal target impedance (the paper's vertical axis: 2.0 kg, 1.0 Hz, ζ 0.4) and rotational
+#: inertia [kg·m²]; halved on arms where the acceleration loop would be unstable (design()).
+NOMINAL_INERTIA_KG = 2.0
+NOMINAL_INERTIA_ROT = 0.05
+IMPEDANCE_HZ = 1.0
+IMPEDANCE_ZETA = 0.4
+COMPENSATOR_HZ = 2.0
+COMPENSATOR_ZETA = 0.7
+#: Null space (redundant tasks): posture frequency [Hz] and damping ratio on M̂_ii.
+POSTURE_HZ = 0.5
+POSTURE_ZETA = 1.0
+#: The plant's reflected rotor inertia on arms without a documented value: this fraction of the
+#: nominal joint-space inertia diagonal at home (the paper's arm: 0.04 kg·m², SPEC §4).
+ARMATURE_FRACTION = 0.2
+
+
+def task_for(robot: Robot) -> TaskSpace:
+    """6-D pose for ≥ 6 joints; otherwise position on the world axes the arm moves most."""
+    if robot.nv >= 6:
+        return TaskSpace.pose()
+    J = _jacobian(robot.model, robot.model.createData(), robot.q_home, robot.frame_id)[:3]
+    rank = int(np.linalg.matrix_rank(J, tol=1e-6))
+    k = min(3, rank)
+    order = np.argsort(-np.linalg.norm(J, axis=1))[:k]
+    return TaskSpace(tuple(sorted(int(i) for i in order)))
+
+
+def _jacobian(model: pin.Model, data: pin.Data, q: np.ndarray, frame_id: int) -> np.ndarray:
+    return pin.computeFrameJacobian(model, data, q, frame_id, _LWA)
+
+
+def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+    """M(q), symmetric (CRBA fills the upper triangle)."""
+    M = pin.crba(model, data, q)
+    return np.triu(M) + np.triu(M, 1).T
+
+
+def task_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: np.ndarray) -> np.ndarray:
+    """Λ = (J M⁻¹ Jᵀ)⁻¹ of the task rows — analysis only, never in the control law."""
+    data = model.createData()
+    J = _jacobian(model, data, q, frame_id)[rows]
+    M = mass_matrix(model, data, q)
+    return np.linalg.inv(J @ np.linalg.solve(M, J.T))
+
+
+def acceleration_loop_matrix(
+    M_hat: np.ndarray,
+    M_plant: np.ndarray,
+    J: np.ndarray,
+    m_o: np.ndarray,
+    dt: float,
+    filter_hz: float | None = 40.0,
+    lag_hz: float | None = 20.0,
+) -> np.ndarray:
+    """Iteration matrix of the acceleration feedback of the law, per control cycle (SPEC §2).
+
+    The part of τ that depends on the estimated acceleration is ``G â`` with
+    ``G = M̂ − Jᵀ M_o J``. With the controller's first-order filter ``â ← â + α (a − â)``
+    (``α = 1 − exp(−2π f_a dt)``), the actuator lag ``τ_a ← τ_a + β (τ − τ_a)``
+    (``β = 1 − exp(−2π f_lag dt)``) and the plant ``a = M⁻¹ τ_a``, the state ``(â, τ_a)`` obeys::
+
+        τ_a' = (1 − β) τ_a + β G â
+        â'   = (1 − α) â + α M⁻¹ τ_a'
+
+    Without filter or lag (α = β = 1) and with ``M = M̂`` this is SPEC §2's ``I − M⁻¹ Jᵀ M_o J``.
+
+    Args:
+        M_hat: Controller's joint inertia (nv, nv) [kg·m²].
+        M_plant: Plant's joint inertia (armature, mass error) (nv, nv).
+        J: Task Jacobian (n, nv).
+        m_o: Target inertia per task row (n,).
+        dt: Control period [s].
+        filter_hz: Acceleration-filter cut-off [Hz]; ``None``: â_k = a_(k−1) exactly.
+        lag_hz: Actuator torque bandwidth [Hz]; ``None``: ideal actuator.
+
+    Returns:
+        The (2 nv, 2 nv) matrix acting on ``(â, τ_a)`` (or (nv, nv) on ``â`` without a lag).
+    """
+    nv = M_hat.shape[0]
+    I = np.eye(nv)
+    G = M_hat - J.T @ np.diag(m_o) @ J
+    Minv = np.linalg.inv(M_plant)
+    a = 1.0 if filter_hz is None else 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
+    if lag_hz is None:
+        return (1.0 - a) * I + a * Minv @ G
+    b = 1.0 - math.exp(-2.0 * math.pi * lag_hz * dt)
+    return np.block([[(1.0 - a) * I + a * b * Minv @ G, a * (1.0 - b) * Minv],
+                     [b * G, (1.0 - b) * I]])
+
+
+def acceleration_loop_radius(M_hat: np.ndarray, M_plant: np.ndarray, J: np.ndarray,
+                             m_o: np.ndarray, dt: float, **kw: float | None) -> float:
+    """Spectral radius of :func:`acceleration_loop_matrix`."""
+    return float(np.max(np.abs(np.linalg.eigvals(
+        acceleration_loop_matrix(M_hat, M_plant, J, m_o, dt, **kw)))))
+
+
+def design(robot: Robot) -> Setup:
+    """Gains and battery parameters derived from the arm's nominal model.
+
+    * M_o: the paper's 2.0 kg (0.05 kg·m² rotational), halved until the acceleration loop of
+      :func:`acceleration_loop_matrix` (nominal plant, the controller's 40 Hz filter, a 20 Hz
+      lag) has no eigenvalue outside the unit circle at home; K_o, B_o from 1.0 Hz, ζ 0.4; the
+      compensator from 2.0 Hz, ζ 0.7 (the paper's).
+    * The PID integral bound: the task force that takes the weakest joint to its limit at the
+      reach, so the integrator can hold a real payload but never winds up past saturation.
+    * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii ω_n²``, ``D = 2 ζ ω_n M̂_ii``
+      (0.5 Hz, ζ 1) on the diagonal of the nominal inertia at home (docs/VALIDATION.md).
+    """
+    model = robot.model
+    data = model.createData()
+    q = robot.q_home
+    task = task_for(robot)
+    rows = task.rows
+    n = task.dim
+    Lam = task_inertia(model, q, robot.frame_id, rows)
+    m_o = np.array([NOMINAL_INERTIA_KG] * task.n_position + [NOMINAL_INERTIA_ROT] * (n - task.n_position))
+    M_hat = mass_matrix(model, data, q)
+    J = _jacobian(model, data, q, robot.frame_id)[rows]
+    # Halve M_o until the discrete acceleration loop (filter + lag, nominal plant) has no
+    # eigenvalue outside the unit circle; marginal ones (|λ| = 1, the null space) are left to
+    # the joint damping and posture term.
+    for _ in range(12):
+        rho = acceleration_loop_radius(M_hat, M_hat, J, m_o, CONTROL_DT)
+        if rho <= 1.0 + 1e-9:
+            break
+        m_o = 0.5 * m_o
+    mu = float(np.max(np.linalg.eigvals(np.linalg.solve(Lam, np.diag(m_o))).real))
+    imp = TargetImpedance.from_frequency(m_o, IMPEDANCE_HZ, IMPEDANCE_ZETA)
+
+    pin.framesForwardKinematics(model, data, q)
+    p_ee = data.oMf[robot.frame_id].translation.copy()
+    first = int(np.flatnonzero(np.array(model.nvs[1:]) > 0)[0]) + 1
+    reach = float(np.linalg.norm(p_ee - data.oMi[first].translation))
+    reach = max(reach, 0.05)
+    f_lim = float(np.min(robot.torque_limit)) / reach
+    lim = np.full(n, f_lim)
+    lim[task.n_position:] = float(np.min(robot.torque_limit))
+    comp = CompensatorGains.design(imp, frequency_hz=COMPENSATOR_HZ,
+                                   damping_ratio=COMPENSATOR_ZETA, integral_limit=lim)
+
+    M = mass_matrix(model, data, q)
+    nv = model.nv
+    if nv > n:
+        w = 2.0 * math.pi * POSTURE_HZ
+        k_q = np.diag(M) * w**2
+        d_q = 2.0 * POSTURE_ZETA * w * np.diag(M)
+    else:
+        k_q = np.zeros(nv)
+        d_q = np.zeros(nv)
+
+    pos_axes = task.position_axes
+    force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
+    force_row = pos_axes.index(force_axis_world)
+    disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
+    force = np.zeros(3)
+    force[force_axis_world] = -imp.stiffness[force_row] * disp
+    stroke = np.zeros(3)
+    a = min(0.04, 0.1 * reach)
+    for ax in pos_axes[:2]:
+        stroke[ax] = a / math.sqrt(min(2, len(pos_axes)))
+    if robot.urdf_path.parent.name == "urdf":
+        armature = np.full(nv, 0.04)  # SPEC §4: rotor 2.5e-5 kg·m² × 40²
+    else:
+        armature = np.maximum(ARMATURE_FRACTION * np.diag(M), 1e-5)
+    return Setup(
+        task=task, impedance=imp, compensator=comp, joint_damping=d_q, posture_stiffness=k_q,
+        reach=reach, force=force, force_axis=force_row, stroke=stroke,
+        q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
+    )
+
+
+def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> np.ndarray:
+    """The most singular configuration reachable by moving one joint from home.
+
+    Scans each joint over its limits (at most ±``span`` rad from home) and returns the
+    configuration of smallest ``σ_min(J_task) / σ_max(J_task)``.
+    """
+    model = robot.model
+    data = model.createData()
+    rows = task.rows
+    q0 = robot.q_home
+    best, best_q = np.inf, q0.copy()
+    for j in range(1, model.njoints):
+        if model.nvs[j] != 1:
+            continue
+        iv, iq = model.idx_vs[j], model.idx_qs[j]
+        lo, hi = -span, span
+        if model.nqs[j] == 1:
+            lo = max(lo, float(model.lowerPositionLimit[iq]) - float(q0[iq]) + 0.02)
+            hi = min(hi, float(model.upperPositionLimit[iq]) - float(q0[iq]) - 0.02)
+        for dq in np.linspace(lo, hi, 41):
+            step = np.zeros(model.nv)
+            step[iv] = dq
+            q = pin.integrate(model, q0, step)
+            s = np.linalg.svd(_jacobian(model, data, q, robot.frame_id)[rows], compute_uv=False)
+            c = s[-1] / s[0]
+            if c < best - 1e-9 or (abs(c - best) <= 1e-9 and abs(dq) < 1e-12):
+                best, best_q = c, q
+    return best_q
+
+
+def _non_singular_home(robot: Robot) -> np.ndarray:
+    """For a user URDF: a configuration away from the neutral one's typical singularities."""
+    model = robot.model
+    q = pin.neutral(model)
+    step = np.full(model.nv, 0.4)
+    step[::2] *= -1.0
+    q = pin.integrate(model, q, step)
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    if model.nq == model.nv:
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        q[finite] = np.clip(q[finite], lo[finite] + 0.05, hi[finite] - 0.05)
+    return q
+
+
+def plant_for(robot: Robot, setup: Setup, variant: str, seed: int) -> SimulatedArm:
+    """The simulated arm: the variant, masses +10 %, armature, friction, lag, noise."""
+    plant_robot = apply_variant(robot, variant)
+    model = plant_robot.model
+    friction = np.array(model.friction, dtype=float)
+    if not friction.any():
+        # Arms whose URDF gives no friction: 1 % of rated torque (Coulomb) and a light viscous
+        # term, so that every plant sticks and slips like a geared arm.
+        model.friction = 0.01 * np.asarray(robot.torque_limit, dtype=float)
+        model.damping = np.maximum(np.array(model.damping, dtype=float),
+                                   0.005 * np.asarray(robot.torque_limit, dtype=float))
+        friction_scale = 1.0
+    else:
+        friction_scale = 0.25  # as bench/paper.py: sliding friction under joint torque feedback
+    # Force sensor noise/resolution relative to the force step (a small arm carries a small
+    # sensor): 0.05 N / 0.02 N at a 1.6 N step (the paper's arm), proportionally less below.
+    scale = min(1.0, float(np.linalg.norm(setup.force)) / 1.6)
+    cfg = PlantConfig(
+        physics_dt=PHYSICS_DT, armature=setup.armature, mass_scale=1.1,
+        friction_scale=friction_scale, force_noise=0.05 * scale, force_resolution=0.02 * scale,
+    )
+    return SimulatedArm(plant_robot, cfg, seed=seed)
+
+
+# ----------------------------------------------------------------------------------------------
+# the battery
+# ----------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Trace:
+    """Per-cycle records of one closed-loop run (measured X, true X, commands)."""
+
+    x: np.ndarray  # controller's measured X (position axes, world) [m]
+    x_true: np.ndarray  # plant's true endpoint [m]
+    x_d: np.ndarray  # target [m]
+    rot_err: np.ndarray  # ‖log(R_d Rᵀ)‖ [rad] (pose tasks)
+    tau_ratio: np.ndarray  # max_i |τ_i| / limit_i
+    saturated: np.ndarray
+    v_max: np.ndarray  # max |v_true| [rad/s]
+    q: np.ndarray
+    finite: bool
+
+
+def _controller(robot: Robot, setup: Setup, mode: str) -> ImpedanceController:
+    return ImpedanceController(
+        robot, setup.task, setup.impedance, setup.compensator, mode=mode,
+        joint_damping=setup.joint_damping, posture_stiffness=setup.posture_stiffness,
+    )
+
+
+def closed_loop(
+    ctrl: ImpedanceController,
+    arm: SimulatedArm,
+    seconds: float,
+    hook: Callable[[int, ImpedanceController, SimulatedArm], None] | None = None,
+) -> Trace:
+    """Run ``ctrl`` against ``arm`` at :data:`CONTROL_DT` from its current state."""
+    s = arm.read()
+    ctrl.reset(s.q, s.v)
+    n = int(round(seconds / CONTROL_DT))
+    npos = ctrl.task.n_position
+    pos_axes = list(ctrl.task.position_axes)
+    x = np.empty((n, npos))
+    xt = np.empty((n, 3))
+    xd = np.empty((n, npos))
+    rot = np.zeros(n)
+    ratio = np.empty(n)
+    sat = np.zeros(n, dtype=bool)
+    vmax = np.empty(n)
+    qs = np.empty((n, arm.model.nq))
+    limit = ctrl.torque_limit
+    finite = True
+    for k in range(n):
+        if hook is not None:
+            hook(k, ctrl, arm)
+        s = arm.read()
+        tau = ctrl.update(s.q, s.v, s.wrench, CONTROL_DT if k else 0.0)
+        finite &= bool(np.all(np.isfinite(tau)))
+        ratio[k] = float(np.max(np.abs(tau) / limit))
+        sat[k] = ctrl.saturated
+        arm.step(tau, CONTROL_DT)
+        x[k] = ctrl._meas[2, :npos]
+        xd[k] = ctrl._ref[2, :npos]
+        xt[k] = arm.endpoint_position()
+        if ctrl.task.orientation:
+            rot[k] = float(np.linalg.norm(ctrl._err[2, 3:]))
+        vmax[k] = float(np.max(np.abs(arm.v)))
+        qs[k] = arm.q
+        if not (np.all(np.isfinite(arm.q)) and vmax[k] < 1e3):
+            finite = False
+            break
+    if not finite:
+        k += 1
+        x, xt, xd, rot, ratio, sat, vmax, qs = (a[:k] for a in (x, xt, xd, rot, ratio, sat, vmax, qs))
+    del pos_axes
+    return Trace(x, xt, xd, rot, ratio, sat, vmax, qs, finite)
+
+
+def _settled(tr: Trace, window: int) -> bool:
+    """Finite, and the endpoint no longer moving in the last ``window`` cycles (std < 1 mm)."""
+    if not tr.finite or len(tr.x) < window:
+        return False
+    return bool(np.max(np.std(tr.x[-window:], axis=0)) < 1e-3 and np.all(np.isfinite(tr.x)))
+
+
+def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S."""
+    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm.reset(robot.q_home)
+    ctrl = _controller(robot, setup, mode)
+    k_step = int(round(HOLD_S / CONTROL_DT))
+    force = setup.force.copy()
+
+    def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
+        if k == k_step:
+            a.environment = lambda p, v: force
+
+    tr = closed_loop(ctrl, arm, HOLD_S + FORCE_S, hook)
+    w = int(round(WINDOW_S / CONTROL_DT))
+    out: dict[str, Any] = {"finite": tr.finite}
+    if not tr.finite or len(tr.x) < k_step + w:
+        out.update(stable=False, sse_m=math.inf, stiffness_error_pct=math.inf,
+                   peak_tau_ratio=float(np.max(tr.tau_ratio, initial=0.0)), saturation=1.0,
+                   null_drift_rad=math.inf, rot_sse_rad=math.inf)
+        return out
+    hold = slice(k_step - w, k_step)
+    end = slice(len(tr.x) - w, len(tr.x))
+    sse = float(np.linalg.norm(np.mean(tr.x[hold] - tr.x_d[hold], axis=0)))
+    fa = setup.force_axis
+    f = float(np.linalg.norm(force))
+    dx = float(np.mean(tr.x[end, fa]) - np.mean(tr.x[hold, fa]))
+    dx_true_vec = np.mean(tr.x_true[end], axis=0) - np.mean(tr.x_true[hold], axis=0)
+    unit = force / f
+    dx_true = float(dx_true_vec @ unit)
+    k_o = float(setup.impedance.stiffness[fa])
+    k_meas = f / abs(dx) if dx != 0.0 else math.inf
+    k_true = f / abs(dx_true) if dx_true != 0.0 else math.inf
+    drift = float(np.max(np.abs(tr.q[:k_step] - tr.q[0])))
+    out.update(
+        stable=_settled(tr, w) and bool(np.all(np.abs(tr.x[:k_step] - tr.x[0]) < 0.5)),
+        sse_m=sse,
+        rot_sse_rad=float(np.mean(tr.rot_err[hold])),
+        stiffness_target=k_o,
+        stiffness_realised=k_meas,
+        stiffness_error_pct=100.0 * abs(k_meas / k_o - 1.0),
+        stiffness_realised_true=k_true,
+        stiffness_error_true_pct=100.0 * abs(k_true / k_o - 1.0),
+        peak_tau_ratio=float(np.max(tr.tau_ratio)),
+        saturation=float(np.mean(tr.saturated)),
+        null_drift_rad=drift,
+    )
+    return out
+
+
+def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery item 3: X_d = X_0 + stroke (1 − cos ω t)/2, ω = 2π·0.25 Hz, for TRACK_S."""
+    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm.reset(robot.q_home)
+    ctrl = _controller(robot, setup, mode)
+    w = 2.0 * math.pi * 0.25
+    axes = list(setup.task.position_axes)
+    stroke = setup.stroke[axes]
+    n = setup.task.dim
+    x0 = np.zeros(len(axes))
+    R0 = np.eye(3)
+    xd = np.zeros(n)
+    xdd = np.zeros(n)
+
+    def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
+        if k == 0:
+            return
+        if k == 1:
+            x0[:] = c.x_d
+            R0[:] = c._R_d
+        t = k * CONTROL_DT
+        xd[: len(axes)] = stroke * 0.5 * w * math.sin(w * t)
+        xdd[: len(axes)] = stroke * 0.5 * w * w * math.cos(w * t)
+        c.set_target(x0 + stroke * 0.5 * (1.0 - math.cos(w * t)), xd, xdd,
+                     R0 if c.task.orientation else None)
+
+    tr = closed_loop(ctrl, arm, TRACK_S, hook)
+    if not tr.finite:
+        return {"finite": False, "stable": False, "rms_m": math.inf,
+                "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)), "saturation": 1.0}
+    e = np.linalg.norm(tr.x[1:] - tr.x_d[1:], axis=1)
+    return {
+        "finite": True,
+        "stable": bool(np.max(tr.v_max) < 20.0 and np.max(e) < 0.5),
+        "rms_m": float(np.sqrt(np.mean(e**2))),
+        "peak_tau_ratio": float(np.max(tr.tau_ratio)),
+        "saturation": float(np.mean(tr.saturated)),
+    }
+
+
+def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery item 4: the target follows FK(q(s)), q(s) from home to ``q_singular``.
+
+    ``s`` is a smoothstep over the first 2/3 of SINGULAR_S, then the target holds the singular
+    pose. Twist targets come from the nominal J·q̇ (exact), accelerations are left at 0.
+    """
+    model = robot.model
+    data = model.createData()
+    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm.reset(robot.q_home)
+    ctrl = _controller(robot, setup, mode)
+    t_move = SINGULAR_S * 2.0 / 3.0
+    delta = pin.difference(model, robot.q_home, setup.q_singular)
+    axes = list(setup.task.position_axes)
+    rows = setup.task.rows
+    sv_end = np.linalg.svd(_jacobian(model, data, setup.q_singular, robot.frame_id)[rows],
+                           compute_uv=False)
+
+    def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
+        if k == 0:
+            return
+        t = min(k * CONTROL_DT, t_move) / t_move
+        s = t * t * (3.0 - 2.0 * t)
+        ds = (6.0 * t * (1.0 - t)) / t_move if k * CONTROL_DT < t_move else 0.0
+        q = pin.integrate(model, robot.q_home, s * delta)
+        J = _jacobian(model, data, q, robot.frame_id)  # also updates data.oMf
+        oMf = data.oMf[robot.frame_id]
+        twist = (J @ (ds * delta))[rows]
+        c.set_target(oMf.translation[axes], twist, None,
+                     oMf.rotation.copy() if c.task.orientation else None)
+
+    tr = closed_loop(ctrl, arm, SINGULAR_S, hook)
+    out: dict[str, Any] = {
+        "finite": tr.finite,
+        "sigma_min_end": float(sv_end[-1]),
+        "cond_end": float(sv_end[-1] / sv_end[0]),
+        "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
+    }
+    if not tr.finite:
+        out.update(stable=False, final_error_m=math.inf, saturation=1.0)
+        return out
+    out.update(
+        stable=bool(np.max(tr.v_max) < 20.0),
+        final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
+        saturation=float(np.mean(tr.saturated)),
+    )
+    return out
+
+
+def validate_arm(job: ArmJob) -> dict[str, Any]:
+    """The full battery on one arm, in the three modes; the checks and the verdict."""
+    t0 = time.perf_counter()
+    robot = job.load()
+    setup = design(robot)
+    runs: dict[str, dict[str, Any]] = {}
+    for mode in MODES:
+        runs[mode] = {
+            "hold_force": hold_and_force_step(robot, setup, job, mode),
+            "track": track(robot, setup, job, mode),
+            "singular": approach_singular(robot, setup, job, mode),
+        }
+    return summarise(job, robot, setup, runs, time.perf_counter() - t0)
+
+
+def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, Any]],
+              wall_s: float) -> dict[str, Any]:
+    """Checks (each failure names the arm and the check) and the JSON record of one arm."""
+    label = job.label
+    failures: list[str] = []
+    stable = True
+    for mode, r in runs.items():
+        for test, m in r.items():
+            if not m["stable"]:
+                stable = False
+                failures.append(f"{label}: {test} ({mode}) not stable")
+    pid, conv = runs["pid"], runs["conventional"]
+    stiff = pid["hold_force"]["stiffness_error_pct"]
+    if not stiff <= STIFFNESS_TOL_PCT:
+        failures.append(f"{label}: stiffness (pid) realised {stiff:.2f} % off K_o "
+                        f"(limit {STIFFNESS_TOL_PCT} %)")
+    sse = {m: runs[m]["hold_force"]["sse_m"] for m in MODES}
+    if not (sse["pid"] <= SSE_RATIO * sse["conventional"] or sse["pid"] <= SSE_FLOOR_M):
+        failures.append(f"{label}: steady-state error (pid) {1e3 * sse['pid']:.3f} mm not far "
+                        f"below conventional's {1e3 * sse['conventional']:.3f} mm")
+    sat = max(pid[t]["saturation"] for t in pid)
+    if sat > SATURATION_MAX:
+        failures.append(f"{label}: torque (pid) saturated on {100 * sat:.1f} % of cycles")
+    if not pid["track"]["rms_m"] <= max(conv["track"]["rms_m"], SSE_FLOOR_M) * 1.05:
+        failures.append(f"{label}: tracking (pid) rms {1e3 * pid['track']['rms_m']:.2f} mm worse "
+                        f"than conventional's {1e3 * conv['track']['rms_m']:.2f} mm")
+    redundant = robot.nv > setup.task.dim
+    drift = pid["hold_force"]["null_drift_rad"]
+    if redundant and not drift <= NULL_DRIFT_MAX_RAD:
+        failures.append(f"{label}: null space (pid) drifted {drift:.3f} rad while holding "
+                        f"(limit {NULL_DRIFT_MAX_RAD})")
+    peak = max(m["peak_tau_ratio"] for r in runs.values() for m in r.values())
+    return {
+        "name": label,
+        "nv": robot.nv,
+        "task_dim": setup.task.dim,
+        "task": str(setup.task),
+        "stable": stable,
+        "stiffness_error_pct": stiff,
+        "stiffness_error_true_pct": pid["hold_force"].get("stiffness_error_true_pct"),
+        "sse_m": sse,
+        "tracking_rms_m": {m: runs[m]["track"]["rms_m"] for m in MODES},
+        "peak_tau_ratio": peak,
+        "passed": not failures,
+        "failures": failures,
+        "design": {
+            "inertia": setup.impedance.inertia.tolist(),
+            "stiffness": setup.impedance.stiffness.tolist(),
+            "damping": setup.impedance.damping.tolist(),
+            "mu_max": setup.mu_max,
+            "joint_damping": setup.joint_damping.tolist(),
+            "posture_stiffness": setup.posture_stiffness.tolist(),
+            "force_n": setup.force.tolist(),
+            "armature": setup.armature.tolist(),
+            "singular_cond": runs["pid"]["singular"]["cond_end"],
+        },
+        "runs": _jsonable(runs),
+        "wall_s": wall_s,
+    }
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, float | np.floating):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _failed_record(job: ArmJob, exc: BaseException) -> dict[str, Any]:
+    return {"name": job.label, "nv": None, "task_dim": None, "stable": False,
+            "stiffness_error_pct": None, "sse_m": {m: None for m in MODES},
+            "peak_tau_ratio": None, "passed": False,
+            "failures": [f"{job.label}: battery raised {type(exc).__name__}: {exc}"]}
+
+
+def _safe_validate(job: ArmJob) -> dict[str, Any]:
+    try:
+        return validate_arm(job)
+    except Exception as exc:  # a failure names the arm; the sweep goes on
+        return _failed_record(job, exc)
+
+
+# ----------------------------------------------------------------------------------------------
+# executors
+# ----------------------------------------------------------------------------------------------
+def _progress(done: int, total: int, label: str, start: float, stream: Any) -> None:
+    width = 24
+    fill = int(round(width * done / total))
+    stream.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {done}/{total} "
+                 f"{time.perf_counter() - start:6.1f} s  {label:<28}")
+    if done == total:
+        stream.write("\n")
+    stream.flush()
+
+
+def run_local(jobs: Sequence[ArmJob], workers: int | None = None, progress: bool = True
+              ) -> list[dict[str, Any]]:
+    """Every job on a local process pool (``workers=1``: in this process)."""
+    start = time.perf_counter()
+    results: dict[int, dict[str, Any]] = {}
+    if workers == 1 or len(jobs) == 1:
+        for i, job in enumerate(jobs):
+            results[i] = _safe_validate(job)
+            if progress:
+                _progress(i + 1, len(jobs), job.label, start, sys.stderr)
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(_safe_validate, job): i for i, job in enumerate(jobs)}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                results[i] = fut.result()
+                if progress:
+                    _progress(len(results), len(jobs), jobs[i].label, start, sys.stderr)
+    return [results[i] for i in range(len(jobs))]
+
+
+def run_dask(jobs: Sequence[ArmJob], scheduler: Any, progress: bool = True) -> list[dict[str, Any]]:
+    """Every job on a Dask distributed cluster.
+
+    Args:
+        jobs: The sweep.
+        scheduler: ``tcp://HOST:PORT`` of a running scheduler, or a ``distributed.Client`` /
+            ``LocalCluster`` object.
+        progress: Progress on stderr.
+
+    Raises:
+        ImportError: Dask distributed is not installed (``pip install 'impedance-pid[dask]'``).
+    """
+    try:
+        from distributed import Client, as_completed as dask_completed
+    except ImportError as exc:
+        raise ImportError(
+            "--scheduler needs Dask distributed: pip install 'impedance-pid[dask]'"
+        ) from exc
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    start = time.perf_counter()
+    try:
+        futures = client.map(_safe_validate, list(jobs), pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        results: dict[int, dict[str, Any]] = {}
+        for fut in dask_completed(futures):
+            i = index[fut.key]
+            results[i] = fut.result()
+            if progress:
+                _progress(len(results), len(jobs), jobs[i].label, start, sys.stderr)
+        return [results[i] for i in range(len(jobs))]
+    finally:
+        if own:
+            client.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# report
+# ----------------------------------------------------------------------------------------------
+def _mm(value: float | None) -> str:
+    return "—" if value is None or not math.isfinite(value) else f"{1e3 * value:.3f}"
+
+
+def _num(value: float | None, digits: int) -> str:
+    return "—" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def format_table(results: Iterable[dict[str, Any]]) -> str:
+    """Arm, DOF, stable, stiffness error, steady-state error per mode, peak τ/limit, pass."""
+    head = (f"{'arm':<28}{'DOF':>4}{'task':>6}{'stable':>8}{'K err %':>9}"
+            f"{'sse conv mm':>13}{'sse PD mm':>11}{'sse PID mm':>12}{'τ/limit':>9}{'pass':>6}")
+    lines = [head, "-" * len(head)]
+    for r in results:
+        sse = r["sse_m"]
+        k = r["stiffness_error_pct"]
+        lines.append(
+            f"{r['name']:<28}{r['nv'] if r['nv'] is not None else '?':>4}"
+            f"{r.get('task', '?'):>6}{str(r['stable']):>8}"
+            f"{_num(k, 2):>9}"
+            f"{_mm(sse['conventional']):>13}{_mm(sse['pd']):>11}{_mm(sse['pid']):>12}"
+            f"{_num(r['peak_tau_ratio'], 2):>9}"
+            f"{'yes' if r['passed'] else 'NO':>6}"
+        )
+    return "\n".join(lines)
+
+
+def to_json(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The ``--json`` document: ``{"arms": [...], "passed": bool, "settings": {...}}``."""
+    return {
+        "arms": [_jsonable(r) for r in results],
+        "passed": all(r["passed"] for r in results),
+        "settings": {"control_dt_s": CONTROL_DT, "physics_dt_s": PHYSICS_DT,
+                     "stiffness_tol_pct": STIFFNESS_TOL_PCT, "sse_ratio": SSE_RATIO},
+    }
+
+
+def jobs_from_args(args: argparse.Namespace) -> list[ArmJob]:
+    """The sweep asked for on the command line."""
+    variants = args.plant_variant or ["nominal"]
+    if args.all:
+        return all_jobs(seed=args.seed)
+    if args.urdf:
+        if not args.frame:
+            raise SystemExit("impedance validate: --urdf needs --frame FRAME")
+        return [ArmJob(urdf=args.urdf, frame=args.frame, variant=v, seed=args.seed)
+                for v in variants]
+    names = args.robot or ["artra2"]
+    return [ArmJob(robot=n, variant=v, seed=args.seed) for n in names for v in variants]
+
+
+def main(args: argparse.Namespace) -> int:
+    jobs = jobs_from_args(args)
+    if args.scheduler:
+        results = run_dask(jobs, args.scheduler, progress=not args.quiet)
+    else:
+        results = run_local(jobs, workers=args.jobs, progress=not args.quiet)
+    print(f"Validation battery (hold, force step, slow trajectory, singular approach) x "
+          f"(conventional, PD, PID); plant != model; control {1e3 * CONTROL_DT:g} ms, "
+          f"physics {1e3 * PHYSICS_DT:g} ms")
+    print(format_table(results))
+    failures = [f for r in results for f in r["failures"]]
+    for f in failures:
+        print(f"FAIL {f}")
+    n_pass = sum(r["passed"] for r in results)
+    print(f"{n_pass}/{len(results)} arms passed")
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(to_json(results), indent=2))
+        print(f"wrote {path}")
+    return 0 if not failures else 1
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``impedance validate``."""
+    p = subparsers.add_parser(
+        "validate", help="validate the law against arms built differently from its model",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    p.add_argument("--robot", action="append", metavar="NAME",
+                   help=f"arm by short name (repeatable): {', '.join(robot_names())}")
+    p.add_argument("--urdf", metavar="PATH", help="any arm's URDF (with --frame)")
+    p.add_argument("--frame", metavar="FRAME", help="control frame of --urdf")
+    p.add_argument("--plant-variant", action="append", metavar="NAME", choices=list(VARIANTS),
+                   help=f"plant variant (repeatable): {', '.join(VARIANTS)}")
+    p.add_argument("--all", action="store_true",
+                   help="every arm plus every variant of the paper's arm (artra3, artra2)")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run on a Dask distributed cluster instead of the local process pool")
+    p.add_argument("--jobs", type=int, default=None, help="local worker processes (default: cores)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)

@@ -1,0 +1,245 @@
+"""Plant variants: arms built differently from the controller's nominal model.
+
+Users validate the controller against a *differently built* arm before trusting it on hardware
+(issue 5): the controller keeps the nominal :class:`~controller.robots.Robot`, the simulated plant
+gets a perturbed copy. Every perturbation is a small pure function ``Robot -> Robot`` that works on
+any arm (a URDF of the user's or an ``example-robot-data`` arm); none modifies its argument.
+
+The registry :data:`VARIANTS` names the perturbations of the paper's arm (SPEC §4) used by
+``impedance validate --plant-variant NAME``:
+
+========================  ===========================================================================
+``nominal``               the model itself (the plant still has armature, lag, friction, noise)
+``mass_plus20``           every link mass and rotational inertia × 1.2
+``mass_minus20``          every link mass and rotational inertia × 0.8
+``payload_5kg``           a 5.0 kg point mass 0.5 m from the elbow along the forearm (the paper's
+                          handling weight), unknown to the controller and unsensed (inboard of the
+                          wrist sensor)
+``long_forearm``          the forearm (the body carrying the control frame) 10 % longer
+``high_friction``         Coulomb and viscous joint friction × 2
+========================  ===========================================================================
+
+"Elbow" and "forearm" are generic: the joint that carries the control frame and its body, so the
+same variants apply to any serial arm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import pinocchio as pin
+
+from controller.errors import ConfigError
+from controller.robots import Robot
+
+
+def _replace(robot: Robot, model: pin.Model, suffix: str) -> Robot:
+    name = f"{robot.name}+{suffix}"
+    model.name = name
+    return dataclasses.replace(robot, model=model, name=name)
+
+
+def scale_link_masses(robot: Robot, factor: float) -> Robot:
+    """Every moving body's mass and rotational inertia × ``factor`` (centres of mass kept).
+
+    Args:
+        robot: Any arm.
+        factor: Mass factor (> 0), e.g. 1.2 for links 20 % heavier than modelled.
+
+    Returns:
+        A new :class:`Robot` on a perturbed copy of the model.
+
+    Raises:
+        ConfigError: ``factor`` is not finite and > 0.
+    """
+    if not (np.isfinite(factor) and factor > 0.0):
+        raise ConfigError(robot.name, f"mass factor {factor!r} must be finite and > 0")
+    model = robot.copy_model()
+    for j in range(1, model.njoints):
+        Y = model.inertias[j]
+        model.inertias[j] = pin.Inertia(Y.mass * factor, Y.lever, Y.inertia * factor)
+    return _replace(robot, model, f"mass_x{factor:g}")
+
+
+def forearm_joint(robot: Robot) -> int:
+    """Id of the joint whose body carries the control frame (the "elbow" of the forearm)."""
+    return int(robot.model.frames[robot.frame_id].parentJoint)
+
+
+def forearm_axis(robot: Robot) -> np.ndarray:
+    """Unit vector (in the forearm joint's frame) from that joint to the control frame.
+
+    Raises:
+        ConfigError: the control frame sits on the joint axis origin (no forearm direction).
+    """
+    p = np.array(robot.model.frames[robot.frame_id].placement.translation, dtype=float)
+    n = float(np.linalg.norm(p))
+    if n < 1e-6:
+        raise ConfigError(robot.name, "the control frame is at its joint's origin: no forearm axis")
+    return p / n
+
+
+def add_point_mass(
+    robot: Robot, mass_kg: float, joint_id: int | None = None, offset: np.ndarray | None = None
+) -> Robot:
+    """Rigidly attach a point mass to one body of the model.
+
+    Args:
+        robot: Any arm.
+        mass_kg: Point mass [kg] (≥ 0).
+        joint_id: The body's joint; defaults to :func:`forearm_joint`.
+        offset: Position in that joint's frame [m]; defaults to 0.5 m along :func:`forearm_axis`
+            (the paper's handling weight: 5.0 kg at 0.5 m from the elbow).
+
+    Returns:
+        A new :class:`Robot` whose model carries the mass.
+    """
+    if not (np.isfinite(mass_kg) and mass_kg >= 0.0):
+        raise ConfigError(robot.name, f"point mass {mass_kg!r} kg must be finite and >= 0")
+    j = forearm_joint(robot) if joint_id is None else int(joint_id)
+    if not 0 < j < robot.model.njoints:
+        raise ConfigError(robot.name, f"joint id {j} out of range 1..{robot.model.njoints - 1}")
+    p = 0.5 * forearm_axis(robot) if offset is None else np.asarray(offset, dtype=float).reshape(3)
+    model = robot.copy_model()
+    model.inertias[j] = model.inertias[j] + pin.Inertia(float(mass_kg), p, np.zeros((3, 3)))
+    return _replace(robot, model, f"payload_{mass_kg:g}kg")
+
+
+def lengthen_link(robot: Robot, factor: float, joint_id: int | None = None) -> Robot:
+    """Stretch one link (default: the forearm) by ``factor`` along its own geometry.
+
+    Everything attached to the link's joint frame moves outward by ``factor``: the placements of
+    its child joints and frames (wrist, force sensor, tool) and its centre of mass. The link keeps
+    its mass; its rotational inertia about the centre of mass grows as ``factor²`` (a stretched
+    rod). The controller's model keeps the nominal length, so its J, FK and M are all wrong.
+
+    Args:
+        robot: Any arm.
+        factor: Length factor (> 0), e.g. 1.1 for a forearm 10 % longer.
+        joint_id: The link's joint; defaults to :func:`forearm_joint`.
+
+    Returns:
+        A new :class:`Robot` on a perturbed copy of the model.
+    """
+    if not (np.isfinite(factor) and factor > 0.0):
+        raise ConfigError(robot.name, f"length factor {factor!r} must be finite and > 0")
+    j = forearm_joint(robot) if joint_id is None else int(joint_id)
+    model = robot.copy_model()
+    for child in range(j + 1, model.njoints):
+        if model.parents[child] == j:
+            M = model.jointPlacements[child]
+            model.jointPlacements[child] = pin.SE3(M.rotation, M.translation * factor)
+    for i, fr in enumerate(model.frames):
+        if fr.parentJoint == j and fr.type != pin.FrameType.JOINT:
+            fr.placement = pin.SE3(fr.placement.rotation, fr.placement.translation * factor)
+            model.frames[i] = fr
+    Y = model.inertias[j]
+    model.inertias[j] = pin.Inertia(Y.mass, Y.lever * factor, Y.inertia * factor**2)
+    return _replace(robot, model, f"link_x{factor:g}")
+
+
+def scale_friction(robot: Robot, coulomb: float = 2.0, viscous: float | None = None) -> Robot:
+    """Joint friction of the URDF (``<dynamics friction damping>``) × the given factors.
+
+    The simulated plant (:class:`rt.sim.SimulatedArm`) takes its Coulomb and viscous friction from
+    the model it is given; the controller never uses them.
+
+    Args:
+        robot: Any arm.
+        coulomb: Factor on Coulomb/static friction (≥ 0).
+        viscous: Factor on viscous friction (≥ 0); defaults to ``coulomb``.
+    """
+    viscous = coulomb if viscous is None else viscous
+    for name, value in (("coulomb", coulomb), ("viscous", viscous)):
+        if not (np.isfinite(value) and value >= 0.0):
+            raise ConfigError(robot.name, f"{name} friction factor {value!r} must be finite and >= 0")
+    model = robot.copy_model()
+    model.friction = np.array(model.friction, dtype=float) * coulomb
+    model.damping = np.array(model.damping, dtype=float) * viscous
+    return _replace(robot, model, f"friction_x{coulomb:g}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantVariant:
+    """A named perturbation of an arm.
+
+    Attributes:
+        name: Registry key (``--plant-variant NAME``).
+        description: One line for the help text and reports.
+        apply: ``Robot -> Robot``; the result's model is the plant's.
+    """
+
+    name: str
+    description: str
+    apply: Callable[[Robot], Robot]
+
+    def __call__(self, robot: Robot) -> Robot:
+        out = self.apply(robot)
+        name = robot.name if self.name == "nominal" else f"{robot.name}+{self.name}"
+        out.model.name = name
+        return dataclasses.replace(out, name=name)
+
+
+def _identity(robot: Robot) -> Robot:
+    return dataclasses.replace(robot, model=robot.copy_model())
+
+
+def _mass_plus20(robot: Robot) -> Robot:
+    return scale_link_masses(robot, 1.2)
+
+
+def _mass_minus20(robot: Robot) -> Robot:
+    return scale_link_masses(robot, 0.8)
+
+
+def _payload_5kg(robot: Robot) -> Robot:
+    return add_point_mass(robot, 5.0)
+
+
+def _long_forearm(robot: Robot) -> Robot:
+    return lengthen_link(robot, 1.1)
+
+
+def _high_friction(robot: Robot) -> Robot:
+    return scale_friction(robot, 2.0)
+
+
+#: Named plant variants (module functions, so that they pickle into worker processes).
+VARIANTS: dict[str, PlantVariant] = {
+    v.name: v
+    for v in (
+        PlantVariant("nominal", "the nominal model (plant imperfections only)", _identity),
+        PlantVariant("mass_plus20", "link masses and inertias +20 %", _mass_plus20),
+        PlantVariant("mass_minus20", "link masses and inertias -20 %", _mass_minus20),
+        PlantVariant("payload_5kg", "5.0 kg at 0.5 m from the elbow, unmodelled, unsensed",
+                     _payload_5kg),
+        PlantVariant("long_forearm", "forearm 10 % longer than modelled", _long_forearm),
+        PlantVariant("high_friction", "joint Coulomb and viscous friction x2", _high_friction),
+    )
+}
+
+
+def variant_names() -> list[str]:
+    """Names accepted by :func:`get_variant` (and ``--plant-variant``)."""
+    return list(VARIANTS)
+
+
+def get_variant(name: str) -> PlantVariant:
+    """The registered variant ``name``.
+
+    Raises:
+        ConfigError: unknown name (the message lists the valid ones).
+    """
+    try:
+        return VARIANTS[name]
+    except KeyError:
+        raise ConfigError(
+            "plant variant", f"unknown {name!r}; choose one of: {', '.join(VARIANTS)}"
+        ) from None
+
+
+def apply_variant(robot: Robot, name: str) -> Robot:
+    """``get_variant(name)(robot)``: the plant for ``robot`` built the way ``name`` says."""
+    return get_variant(name)(robot)
