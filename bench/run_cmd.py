@@ -55,8 +55,13 @@ def make_arm(robot_name: str, mass_scale: float, seed: int) -> Any:
 
 def _build_controller(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """The robot, the controller and the target impedance of the run."""
-    from controller import (CompensatorGains, ImpedanceController, TargetImpedance, TaskSpace,
-                            load_robot)
+    from controller import (
+        CompensatorGains,
+        ImpedanceController,
+        TargetImpedance,
+        TaskSpace,
+        load_robot,
+    )
 
     robot = load_robot(args.robot)
     if args.robot == "artra2":
@@ -115,7 +120,7 @@ class _Callback:
         self.x = np.full(n, np.nan)
         self.tau_abs_max = 0.0
         self.k = 0
-        self.every = max(1, int(round(rate_hz / 2)))
+        self.every = max(1, round(rate_hz / 2))
         self.progress = progress
         self.z0 = math.nan
         self.t_wall0 = time.monotonic()
@@ -171,7 +176,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                              cpus=(args.cpu,) if args.cpu is not None else None,
                              lock_memory=args.mlockall, freeze_gc=True,
                              timer_slack_ns=args.timer_slack_ns)
-    n = max(1, int(round(args.duration / period)))
+    n = max(1, round(args.duration / period))
     out = sys.stderr
     with ShmDriver(factory, nq, nv, server_cfg) as drv:
         loop = ControlLoop(drv, period, watchdog=wd,
@@ -256,16 +261,16 @@ def format_report(report: dict[str, Any]) -> str:
     lat, comp = report["wake_latency_us"], report["compute_us"]
     rt = report["realtime"]
     lines = [
-        f"cycles {report['cycles']} at {report['rate_hz']:g} Hz, missed deadlines "
+        (f"cycles {report['cycles']} at {report['rate_hz']:g} Hz, missed deadlines "
         f"{report['missed_deadlines']}, skipped periods {report['skipped_periods']}, "
-        f"arm-server misses {report['server']['missed_deadlines']}",
-        f"wake-up latency [µs]: p50 {lat['p50']:.1f}  p99 {lat['p99']:.1f}  "
-        f"p99.9 {lat['p999']:.1f}  max {lat['max']:.1f}",
-        f"compute time    [µs]: p50 {comp['p50']:.1f}  p99 {comp['p99']:.1f}  "
-        f"p99.9 {comp['p999']:.1f}  max {comp['max']:.1f}",
-        f"real-time: SCHED_FIFO {rt['sched_fifo']}, mlockall {rt['mlockall']}, "
+        f"arm-server misses {report['server']['missed_deadlines']}"),
+        (f"wake-up latency [µs]: p50 {lat['p50']:.1f}  p99 {lat['p99']:.1f}  "
+        f"p99.9 {lat['p999']:.1f}  max {lat['max']:.1f}"),
+        (f"compute time    [µs]: p50 {comp['p50']:.1f}  p99 {comp['p99']:.1f}  "
+        f"p99.9 {comp['p999']:.1f}  max {comp['max']:.1f}"),
+        (f"real-time: SCHED_FIFO {rt['sched_fifo']}, mlockall {rt['mlockall']}, "
         f"affinity {rt['affinity']}, gc frozen {rt['gc_frozen']}, "
-        f"timer slack {rt['timer_slack_ns']} ns",
+        f"timer slack {rt['timer_slack_ns']} ns"),
     ]
     for m in rt["messages"]:
         lines.append(f"  ({m})")

@@ -80,7 +80,7 @@ class MonotonicClock:
     def __init__(self, busy_wait_s: float = 0.0, use_clock_nanosleep: bool = True) -> None:
         if not (busy_wait_s >= 0.0 and busy_wait_s < 1.0):
             raise RtConfigError("busy_wait_s", busy_wait_s, "a duration in [0, 1) s")
-        self.busy_wait_ns = int(round(busy_wait_s * NS_PER_S))
+        self.busy_wait_ns = round(busy_wait_s * NS_PER_S)
         self._fn = _load_clock_nanosleep() if use_clock_nanosleep else None
         # Preallocated request struct and pointer: the hot path builds no ctypes objects.
         self._ts = _Timespec(0, 0)
@@ -157,8 +157,7 @@ class FakeClock:
         """Jump to ``deadline_ns`` [ns] if it is in the future."""
         if self.sleeps is not None:
             self.sleeps.append(deadline_ns)
-        if deadline_ns > self.t_ns:
-            self.t_ns = deadline_ns
+        self.t_ns = max(self.t_ns, deadline_ns)
 
     def advance(self, duration_ns: int) -> None:
         """Move time forward by ``duration_ns`` [ns] (simulated work or preemption)."""

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import abc
 from enum import IntEnum
-from typing import Any, Protocol
+from typing import Any, Protocol, Self
 
 import numpy as np
 
@@ -46,7 +46,7 @@ class RobotState:
         status: The arm side's :class:`DriverStatus` code.
     """
 
-    __slots__ = ("data", "q", "v", "wrench", "t", "seq", "status")
+    __slots__ = ("data", "q", "seq", "status", "t", "v", "wrench")
 
     def __init__(self, nq: int, nv: int) -> None:
         # One buffer, so that a single check covers q, v and the wrench; fill the views in place.
@@ -84,7 +84,7 @@ class Driver(abc.ABC):
     nq: int
     nv: int
 
-    def start(self) -> None:  # noqa: B027 - optional hook
+    def start(self) -> None:
         """Open the link (spawn processes, map memory). Idempotent."""
 
     @abc.abstractmethod
@@ -102,14 +102,14 @@ class Driver(abc.ABC):
     def write(self, tau: np.ndarray) -> None:
         """Send joint torques ``tau`` (nv,) [N·m]; allocate nothing."""
 
-    def close(self) -> None:  # noqa: B027 - optional hook
+    def close(self) -> None:
         """Close the link. Idempotent."""
 
     def new_state(self) -> RobotState:
         """A :class:`RobotState` sized for this driver."""
         return RobotState(self.nq, self.nv)
 
-    def __enter__(self) -> Driver:
+    def __enter__(self) -> Self:
         self.start()
         return self
 

@@ -62,7 +62,7 @@ class Torques:
         motion_finished: True to end the loop after this command has been written.
     """
 
-    __slots__ = ("tau", "motion_finished")
+    __slots__ = ("motion_finished", "tau")
 
     def __init__(self, tau: np.ndarray | int, motion_finished: bool = False) -> None:
         self.tau = np.zeros(tau) if isinstance(tau, int) else np.array(tau, dtype=float)
@@ -194,7 +194,7 @@ class ControlLoop:
                  raise_on_fault: bool = False) -> None:
         if not (isinstance(period_s, (int, float)) and np.isfinite(period_s) and period_s > 0):
             raise RtConfigError("period_s", period_s, "a positive finite period [s]")
-        period_ns = int(round(period_s * NS_PER_S))
+        period_ns = round(period_s * NS_PER_S)
         if period_ns < 1000:
             raise RtConfigError("period_s", period_s, "a period of at least 1 µs")
         if fault_hold_cycles is not None and fault_hold_cycles < 0:
@@ -297,7 +297,7 @@ class ControlLoop:
         if duration_s is not None:
             if not (np.isfinite(duration_s) and duration_s > 0):
                 raise RtConfigError("duration_s", duration_s, "a positive finite duration [s]")
-            limit = max(1, int(round(duration_s / self.period_s)))
+            limit = max(1, round(duration_s / self.period_s))
         if max_cycles is not None:
             if max_cycles < 1:
                 raise RtConfigError("max_cycles", max_cycles, "an integer >= 1")
@@ -344,7 +344,7 @@ class ControlLoop:
             if self.state_ok:
                 try:
                     command = callback(state, period)
-                except Exception as exc:  # noqa: BLE001 - becomes a fault record
+                except Exception as exc:
                     command = None
                     if wd is None:
                         raise

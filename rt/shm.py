@@ -27,8 +27,9 @@ on weakly ordered CPUs (ARM) this would need explicit fences, which numpy does n
 
 from __future__ import annotations
 
-import numpy as np
 from multiprocessing import shared_memory
+
+import numpy as np
 
 from rt.errors import ChannelError, RtConfigError
 
@@ -138,7 +139,7 @@ class SharedBlock:
             if nbytes < 1:
                 raise RtConfigError("nbytes", nbytes, "a positive size [bytes]")
             self.shm = shared_memory.SharedMemory(create=True, size=nbytes)
-            self.shm.buf[:nbytes] = b"\x00" * nbytes
+            self.buf[:nbytes] = b"\x00" * nbytes
             self.owner = True
         else:
             try:

@@ -37,7 +37,7 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -143,7 +143,7 @@ class ArmServerConfig:
     brake_damping: float = 50.0  # [N·m·s/rad]
     torque_limit: float | tuple[float, ...] | None = None
     payload_events: tuple[tuple[float, float], ...] = ()
-    realtime: RealtimeConfig = RealtimeConfig()
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     busy_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -202,7 +202,7 @@ def arm_server_main(block_name: str, factory: ArmFactory, config: ArmServerConfi
         return
     try:
         _serve(arm, lay, config, parent)
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         _write_error(lay, f"arm server failed: {type(exc).__name__}: {exc}")
         hdr[H_READY] = READY_FAILED
         raise
@@ -242,7 +242,7 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
             out.endpoint[:] = arm.endpoint_position()
         lay.state.write(out.buf)
 
-    period_ns = int(round(cfg.period_s * NS_PER_S))
+    period_ns = round(cfg.period_s * NS_PER_S)
     clock = MonotonicClock(busy_wait_s=cfg.busy_wait_s)
     sched = PeriodicSchedule(period_ns, "skip")
     status = int(DriverStatus.OK)
@@ -389,7 +389,7 @@ class ShmDriver(Driver):
         Starting the control loop there puts its cycles between the server's, so that each
         command is written well before the server next reads it.
         """
-        p = int(round(period_s * NS_PER_S))
+        p = round(period_s * NS_PER_S)
         base = self.server_t0_ns + int(phase * p)
         k = -(-(now_ns - base) // p)
         return base + max(k, 0) * p

@@ -61,8 +61,7 @@ class JitterClock(FakeClock):
     def sleep_until_ns(self, deadline_ns: int) -> None:
         lat = int(self.latencies_ns[self.k % len(self.latencies_ns)])
         self.k += 1
-        if deadline_ns + lat > self.t_ns:
-            self.t_ns = deadline_ns + lat
+        self.t_ns = max(self.t_ns, deadline_ns + lat)
 
 
 class TestReading:
@@ -126,7 +125,7 @@ class JointArm:
     def step(self, tau_cmd: np.ndarray, duration: float) -> None:
         if not np.all(np.isfinite(tau_cmd)):
             raise ValueError(f"non-finite torque {tau_cmd}")
-        n = max(1, int(round(duration / self.dt)))
+        n = max(1, round(duration / self.dt))
         h = duration / n
         g = self.gravity_torque + self.payload * 9.81 * 1.0
         for _ in range(n):

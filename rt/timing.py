@@ -151,15 +151,17 @@ class TimingRecorder:
 
     def save_npz(self, path: str | os.PathLike[str]) -> None:
         """Write the raw arrays (:meth:`arrays`) and the period [s] to ``path`` (``.npz``)."""
-        np.savez(path, period_s=np.float64(self.period_s), cycles=np.int64(self.cycles),
-                 **self.arrays())
+        arrays: dict[str, np.ndarray] = {"period_s": np.array(self.period_s),
+                                         "cycles": np.array(self.cycles, dtype=np.int64),
+                                         **self.arrays()}
+        np.savez(path, **arrays)  # type: ignore[arg-type]
 
 
 def format_summary(summary: dict[str, Any]) -> str:
     """A short human-readable table of a :meth:`TimingRecorder.summary`."""
-    lines = [f"cycles {summary['cycles']}  missed deadlines {summary['missed_deadlines']}  "
+    lines = [(f"cycles {summary['cycles']}  missed deadlines {summary['missed_deadlines']}  "
              f"skipped periods {summary['skipped_periods']}  "
-             f"(period {summary['period_us']:.0f} µs)"]
+             f"(period {summary['period_us']:.0f} µs)")]
     for key, label in (("wake_latency_us", "wake-up latency"), ("compute_us", "compute time")):
         s = summary[key]
         if s["p50"] is None:

@@ -65,7 +65,7 @@ def lockstep_run(robot, n=1500, load_at=500):
 
 def test_lockstep_run_with_simulated_arm_is_deterministic_and_stable(robot):
     res1, taus1, z1, arm = lockstep_run(robot)
-    res2, taus2, z2, _ = lockstep_run(robot)
+    _res2, taus2, _z2, _ = lockstep_run(robot)
     assert res1.faults == [] and res1.cycles == 1500
     np.testing.assert_array_equal(taus1, taus2)  # bit-for-bit: no real time involved
     assert arm.read().seq == 1500  # one arm step per cycle, seq never stale (stale_cycles=1)

@@ -40,7 +40,7 @@ def test_gc_frozen_and_disabled_inside_and_restored_after():
 def test_real_settings_on_this_machine_take_effect_or_say_why():
     before_policy = os.sched_getscheduler(0)
     before_aff = os.sched_getaffinity(0)
-    cfg = RealtimeConfig(fifo_priority=10, cpus=(sorted(before_aff)[0],), lock_memory=True)
+    cfg = RealtimeConfig(fifo_priority=10, cpus=(min(before_aff),), lock_memory=True)
     with RealtimeSession(cfg) as rep:
         assert rep.sched_fifo or any("SCHED_FIFO" in m for m in rep.messages)
         assert rep.mlockall or any("mlockall" in m for m in rep.messages)
