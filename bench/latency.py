@@ -6,6 +6,8 @@ sequence (:mod:`bench.common`); their torques are cross-checked against ours bef
 interleaved blocks (ours, naive, MuJoCo, ours, ...) so that a noisy neighbour slows all of them
 alike; the C++ floor runs as a subprocess once per block. The garbage collector is disabled while
 timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
+``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
+of any Python implementation built on the same calls.
 """
 
 from __future__ import annotations
@@ -41,6 +43,43 @@ def _stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
         return update(q[k], v[k], w[k], dt)
 
     return step
+
+
+class PinocchioCallsFloor:
+    """Only the Pinocchio calls of our cycle, from Python, with no task-space maths.
+
+    ``forwardKinematics(q, v, a)``, ``computeJointJacobians``, ``updateFramePlacement``,
+    ``getFrameJacobian``, ``getFrameClassicalAcceleration``, ``rnea``: the floor of any Python
+    implementation that makes these calls (binding overhead included). Not a control law: its
+    output is rnea's torque, so it is timed but not cross-checked.
+
+    Args:
+        model: Pinocchio model.
+        frame_id: Control-point frame id.
+    """
+
+    def __init__(self, model: Any, frame_id: int) -> None:
+        import pinocchio as pin
+
+        self.pin = pin
+        self.model = model
+        self.data = model.createData()
+        self.fid = frame_id
+        self.a = np.zeros(model.nv)
+        self.lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    def reset(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Nothing to reset (stateless)."""
+
+    def update(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> np.ndarray:
+        """The calls of one cycle; returns rnea's torque."""
+        pin, model, data = self.pin, self.model, self.data
+        pin.forwardKinematics(model, data, q, v, self.a)
+        pin.computeJointJacobians(model, data)
+        pin.updateFramePlacement(model, data, self.fid)
+        pin.getFrameJacobian(model, data, self.fid, self.lwa)
+        pin.getFrameClassicalAcceleration(model, data, self.fid, self.lwa)
+        return pin.rnea(model, data, q, v, self.a)
 
 
 def _run_sequence(law: Any, inputs: InputSequence) -> np.ndarray:
@@ -122,6 +161,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     exe = cpp_floor.ensure_built(allow_build)
     if isinstance(exe, Skipped):
         skipped["cpp_floor"] = exe
+    timed_only = {"python_pin_calls": PinocchioCallsFloor(robot.model, robot.frame_id)}
 
     # Cross-check: same torques from every implementation on the same sequence.
     ref = _run_sequence(ctrl, inputs)
@@ -137,6 +177,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
             skipped["cpp_floor"] = Skipped(str(exc))
             exe = skipped["cpp_floor"]
 
+    laws.update(timed_only)
     samples: dict[str, list[np.ndarray]] = {k: [] for k in laws}
     if not isinstance(exe, Skipped):
         samples["cpp_floor"] = []
@@ -166,7 +207,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
             ratio[key] = {s: st[s] / ours[s] for s in STAT_KEYS}
     allocations = {
         key: allocations_per_cycle(steps[key], len(inputs), alloc_cycles)
-        for key in laws
+        for key in laws if key not in timed_only
     }
     return {
         "nq": robot.nq,
@@ -177,6 +218,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         "implementations": impls,
         "ratio_to_ours": ratio,
         "agreement_max_abs_tau_Nm": agreement,
+        "saturated_fraction_ours": float(np.mean(np.abs(ref) >= ctrl.torque_limit - 1e-12, axis=0).max()),
         "allocations": allocations,
     }
 
@@ -213,18 +255,23 @@ def format_report(section: dict[str, Any]) -> str:
         lines.append(f"  {name} (nv={r['nv']}, task {r['task']}, {r['mode']}):")
         for key, st in r["implementations"].items():
             if "skipped" in st:
-                lines.append(f"    {key:<13} skipped: {st['skipped']}")
+                lines.append(f"    {key:<17} skipped: {st['skipped']}")
                 continue
             rat = r["ratio_to_ours"].get(key)
             rtxt = ("  ratio p50 {p50:.2f} p99 {p99:.2f} p99.9 {p99_9:.2f} max {max:.2f}"
                     .format(**rat)) if rat else ""
             lines.append(
-                f"    {key:<13} p50 {st['p50']:8.2f}  p99 {st['p99']:8.2f}  p99.9 {st['p99_9']:8.2f}"
+                f"    {key:<17} p50 {st['p50']:8.2f}  p99 {st['p99']:8.2f}  p99.9 {st['p99_9']:8.2f}"
                 f"  max {st['max']:9.2f}  (n={st['n']}){rtxt}"
             )
         cpp = r["implementations"].get("cpp_floor", {})
+        ours_p50 = r["implementations"]["ours"]["p50"]
         if "p50" in cpp:
-            lines.append(f"    ours / C++ floor at p50: {r['implementations']['ours']['p50'] / cpp['p50']:.1f}x")
+            lines.append(f"    ours / C++ floor at p50: {ours_p50 / cpp['p50']:.1f}x")
+        calls = r["implementations"].get("python_pin_calls", {})
+        if "p50" in calls:
+            lines.append(f"    ours / its Pinocchio calls alone (Python binding floor) at p50: "
+                         f"{ours_p50 / calls['p50']:.2f}x")
         ag = ", ".join(f"{k} {v:.1e}" for k, v in r["agreement_max_abs_tau_Nm"].items())
         lines.append(f"    torque agreement with ours, max |Δτ| [N·m]: {ag}")
         for key, a in r["allocations"].items():

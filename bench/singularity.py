@@ -359,8 +359,8 @@ def format_report(section: dict[str, Any]) -> str:
                 return format(x, fmt) if x is not None else "—"
             div = f"  diverged at {r['diverged_at_s']:.3f} s" if r["diverged_at_s"] is not None else ""
             lines.append(
-                f"    {name:<18}{f(r['peak_tau_Nm'], '13.1f')}"
-                f"{f(r['peak_tau_fraction_of_limit'], '9.2f')}{f(r['peak_tau_ratio_to_ours'], '9.1f')}"
+                f"    {name:<18}{f(r['peak_tau_Nm'], '13.4g')}"
+                f"{f(r['peak_tau_fraction_of_limit'], '9.3g')}{f(r['peak_tau_ratio_to_ours'], '9.3g')}"
                 f"{r['saturated_cycles']:>6}{r['peak_qdot_rad_s']:9.2f}"
                 f"{f(r['tracking_error_rms_m'], '10.4f')}{f(r['tracking_error_max_m'], '10.4f')}"
                 f"{f(r['sigma_min_min'], '9.1e')}{r['nonfinite_count']:>7}"
