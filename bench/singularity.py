@@ -10,7 +10,8 @@ Scenes (SPEC §6, paper §IV(2)):
   crosses 0 (wrist axes 4 and 6 aligned).
 
 ``ours_JT_unclamped`` is our controller with its output bound lifted, so that the Jᵀ law's own
-demand can be compared with the (never clamped) demands of the baselines. The plant does not
+demand can be compared with the (never clamped) demands of the baselines; ``ours_JT_jdamp`` adds
+the controller's opt-in joint damping (:data:`JOINT_DAMPING`). The plant does not
 enforce joint limits: cycles spent outside the URDF's range are counted (an elbow that flips
 through the straight pose shows there).
 
@@ -33,7 +34,9 @@ from bench.baselines import ResolvedAccelerationLaw
 from bench.common import make_controller, params_from_controller
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-LAWS = ("ours_JT", "ours_JT_unclamped", "J_pinv", "dls_0.01", "dls_0.2")
+LAWS = ("ours_JT", "ours_JT_unclamped", "ours_JT_jdamp", "J_pinv", "dls_0.01", "dls_0.2")
+#: Joint damping of the ``ours_JT_jdamp`` variant [N·m·s/rad].
+JOINT_DAMPING = 2.0
 SERIES_POINTS = 200
 
 
@@ -218,6 +221,10 @@ def _law(name: str, robot: Any, task: str) -> tuple[Any, np.ndarray]:
     ctrl = make_controller(robot, task)
     if name == "ours_JT":
         return ctrl, ctrl.torque_limit
+    if name == "ours_JT_jdamp":
+        # The same controller with its opt-in joint damping −D v: at a singular pose the lost
+        # task direction behaves like a null-space direction, which task-space damping misses.
+        return make_controller(robot, task, joint_damping=JOINT_DAMPING), ctrl.torque_limit
     if name == "ours_JT_unclamped":
         # The same controller with its output bound lifted: shows the Jᵀ law's own demand.
         return make_controller(robot, task, torque_limit=1e9 * np.ones(robot.nv)), ctrl.torque_limit

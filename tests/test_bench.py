@@ -101,7 +101,8 @@ def test_singularity_section_keeps_our_law_finite(quick_report: dict[str, Any]) 
     sing = quick_report["singularity"]
     assert set(sing["scenes"]) == {"artra3_elbow_stretched", "artra3_first_axis", "ur5_wrist"}
     for key, sc in sing["scenes"].items():
-        assert set(sc["laws"]) == {"ours_JT", "ours_JT_unclamped", "J_pinv", "dls_0.01", "dls_0.2"}
+        assert set(sc["laws"]) == {"ours_JT", "ours_JT_unclamped", "ours_JT_jdamp", "J_pinv",
+                                   "dls_0.01", "dls_0.2"}
         for law, r in sc["laws"].items():
             assert isinstance(r["nonfinite_count"], int)
             assert _finite(r["peak_qdot_rad_s"]), (key, law)
