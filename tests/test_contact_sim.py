@@ -1,0 +1,60 @@
+"""The nonlinear contact check: simulated wall vs the linear prediction, scheduling, QP vs clip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.contact import (
+    ContactSim,
+    allocation_comparison,
+    contact_configuration,
+    matched_axis,
+    schedule_comparison,
+    simulated_boundary,
+)
+from rt.environment import Wall
+
+
+def test_wall_pushes_only_when_penetrated() -> None:
+    w = Wall([0, 0, 0.0], [0, 0, 2.0], stiffness=1e4, damping=10.0)
+    np.testing.assert_array_equal(w(np.array([0, 0, 0.01]), np.zeros(3)), np.zeros(3))
+    np.testing.assert_allclose(w(np.array([0, 0, -0.001]), np.zeros(3)), [0, 0, 10.0])
+    # leaving fast: the damper would pull, the unilateral wall does not
+    np.testing.assert_array_equal(w(np.array([0, 0, -0.001]), np.array([0, 0, 5.0])), np.zeros(3))
+
+
+def test_contact_configuration_decouples_the_axes() -> None:
+    q = contact_configuration()
+    ax = matched_axis(ContactSim(), q)
+    assert 0.5 < ax.mass < 1.2 and ax.model_mass is not None and ax.model_mass < ax.mass
+
+
+@pytest.mark.parametrize("stiffness", [1e3, 1e5])
+def test_simulated_boundary_within_20_percent_of_prediction(stiffness: float) -> None:
+    b = simulated_boundary(stiffness, bisections=0)
+    assert b["below"]["stable"], b["below"]["growth_rate"]
+    assert not b["above"]["stable"], b["above"]["growth_rate"]
+
+
+def test_critical_gain_falls_from_soft_to_rigid() -> None:
+    from bench.contact import critical_gain_scale
+
+    ax = matched_axis()
+    assert critical_gain_scale(1e5, ax) < 0.5 * critical_gain_scale(1e3, ax)
+
+
+def test_scheduled_gains_hold_rigid_contact_where_fixed_high_gains_do_not() -> None:
+    r = schedule_comparison(1e5, high_scale=30.0, duration_s=3.5)
+    fixed, sched = r["fixed"], r["scheduled"]
+    assert not fixed["steady_contact"]
+    assert sched["steady_contact"] and not sched["lost_contact_last_s"]
+    assert sched["force_error"] < 0.02
+    assert sched["max_dtau"] < fixed["max_dtau"]
+    assert sched["max_dtau_while_scale_rises"] < 0.1  # [N·m] per cycle
+
+
+def test_qp_keeps_endpoint_acceleration_direction_better_than_clipping() -> None:
+    r = allocation_comparison(duration_s=0.3)
+    assert r["qp"]["saturated_cycles"] > 50 and r["clip"]["saturated_cycles"] > 50
+    assert r["qp"]["median_angle_deg"] < 0.5 * r["clip"]["median_angle_deg"]
