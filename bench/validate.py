@@ -168,9 +168,11 @@ IMPEDANCE_HZ = 1.0
 IMPEDANCE_ZETA = 0.4
 COMPENSATOR_HZ = 2.0
 COMPENSATOR_ZETA = 0.7
-#: Null space (redundant tasks): posture frequency [Hz] and damping ratio on M̂_ii.
-POSTURE_HZ = 0.5
-POSTURE_ZETA = 1.0
+#: Null space (redundant tasks), on the diagonal M̂_ii of the nominal inertia at home: a weak
+#: posture stiffness K_q = M̂_ii (2π POSTURE_HZ)² and the damping D = 2 ζ (2π DAMPING_HZ) M̂_ii.
+POSTURE_HZ = 0.2
+DAMPING_HZ = 0.5
+DAMPING_ZETA = 1.0
 #: The plant's reflected rotor inertia on arms without a documented value: this fraction of the
 #: nominal joint-space inertia diagonal at home (the paper's arm: 0.04 kg·m², SPEC §4).
 ARMATURE_FRACTION = 0.2
@@ -266,8 +268,9 @@ def design(robot: Robot) -> Setup:
       compensator from 2.0 Hz, ζ 0.7 (the paper's).
     * The PID integral bound: the task force that takes the weakest joint to its limit at the
       reach, so the integrator can hold a real payload but never winds up past saturation.
-    * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii ω_n²``, ``D = 2 ζ ω_n M̂_ii``
-      (0.5 Hz, ζ 1) on the diagonal of the nominal inertia at home (docs/VALIDATION.md).
+    * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii (2π·0.2 Hz)²`` and
+      ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home
+      (docs/VALIDATION.md).
     """
     model = robot.model
     data = model.createData()
@@ -304,9 +307,8 @@ def design(robot: Robot) -> Setup:
     M = mass_matrix(model, data, q)
     nv = model.nv
     if nv > n:
-        w = 2.0 * math.pi * POSTURE_HZ
-        k_q = np.diag(M) * w**2
-        d_q = 2.0 * POSTURE_ZETA * w * np.diag(M)
+        k_q = np.diag(M) * (2.0 * math.pi * POSTURE_HZ) ** 2
+        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * DAMPING_HZ) * np.diag(M)
     else:
         k_q = np.zeros(nv)
         d_q = np.zeros(nv)

@@ -1,0 +1,195 @@
+"""``impedance validate`` (bench/validate.py): the acceleration-loop analysis, the battery, the CLI.
+
+The battery's durations are shortened here (module constants, read at call time) so that the
+closed-loop tests stay within a few seconds each; the full battery is ``impedance validate --all``.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from bench import validate as val
+from controller import load_robot
+
+SHORT = {"HOLD_S": 1.5, "FORCE_S": 1.8, "TRACK_S": 1.0, "SINGULAR_S": 0.9}
+#: For the plumbing tests (CLI, Dask): the figures are not asserted there.
+TINY = {"HOLD_S": 0.6, "FORCE_S": 0.6, "TRACK_S": 0.3, "SINGULAR_S": 0.3}
+
+
+@pytest.fixture
+def short_battery(monkeypatch):
+    for name, value in SHORT.items():
+        monkeypatch.setattr(val, name, value)
+
+
+@pytest.fixture
+def tiny_battery(monkeypatch):
+    for name, value in TINY.items():
+        monkeypatch.setattr(val, name, value)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_robot("panda")
+
+
+# --- SPEC §2: the acceleration feedback's iteration matrix --------------------------------------
+
+def test_unfiltered_loop_is_spec_iteration_matrix_with_null_space_eigenvalues_at_one(panda):
+    """I − M⁻¹ Jᵀ M_o J: eigenvalues 1 − μ (μ of Λ⁻¹ M_o) and exactly 1 on the null space."""
+    setup = val.design(panda)
+    m, d, q = panda.model, panda.model.createData(), panda.q_home
+    M = val.mass_matrix(m, d, q)
+    for task_rows, n_null in ((setup.task.rows, 1), (np.arange(3), 4)):
+        J = val._jacobian(m, d, q, panda.frame_id)[task_rows]
+        m_o = np.full(len(task_rows), 0.2)
+        A = val.acceleration_loop_matrix(M, M, J, m_o, 1e-3, filter_hz=None, lag_hz=None)
+        np.testing.assert_allclose(A, np.eye(7) - np.linalg.solve(M, J.T @ np.diag(m_o) @ J),
+                                   atol=1e-12)
+        ev = np.linalg.eigvals(A)
+        assert np.sum(np.abs(ev - 1.0) < 1e-9) == n_null
+        Lam = val.task_inertia(m, q, panda.frame_id, task_rows)
+        mu = np.linalg.eigvals(np.linalg.solve(Lam, np.diag(m_o))).real
+        task_ev = np.sort(ev[np.abs(ev - 1.0) >= 1e-9].real)
+        np.testing.assert_allclose(task_ev, np.sort(1.0 - mu), atol=1e-9)
+
+
+def test_plant_armature_pulls_the_null_space_eigenvalue_inside_the_unit_circle(panda):
+    setup = val.design(panda)
+    m, d, q = panda.model, panda.model.createData(), panda.q_home
+    M = val.mass_matrix(m, d, q)
+    J = val._jacobian(m, d, q, panda.frame_id)[setup.task.rows]
+    m_o = setup.impedance.inertia
+    exact = val.acceleration_loop_radius(M, M, J, m_o, 1e-3)
+    plant = 1.1 * M + np.diag(setup.armature)
+    assert exact == pytest.approx(1.0, abs=1e-9)  # marginal: the null space is not damped
+    assert val.acceleration_loop_radius(M, plant, J, m_o, 1e-3) < 0.999
+
+
+@pytest.mark.parametrize("name", val.ALL_ARMS)
+def test_designed_target_inertia_keeps_the_filtered_acceleration_loop_stable(name):
+    robot = load_robot(name)
+    setup = val.design(robot)
+    m, d, q = robot.model, robot.model.createData(), robot.q_home
+    M = val.mass_matrix(m, d, q)
+    J = val._jacobian(m, d, q, robot.frame_id)[setup.task.rows]
+    rho = val.acceleration_loop_radius(M, M, J, setup.impedance.inertia, val.CONTROL_DT)
+    assert rho <= 1.0 + 1e-9
+    assert setup.task.dim == (6 if robot.nv >= 6 else min(3, robot.nv))
+    redundant = robot.nv > setup.task.dim
+    assert bool(setup.posture_stiffness.any()) == redundant
+    assert setup.compensator.kp.min() >= 0.0
+
+
+# --- the battery, short ----------------------------------------------------------------------
+
+def test_pid_realises_the_target_stiffness_and_removes_the_hold_error_on_the_paper_arm(
+    short_battery,
+):
+    robot = load_robot("artra2")
+    setup = val.design(robot)
+    job = val.ArmJob(robot="artra2")
+    pid = val.hold_and_force_step(robot, setup, job, "pid")
+    conv = val.hold_and_force_step(robot, setup, job, "conventional")
+    assert pid["stable"] and conv["stable"]
+    assert pid["stiffness_error_pct"] < 5.0
+    assert pid["sse_m"] < 0.1 * conv["sse_m"]
+
+
+def test_panda_null_space_is_held_by_joint_damping_and_posture_in_a_6d_pose_task(
+    short_battery, panda,
+):
+    setup = val.design(panda)
+    assert setup.task.orientation and panda.nv == 7
+    out = val.hold_and_force_step(panda, setup, val.ArmJob(robot="panda"), "pid")
+    assert out["stable"]
+    assert out["null_drift_rad"] < val.NULL_DRIFT_MAX_RAD
+    assert out["stiffness_error_pct"] < 5.0
+    assert out["saturation"] == 0.0
+
+
+def test_singular_approach_keeps_the_command_finite_and_within_limits(short_battery):
+    robot = load_robot("ur5")
+    setup = val.design(robot)
+    out = val.approach_singular(robot, setup, val.ArmJob(robot="ur5"), "pid")
+    assert out["finite"] and out["stable"]
+    assert out["cond_end"] < 0.01  # the configuration reached is singular
+    assert out["peak_tau_ratio"] <= 1.0
+
+
+def test_a_failed_check_names_the_arm_and_the_check():
+    robot = load_robot("artra2")
+    setup = val.design(robot)
+    hold = {"stable": True, "sse_m": 1e-3, "stiffness_error_pct": 9.0, "peak_tau_ratio": 0.3,
+            "saturation": 0.0, "null_drift_rad": 0.0}
+    runs = {m: {"hold_force": dict(hold), "track": {"stable": True, "rms_m": 1e-3,
+                                                     "peak_tau_ratio": 0.3, "saturation": 0.0},
+                "singular": {"stable": m != "pd", "peak_tau_ratio": 0.3, "saturation": 0.0,
+                             "cond_end": 1e-3}} for m in val.MODES}
+    runs["conventional"]["hold_force"]["sse_m"] = 2e-3
+    rec = val.summarise(val.ArmJob(robot="artra2", variant="payload_5kg"), robot, setup, runs, 0.0)
+    assert not rec["passed"] and not rec["stable"]
+    text = "\n".join(rec["failures"])
+    assert "artra2+payload_5kg: stiffness (pid) realised 9.00 % off K_o" in text
+    assert "artra2+payload_5kg: singular (pd) not stable" in text
+    assert "artra2+payload_5kg: steady-state error (pid)" in text
+
+
+def test_an_arm_that_cannot_load_is_reported_not_raised():
+    rec = val._safe_validate(val.ArmJob(robot="no_such_arm"))
+    assert not rec["passed"] and rec["failures"][0].startswith("no_such_arm: battery raised")
+
+
+# --- the command ---------------------------------------------------------------------------
+
+def test_cli_writes_the_issue_json_schema(tiny_battery, tmp_path, capsys):
+    from bench.cli import main
+
+    path = tmp_path / "v.json"
+    code = main(["validate", "--robot", "double_pendulum", "--json", str(path), "--jobs", "1"])
+    doc = json.loads(path.read_text())
+    (arm,) = doc["arms"]
+    for key in ("name", "nv", "task_dim", "stable", "stiffness_error_pct", "sse_m",
+                "peak_tau_ratio", "passed"):
+        assert key in arm
+    assert set(arm["sse_m"]) == {"conventional", "pd", "pid"}
+    assert arm["name"] == "double_pendulum" and arm["nv"] == 2 and arm["task_dim"] == 2
+    out = capsys.readouterr().out
+    assert "double_pendulum" in out and "sse PID mm" in out
+    assert code == (0 if arm["passed"] else 1)
+
+
+def test_jobs_for_all_cover_every_arm_and_every_paper_arm_variant():
+    jobs = val.all_jobs()
+    labels = {j.label for j in jobs}
+    for arm in ("ur3", "ur5", "ur10", "panda", "kinova", "xarm7", "z1", "so100", "so101",
+                "double_pendulum", "artra3", "artra2"):
+        assert arm in labels
+    for v in ("mass_plus20", "mass_minus20", "payload_5kg", "long_forearm", "high_friction"):
+        assert f"artra3+{v}" in labels and f"artra2+{v}" in labels
+
+
+def test_sweep_runs_on_a_local_dask_cluster(tiny_battery):
+    distributed = pytest.importorskip("distributed")
+    jobs = [val.ArmJob(robot="double_pendulum"), val.ArmJob(robot="no_such_arm")]
+    # Threads, not processes: the workers see the shortened battery of this test.
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        results = val.run_dask(jobs, client, progress=False)
+    assert [r["name"] for r in results] == ["double_pendulum", "no_such_arm"]
+    assert results[0]["nv"] == 2 and not results[1]["passed"]
+    local = val.run_local(jobs[:1], workers=1, progress=False)
+    assert local[0]["sse_m"] == pytest.approx(results[0]["sse_m"])  # same seed, same numbers
+
+
+def test_user_urdf_path_with_frame_is_validated_like_a_registered_arm():
+    from controller.robots import URDF_DIR
+
+    job = val.ArmJob(urdf=str(URDF_DIR / "artra2.urdf"), frame="tool")
+    robot = job.load()
+    setup = val.design(robot)
+    assert robot.nv == 2 and setup.task.dim == 2
+    assert dataclasses.replace(job, variant="payload_5kg").label == "artra2+payload_5kg"
