@@ -53,8 +53,8 @@ def compare(path_a: str | Path, path_b: str | Path) -> str:
     b = flatten(json.loads(Path(path_b).read_text()))
     keys = [k for k in a if k in b]
     width = max((len(k) for k in keys), default=10)
-    lines = [f"{'figure':<{width}}  {'A':>12}  {'B':>12}  {'B/A':>7}",
-             f"{'':<{width}}  {str(path_a)[-12:]:>12}  {str(path_b)[-12:]:>12}"]
+    lines = [f"A = {path_a}", f"B = {path_b}",
+             f"{'figure':<{width}}  {'A':>12}  {'B':>12}  {'B/A':>7}"]
     for k in keys:
         ra = a[k]
         rb = b[k]
