@@ -1,0 +1,118 @@
+"""Closed-loop fault injection (issue 7, part 2): a quick subset of ``impedance faults``.
+
+The lock-step scenarios are deterministic and run in CI; the process-based ones (a stalled
+controller, a killed simulator) need real time and run here in their short form only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench import faults
+from rt.driver import RobotState
+from rt.monitors import MonitorConfig, MonitoredWatchdog, MonitorReason
+from rt.watchdog import WatchdogConfig
+
+
+def _wd(**kw):
+    return MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=10.0, stale_cycles=3),
+                             gravity=lambda q, out: out.fill(1.0), monitor=MonitorConfig(**kw))
+
+
+def _state(k, q=(0.0, 0.0), f=(0.0, 0.0, -5.0), noise=True):
+    s = RobotState(2, 2)
+    s.q[:] = q
+    s.wrench[:3] = f
+    if noise:
+        s.wrench[0] += 1e-3 * (k % 7)
+    s.t = k * 1e-3
+    s.seq = k
+    return s
+
+
+@pytest.mark.parametrize("fault", ["force_spike", "force_stuck", "sensor_dropout",
+                                   "encoder_glitch", "payload_drop"])
+def test_lockstep_fault_is_detected_and_ends_in_its_declared_safe_behaviour(fault):
+    row = faults.run_fault(fault)
+    assert row.detected, row.reported
+    assert row.safe_state_reached, row.as_dict()
+    assert row.torques_finite
+    assert row.time_to_detect_ms is not None and row.time_to_detect_ms <= 60.0
+
+
+def test_saturating_actuator_does_not_wind_up_the_integral():
+    row = faults.run_fault("actuator_saturation")
+    assert row.detected and row.safe_state_reached and row.torques_finite, row.as_dict()
+    assert row.extra["integral_term_bounded"]
+    assert row.extra["overshoot_after_release_mm"] < row.extra["overshoot_allowed_mm"]
+
+
+@pytest.mark.parametrize("fault", ["controller_stall", "simulator_killed"])
+def test_process_fault_is_detected_and_safe(fault):
+    row = faults.run_fault(fault)
+    assert row.detected and row.safe_state_reached and row.torques_finite, row.as_dict()
+
+
+def test_spike_is_held_back_and_the_controller_never_sees_it():
+    wd = _wd()
+    for k in range(10):
+        wd.check_state(_state(k), k)
+    s = _state(10, f=(0.0, 0.0, 395.0))
+    wd.check_state(s, 10)
+    assert s.wrench[2] == pytest.approx(-5.0, abs=1e-2)  # held
+    wd.check_state(_state(11), 11)
+    assert [e.reason for e in wd.events] == [MonitorReason.FORCE_SPIKE]
+    assert not wd.faulted
+
+
+def test_a_persistent_step_is_accepted_after_confirm_cycles():
+    wd = _wd(confirm_cycles=5)
+    for k in range(10):
+        wd.check_state(_state(k), k)
+    seen = []
+    for k in range(10, 20):
+        s = _state(k, f=(0.0, 0.0, -30.0))
+        wd.check_state(s, k)
+        seen.append(s.wrench[2])
+    assert seen[0] == pytest.approx(-5.0, abs=1e-2) and seen[-1] == pytest.approx(-30.0, abs=1e-2)
+    assert [e.reason for e in wd.events] == [MonitorReason.FORCE_STEP] and not wd.faulted
+
+
+def test_live_sensor_is_not_called_stuck_and_a_frozen_one_is():
+    wd = _wd(stuck_cycles=20)
+    for k in range(200):
+        assert wd.check_state(_state(k), k)
+    for k in range(200, 230):
+        wd.check_state(_state(k, noise=False), k)
+    assert wd.faulted and wd.first_fault.reason is MonitorReason.FORCE_STUCK
+
+
+def test_glitched_encoder_value_never_becomes_the_safe_modes_q():
+    wd = _wd()
+    for k in range(5):
+        wd.check_state(_state(k, q=(0.1, 0.2)), k)
+    wd.check_state(_state(5, q=(0.1, 0.7)), 5)
+    assert wd.faulted and wd.first_fault.reason is MonitorReason.ENCODER_GLITCH
+    np.testing.assert_allclose(wd._q_good, [0.1, 0.2])
+
+
+def test_out_of_range_force_latches():
+    wd = _wd(force_range_n=100.0)
+    wd.check_state(_state(0), 0)
+    wd.check_state(_state(1, f=(0.0, 0.0, 150.0)), 1)
+    assert wd.faulted and wd.first_fault.reason is MonitorReason.FORCE_RANGE
+
+
+def test_monitor_config_names_the_bad_value():
+    with pytest.raises(Exception, match="stuck_cycles"):
+        MonitorConfig(stuck_cycles=0)
+    with pytest.raises(Exception, match="force_range_n"):
+        MonitorConfig(force_range_n=float("nan"))
+
+
+def test_faults_command_is_registered():
+    from bench.cli import build_parser
+
+    args = build_parser().parse_args(["faults", "--json", "x.json", "--only", "force_spike"])
+    assert args.func is faults.main and args.only == ["force_spike"]
