@@ -257,6 +257,17 @@ def _check_inertias(path: Path, model: pin.Model) -> None:
         moving_mass += inertia.mass
     if moving_mass <= 0.0:
         raise UrdfError(path, "the moving bodies have no mass: no <inertial> elements?")
+    # Every joint must move some mass, else M(q) is singular (a link without <inertial>).
+    subtree = [float(model.inertias[j].mass) for j in range(model.njoints)]
+    for jid in range(model.njoints - 1, 0, -1):
+        subtree[model.parents[jid]] += subtree[jid]
+    for jid in range(1, model.njoints):
+        if subtree[jid] <= 0.0 and model.nvs[jid] > 0:
+            raise UrdfError(
+                path,
+                f"joint {model.names[jid]!r} moves no mass (its links have no <inertial>): the "
+                "joint-space inertia matrix would be singular",
+            )
 
 
 def load_urdf(
