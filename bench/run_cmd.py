@@ -29,7 +29,6 @@ import functools
 import json
 import math
 import sys
-import time
 from typing import Any
 
 import numpy as np
@@ -123,7 +122,9 @@ class _Callback:
         self.every = max(1, round(rate_hz / 2))
         self.progress = progress
         self.z0 = math.nan
-        self.t_wall0 = time.monotonic()
+        # One line rewritten in place on a terminal; one line per report in a log.
+        tty = sys.stderr.isatty()
+        self.lead, self.tail = ("\r  ", "   ") if tty else ("  ", "\n")
 
     def __call__(self, state: Any, period: float) -> Any:
         tau = self.ctrl.update(state.q, state.v, state.wrench, period)
@@ -138,8 +139,9 @@ class _Callback:
             if k == 0:
                 self.z0 = float(self.driver.endpoint[2])
             sys.stderr.write(
-                f"\r  t {state.t:6.2f} s  cycle {k:7d}  endpoint dz {1e3 * (self.driver.endpoint[2] - self.z0):+7.2f} mm"
-                f"  misses {rec.misses}  faults {len(self.loop.watchdog.faults)}   ")
+                f"{self.lead}t {state.t:6.2f} s  cycle {k:7d}  endpoint dz "
+                f"{1e3 * (self.driver.endpoint[2] - self.z0):+7.2f} mm  misses {rec.misses}  "
+                f"faults {len(self.loop.watchdog.faults)}{self.tail}")
             sys.stderr.flush()
         return tau
 
@@ -196,7 +198,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             now + loop.period_ns, period, 0.5))
         server_misses = drv.server_misses
         server_pid = drv.process.pid
-    if not args.quiet:
+    if not args.quiet and sys.stderr.isatty():
         out.write("\n")
 
     timing = result.timing
