@@ -32,6 +32,7 @@ Shared block layout (all little-endian, 8-byte aligned)::
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import os
@@ -495,20 +496,24 @@ class ShmDriver(Driver):
 
     def close(self) -> None:
         """Stop the server (politely, then by force) and free the shared block. Idempotent."""
-        if self.process is not None:
-            if self.process.is_alive() and self._lay is not None:
-                self.write(np.zeros(self.nv), FLAG_SHUTDOWN)
-                self.process.join(timeout=3.0)
-            if self.process.is_alive():
-                self.process.terminate()
-                self.process.join(timeout=3.0)
-            if self.process.is_alive():
-                self.process.kill()
-                self.process.join(timeout=3.0)
-        self.process = None
-        if self._block is not None:
-            if self._lay is not None:
-                self._lay.release()
-            self._lay = None
-            self._block.close()
-            self._block = None
+        try:
+            if self.process is not None:
+                if self.process.is_alive() and self._lay is not None:
+                    # A failed polite stop still ends in terminate/kill below.
+                    with contextlib.suppress(Exception):
+                        ShmDriver.write(self, np.zeros(self.nv), FLAG_SHUTDOWN)
+                    self.process.join(timeout=3.0)
+                if self.process.is_alive():
+                    self.process.terminate()
+                    self.process.join(timeout=3.0)
+                if self.process.is_alive():
+                    self.process.kill()
+                    self.process.join(timeout=3.0)
+        finally:
+            self.process = None
+            if self._block is not None:
+                if self._lay is not None:
+                    self._lay.release()
+                self._lay = None
+                self._block.close()
+                self._block = None
