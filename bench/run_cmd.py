@@ -28,6 +28,7 @@ import argparse
 import functools
 import json
 import math
+import os
 import sys
 from typing import Any
 
@@ -159,6 +160,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         args.fifo = 80 if args.fifo is None else args.fifo
         args.mlockall = True
         args.timer_slack_ns = 1 if args.timer_slack_ns is None else args.timer_slack_ns
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        if len(cpus) >= 2 and args.cpu is None and args.server_cpu is None:
+            args.server_cpu, args.cpu = cpus[0], cpus[-1]  # one core each, no migrations
     robot, ctrl, imp = _build_controller(args)
     nq, nv = robot.model.nq, robot.model.nv
     events = ((args.load_at, args.load),) if args.load > 0 else ()
@@ -251,6 +255,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                      "load_at_s": args.load_at, "overrun_policy": args.overrun,
                      "mass_scale": args.mass_scale, "busy_wait_us": args.busy_wait_us,
                      "fifo_priority": args.fifo, "timer_slack_ns": args.timer_slack_ns,
+                     "cpu": args.cpu, "server_cpu": args.server_cpu,
                      "seed": args.seed},
     }
     if args.npz:
@@ -339,7 +344,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--timer-slack-ns", type=int, default=None,
                    help="timer slack of both processes [ns] (the kernel's default is 50 µs)")
     p.add_argument("--rt", action="store_true",
-                   help="shorthand for --fifo 80 --mlockall --timer-slack-ns 1")
+                   help="shorthand for --fifo 80 --mlockall --timer-slack-ns 1, and the loop and "
+                        "the arm server pinned to the last and the first CPU")
     p.add_argument("--max-missed-commands", type=int, default=20,
                    help="arm side: consecutive missed commands before it brakes")
     p.add_argument("--stale-cycles", type=int, default=10,

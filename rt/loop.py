@@ -287,7 +287,8 @@ class ControlLoop:
                 periodic process.
 
         Returns:
-            The :class:`LoopResult`.
+            The :class:`LoopResult`. The timing records are reset at the start of each run; the
+            watchdog is not (a latched fault stays latched until ``watchdog.reset()``).
 
         Raises:
             RtConfigError: If a limit is given and is not positive.
@@ -303,6 +304,7 @@ class ControlLoop:
                 raise RtConfigError("max_cycles", max_cycles, "an integer >= 1")
             limit = max_cycles if limit is None else min(limit, max_cycles)
         self._stop = False
+        self.recorder.reset()  # the records and the summary are those of this run
         with RealtimeSession(self.realtime) as rt_report:
             reason, cycles = self._run(callback, limit, start_ns)
         faults = list(self.watchdog.faults) if self.watchdog is not None else []
