@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         tail_v = np.abs(np.diff(z[-101:])) * args.rate if z.size > 101 else np.array([0.0])
         response["final_speed_mm_s"] = 1e3 * float(np.max(tail_v))
     report: dict[str, Any] = {
-        "rate_hz": args.rate,
+        "rate_hz": int(args.rate) if float(args.rate).is_integer() else args.rate,
         "cycles": timing["cycles"],
         "missed_deadlines": timing["missed_deadlines"],
         "faults": [f.as_dict() for f in result.faults],

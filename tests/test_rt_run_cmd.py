@@ -44,7 +44,8 @@ def test_five_second_run_at_1khz_is_stable_and_reports_the_schema(tmp_path, caps
     for key in ("p50", "p99", "p999", "max"):
         assert report["wake_latency_us"][key] >= 0 and report["compute_us"][key] > 0
     assert set(report["realtime"]) >= {"sched_fifo", "mlockall", "affinity"}
-    assert report["rate_hz"] == 1000 and report["cycles"] == 5000
+    assert report["rate_hz"] == 1000 and isinstance(report["rate_hz"], int)
+    assert report["cycles"] == 5000
     assert report["faults"] == [] and report["stable"] is True
     r = report["response"]
     # The load sags the endpoint by about m g / K_o = 62 mm; PID removes the steady error.
