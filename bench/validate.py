@@ -458,11 +458,11 @@ def closed_loop(
         ratio[k] = float(np.max(np.abs(tau) / limit))
         sat[k] = ctrl.saturated
         arm.step(tau, CONTROL_DT)
-        x[k] = ctrl._meas[2, :npos]
-        xd[k] = ctrl._ref[2, :npos]
+        x[k] = ctrl.x
+        xd[k] = ctrl.x_d
         xt[k] = arm.endpoint_position()
         if ctrl.task.orientation:
-            rot[k] = float(np.linalg.norm(ctrl._err[2, 3:]))
+            rot[k] = float(np.linalg.norm(ctrl.target_error[3:]))
         vmax[k] = float(np.max(np.abs(arm.v)))
         qs[k] = arm.q
         if not (np.all(np.isfinite(arm.q)) and vmax[k] < 1e3):
@@ -550,7 +550,7 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
             return
         if k == 1:
             x0[:] = c.x_d
-            R0[:] = c._R_d
+            R0[:] = c.R_d
         t = k * CONTROL_DT
         xd[: len(axes)] = stroke * 0.5 * w * math.sin(w * t)
         xdd[: len(axes)] = stroke * 0.5 * w * w * math.cos(w * t)

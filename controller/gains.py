@@ -22,9 +22,15 @@ ArrayLike = float | Sequence[float] | np.ndarray
 
 
 def _axes(name: str, value: ArrayLike, n: int | None = None) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=float)).copy()
-    if arr.ndim != 1:
-        raise InvalidGainError(name, value, "expected a scalar or a 1-D per-axis vector")
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = None
+    if raw is None or raw.dtype.kind not in "iuf":
+        raise InvalidGainError(name, value, "expected a real number or a 1-D per-axis vector of them")
+    arr = np.atleast_1d(raw.astype(float)).copy()
+    if arr.ndim != 1 or arr.size == 0:
+        raise InvalidGainError(name, value, "expected a scalar or a non-empty 1-D per-axis vector")
     if n is not None:
         if arr.size == 1:
             arr = np.full(n, arr[0])
@@ -37,7 +43,7 @@ def _axes(name: str, value: ArrayLike, n: int | None = None) -> np.ndarray:
 
 
 def _broadcast(*named: tuple[str, ArrayLike]) -> list[np.ndarray]:
-    sizes = {np.atleast_1d(np.asarray(v, dtype=float)).size for _, v in named}
+    sizes = {_axes(n, v).size for n, v in named}
     sizes.discard(1)
     if len(sizes) > 1:
         raise InvalidGainError(
@@ -201,7 +207,7 @@ class CompensatorGains:
             raise InvalidGainError("frequency_hz", f.tolist(), "must be > 0 [Hz]")
         if np.any(z <= 0.0):
             raise InvalidGainError("damping_ratio", z.tolist(), "must be > 0")
-        if not (0.0 < integral_ratio < 1.0):
+        if not (isinstance(integral_ratio, (int, float)) and 0.0 < integral_ratio < 1.0):
             raise InvalidGainError("integral_ratio", integral_ratio, "must be in (0, 1)")
         w = 2.0 * math.pi * f
         kp = m * w**2 - k

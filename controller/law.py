@@ -17,6 +17,17 @@ errors are ``log(R_d Rᵀ)`` and ``log(R_m Rᵀ)``, in world axes.
 
 The controller is real-time safe: every buffer is allocated in ``__init__``; ``update`` works in
 place and returns a read-only view of its torque buffer.
+
+Implementation: the task-space part of a cycle is three small matrix–vector products over one
+stacked vector ``z`` (blocks of n = task dimension), so that a cycle costs few numpy calls::
+
+    z = [Ẍ, Ẋ, X, F_e, δ, δ̇, ∫e, Ẍ_d, Ẋ_d, X_d, c]
+    δ̈ = D z          (eq. 6)      then  δ̇ += h δ̈,  δ += h δ̇     (semi-implicit Euler)
+    e = E z = X_d + δ − X + c     then  ∫e += h e  (clamped: anti-windup)
+    F = H z = M_o(Ẍ_d − Ẍ) + B_o(Ẋ_d − Ẋ) + K_o(X_d − X) + K_p e + K_v ė + K_i ∫e
+
+On rotational axes X holds −log(R_d Rᵀ) (X_d stays 0) and ``c = log(exp(δ) R_d Rᵀ) − δ −
+log(R_d Rᵀ)`` corrects the first-order composition, so both errors are the exact log maps.
 """
 
 from __future__ import annotations
@@ -38,8 +49,19 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _F64 = np.dtype(np.float64)
 _W6 = (6,)
 
-# Rows of the stacked reference / measurement / gain matrices (see ``_ref``).
+#: Plausibility bounds on the measured state (Euclidean norms): a sample beyond them is a sensor
+#: or transport fault, refused before it can poison the estimator or the virtual reference.
+MAX_JOINT_POSITION = 1e3  # ‖q‖ [rad]
+MAX_JOINT_VELOCITY = 1e3  # ‖v‖ [rad/s]
+MAX_WRENCH = 1e6  # ‖(f, m)‖ [N, N·m]
+_NUMBER = (int, float, np.integer, np.floating)
+_max_reduce = np.maximum.reduce
+
+# Rows of the gain matrix ``_gain``: [M_o, B_o, K_o, K_p, K_v, K_i].
 _ACC, _VEL, _POS, _EPOS, _EVEL, _EINT = range(6)
+# Blocks of the stacked cycle vector ``z`` (module docstring).
+_Z_ACC, _Z_VEL, _Z_POS, _Z_FEXT, _Z_DEL, _Z_DELV, _Z_INT, _Z_ACCD, _Z_VELD, _Z_POSD, _Z_CORR = range(11)
+_NZ = 11
 
 
 class ImpedanceController:
@@ -109,23 +131,23 @@ class ImpedanceController:
         self.compensator = (
             compensator if compensator is not None else CompensatorGains.design(self.impedance)
         ).broadcast(n)
-        if mode not in MODES:
+        if not isinstance(mode, str) or mode not in MODES:
             raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
         for name, value in (
             ("acceleration_filter_hz", acceleration_filter_hz),
             ("switch_time", switch_time),
             ("max_dt", max_dt),
         ):
-            if not (math.isfinite(value) and value > 0.0):
-                raise InvalidGainError(name, value, "must be a finite value > 0")
+            if not (_is_number(value) and math.isfinite(value) and value > 0.0):
+                raise InvalidGainError(name, value, "must be a finite number > 0")
         self.acceleration_filter_hz = float(acceleration_filter_hz)
         self.switch_time = float(switch_time)
         self.max_dt = float(max_dt)
-        damping = np.broadcast_to(np.asarray(joint_damping, dtype=float), (nv,)).copy()
+        damping = _joint_vector("joint_damping", joint_damping, nv)
         if not np.all(np.isfinite(damping)) or np.any(damping < 0.0):
             raise InvalidGainError("joint_damping", joint_damping, "must be finite and >= 0")
         self.joint_damping = damping
-        k_q = np.broadcast_to(np.asarray(posture_stiffness, dtype=float), (nv,)).copy()
+        k_q = _joint_vector("posture_stiffness", posture_stiffness, nv)
         if not np.all(np.isfinite(k_q)) or np.any(k_q < 0.0):
             raise InvalidGainError("posture_stiffness", posture_stiffness, "must be finite and >= 0")
         if k_q.any() and model.nq != model.nv:
@@ -135,12 +157,12 @@ class ImpedanceController:
         self._q_posture_fixed = q_posture is not None
         self._q_posture = np.zeros(model.nq)
         if q_posture is not None:
-            qp = np.asarray(q_posture, dtype=float)
-            if qp.shape != (model.nq,) or not np.all(np.isfinite(qp)):
+            qp = _coerce(q_posture)
+            if not isinstance(qp, np.ndarray) or qp.dtype != _F64 or qp.shape != (model.nq,) or not np.all(np.isfinite(qp)):
                 raise InvalidGainError("q_posture", q_posture, f"must be {model.nq} finite values")
             self._q_posture[:] = qp
         limit = robot.torque_limit if torque_limit is None else torque_limit
-        self.torque_limit = np.broadcast_to(np.asarray(limit, dtype=float), (nv,)).copy()
+        self.torque_limit = _joint_vector("torque_limit", limit, nv)
         if not np.all(np.isfinite(self.torque_limit)) or np.any(self.torque_limit <= 0.0):
             raise InvalidGainError("torque_limit", limit, "must be finite and > 0 [N·m]")
 
@@ -160,31 +182,31 @@ class ImpedanceController:
         self._tau_view = self._tau.view()
         self._tau_view.flags.writeable = False
         self._J = np.zeros((n, nv))  # task Jacobian (selected LWA rows)
-        self._ref = np.zeros((6, n))  # [Ẍ_d, Ẋ_d, X_d, X_m, Ẋ_m, ∫e]
-        self._meas = np.zeros((6, n))  # [Ẍ,   Ẋ,   X,   X,   Ẋ,   0 ]
-        self._err = np.zeros((6, n))  # ref − meas
+        self._z = np.zeros((_NZ, n))  # the stacked cycle vector (module docstring)
+        self._zf = self._z.reshape(-1)  # flat view
+        z = self._z
+        self._z_acc, self._z_vel, self._z_pos, self._f_ext = z[_Z_ACC], z[_Z_VEL], z[_Z_POS], z[_Z_FEXT]
+        self._delta, self._delta_v, self._int = z[_Z_DEL], z[_Z_DELV], z[_Z_INT]
+        self._z_accd, self._z_veld, self._z_posd = z[_Z_ACCD], z[_Z_VELD], z[_Z_POSD]
+        self._z_corr = z[_Z_CORR]
         self._gain = np.zeros((6, n))  # [M_o, B_o, K_o, K_p, K_v, K_i]
-        self._weighted = np.zeros((6, n))
         self._force = np.zeros(n)  # task-space force of U_o + U_c [N]
-        self._f_ext = np.zeros(n)  # measured external force, task coordinates [N]
         self._wrench_world = np.zeros(6)
-        self._delta = np.zeros(n)  # δ = X_m − X_d
-        self._delta_v = np.zeros(n)
         self._delta_a = np.zeros(n)
         self._tmp_n = np.zeros(n)
         self._integral_max = np.zeros(n)
         self._integral_min = np.zeros(n)
-        self._ones6 = np.ones(6)
         self._q_shape, self._v_shape = (model.nq,), (nv,)
         self._gain_from = np.zeros((3, n))
         self._gain_to = np.zeros((3, n))
         self._R_d = np.eye(3)
-        self._sat = np.zeros(nv, dtype=bool)
+        self._neg_limit = -self.torque_limit
+        self._damping_on = bool(self.joint_damping.any())
         m_o = self.impedance
         self._gain[_ACC] = m_o.inertia
         self._gain[_VEL] = m_o.damping
         self._gain[_POS] = m_o.stiffness
-        self._inv_inertia = 1.0 / m_o.inertia
+        self._build_maps()
         # Compensator rows before the schedule's scale: the gain matrix itself without a schedule.
         self._schedule = schedule
         self._gc = self._gain[_EPOS:] if schedule is None else np.zeros((3, n))
@@ -195,6 +217,7 @@ class ImpedanceController:
         if allocation is not None:
             self._alloc = TorqueAllocator(allocation, nv, n)
             self.torque_limit = np.array(self._alloc.torque_limit, dtype=float)
+            self._neg_limit = -self.torque_limit
             self._data_minv = model.createData()
             self._Minv = np.zeros((nv, nv))
             self._tau_cmd = np.zeros(nv)
@@ -229,12 +252,9 @@ class ImpedanceController:
         q = self._as_vector("q", _coerce(q), self.model.nq)
         v = np.zeros(self.model.nv) if v is None else self._as_vector("v", _coerce(v), self.model.nv)
         pin.framesForwardKinematics(self.model, self.data, q)
-        self._ref.fill(0.0)
-        self._meas.fill(0.0)
-        self._ref[_POS, : self._np] = self._p[self._pos_sl]
+        self._z.fill(0.0)
+        self._z_posd[: self._np] = self._p[self._pos_sl]
         self._R_d[:] = self._R
-        self._delta.fill(0.0)
-        self._delta_v.fill(0.0)
         self._a_hat.fill(0.0)
         self._v_prev[:] = v
         if not self._q_posture_fixed:
@@ -271,13 +291,23 @@ class ImpedanceController:
         ``xd_d``/``xdd_d`` the full twist and its derivative (6,) [m/s, rad/s].
         """
         n, npos = self.task.dim, self._np
-        self._ref[_POS, :npos] = self._as_vector("x_d", _coerce(x_d), npos)
-        self._ref[_VEL] = 0.0 if xd_d is None else self._as_vector("xd_d", _coerce(xd_d), n)
-        self._ref[_ACC] = 0.0 if xdd_d is None else self._as_vector("xdd_d", _coerce(xdd_d), n)
+        # Validate everything first: a refused call changes nothing.
+        pos = self._as_vector("x_d", _coerce(x_d), npos)
+        vel = None if xd_d is None else self._as_vector("xd_d", _coerce(xd_d), n)
+        acc = None if xdd_d is None else self._as_vector("xdd_d", _coerce(xdd_d), n)
+        R = None
         if R_d is not None:
-            R = np.asarray(R_d, dtype=float)
-            if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
-                raise InvalidStateError("R_d", "must be a 3×3 rotation matrix")
+            R = _coerce(R_d)
+            if (
+                not isinstance(R, np.ndarray) or R.dtype != _F64 or R.shape != (3, 3)
+                or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+                or np.linalg.det(R) <= 0.0
+            ):
+                raise InvalidStateError("R_d", "must be a finite 3×3 rotation matrix (float64)")
+        self._z_posd[:npos] = pos
+        self._z_veld[:] = 0.0 if vel is None else vel
+        self._z_accd[:] = 0.0 if acc is None else acc
+        if R is not None:
             self._R_d[:] = R
 
     # ------------------------------------------------------------------------------------------
@@ -301,95 +331,95 @@ class ImpedanceController:
         """
         self._check(q, v, wrench, dt)
         model, data = self.model, self.data
-        npos = self._np
         a_hat, tmp = self._a_hat, self._tmp_nv
         if dt > 0.0:
             h = dt if dt < self.max_dt else self.max_dt
-            # â ← â + α ((v − v_prev)/dt − â): first-order low-pass of the velocity difference.
-            alpha = 1.0 - math.exp(-2.0 * math.pi * self.acceleration_filter_hz * dt)
+            # â ← (1 − α) â + (α/dt)(v − v_prev): first-order low-pass of the velocity difference.
+            alpha = 1.0 - math.exp(self._filter_rate * dt)
             np.subtract(v, self._v_prev, out=tmp)
-            tmp *= 1.0 / dt
-            tmp -= a_hat
-            tmp *= alpha
+            tmp *= alpha / dt
+            a_hat *= 1.0 - alpha
             a_hat += tmp
         else:
             h = 0.0
         self._v_prev[:] = v
 
-        # Kinematics at (q, v, â): placements, velocities, accelerations; then J and Ẍ.
+        # Kinematics at (q, v, â): placements, velocities, accelerations; J (and oMf) at once.
         pin.forwardKinematics(model, data, q, v, a_hat)
-        pin.computeJointJacobians(model, data)
-        pin.updateFramePlacement(model, data, self.frame_id)
+        J6 = pin.computeFrameJacobian(model, data, q, self.frame_id, _LWA)
         if self.sensor_frame_id != self.frame_id:
             pin.updateFramePlacement(model, data, self.sensor_frame_id)
         J = self._J
-        J[:] = pin.getFrameJacobian(model, data, self.frame_id, _LWA)[self._row_sl]
+        J[:] = J6[self._row_sl]
         acc = pin.getFrameClassicalAcceleration(model, data, self.frame_id, _LWA)
-
-        meas, ref = self._meas, self._ref
-        np.dot(J, v, out=meas[_VEL])  # Ẋ = J v
-        meas[_EVEL] = meas[_VEL]
-        if self.task.orientation:
-            meas[_ACC, :3] = acc.linear
-            meas[_ACC, 3:] = acc.angular
+        np.dot(J, v, out=self._z_vel)  # Ẋ = J v
+        orientation = self.task.orientation
+        if orientation:
+            self._z_acc[:3] = acc.linear
+            self._z_acc[3:] = acc.angular
+            self._z_pos[:3] = self._p
         else:
-            meas[_ACC] = acc.linear[self._pos_sl]
-        meas[_POS, :npos] = self._p[self._pos_sl]
-        meas[_EPOS, :npos] = meas[_POS, :npos]
+            self._z_acc[:] = acc.linear[self._pos_sl]
+            self._z_pos[:] = self._p[self._pos_sl]
 
         # Measured external force in world axes, at the control point.
         w = self._wrench_world
-        np.dot(self._R_s, wrench[:3], out=w[:3])
-        if self.task.orientation:
+        if orientation:
+            np.dot(self._R_s, wrench[:3], out=w[:3])
             np.dot(self._R_s, wrench[3:], out=w[3:])
             if self.sensor_frame_id != self.frame_id:
                 # moment about the control point: m_e = m_s + (p_s − p_e) × f
                 w[3:] += np.cross(self._p_s - self._p, w[:3])
-        self._f_ext[:] = w[self._row_sl]
+            self._f_ext[:] = w
+            R_err = self._R_d @ self._R.T
+            eps = pin.log3(R_err)
+            self._z_pos[3:] = -eps  # X_d − X on rotational axes is log(R_d Rᵀ)
+        elif self._np == 3:
+            np.dot(self._R_s, wrench[:3], out=self._f_ext)
+        else:
+            np.dot(self._R_s, wrench[:3], out=w[:3])
+            self._f_ext[:] = w[self._pos_sl]
 
-        # Virtual reference (eq. 6): M_o δ̈ + B_o δ̇ + K_o δ = F_e.
+        # Virtual reference (eq. 6): δ̈ = M_o⁻¹ (F_e − B_o δ̇ − K_o δ), semi-implicit Euler.
+        zf = self._zf
         if h > 0.0:
-            da, t = self._delta_a, self._tmp_n
-            np.multiply(self._gain[_VEL], self._delta_v, out=da)
-            np.multiply(self._gain[_POS], self._delta, out=t)
-            da += t
-            np.subtract(self._f_ext, da, out=da)
-            da *= self._inv_inertia
+            da = self._delta_a
+            np.dot(self._D, zf, out=da)
             da *= h
             self._delta_v += da
-            np.multiply(self._delta_v, h, out=t)
-            self._delta += t
-        np.add(ref[_POS], self._delta, out=ref[_EPOS])
-        np.add(ref[_VEL], self._delta_v, out=ref[_EVEL])
+            np.multiply(self._delta_v, h, out=da)
+            self._delta += da
+        if orientation:
+            d_rot = self._delta[3:]
+            self._z_corr[3:] = pin.log3(pin.exp3(d_rot) @ R_err)
+            self._z_corr[3:] -= d_rot
+            self._z_corr[3:] -= eps
 
-        # Errors of every term at once: rows [Ẍ_d−Ẍ, Ẋ_d−Ẋ, X_d−X, e, ė, ∫e].
-        err = self._err
-        np.subtract(ref, meas, out=err)
-        if self.task.orientation:
-            R_cur_T = self._R.T
-            err[_POS, 3:] = pin.log3(self._R_d @ R_cur_T)
-            err[_EPOS, 3:] = pin.log3(pin.exp3(self._delta[3:]) @ self._R_d @ R_cur_T)
         if h > 0.0:
             if self._blend < 1.0:
                 self._advance_blend(h)
             if self._schedule is not None:
                 self._apply_schedule(h)
-            if not self.saturated:  # anti-windup: integrate only while the output is free
-                np.multiply(err[_EPOS], h, out=self._tmp_n)
-                ref[_EINT] += self._tmp_n
-                np.minimum(ref[_EINT], self._integral_max, out=ref[_EINT])
-                np.maximum(ref[_EINT], self._integral_min, out=ref[_EINT])
-            err[_EINT] = ref[_EINT]
+            if self._ki_on and not self.saturated:
+                # ∫e += h e, only while the output is free (anti-windup), within ±limit/K_i.
+                e = self._tmp_n
+                np.dot(self._E, zf, out=e)
+                e *= h
+                self._int += e
+                np.minimum(self._int, self._integral_max, out=self._int)
+                np.maximum(self._int, self._integral_min, out=self._int)
+        if self._maps_stale:
+            self._build_force_map()
 
-        # F = M_o(Ẍ_d−Ẍ) + B_o(Ẋ_d−Ẋ) + K_o(X_d−X) + K_p e + K_v ė + K_i ∫e ; τ = rnea + Jᵀ F.
-        np.multiply(self._gain, err, out=self._weighted)
-        np.dot(self._ones6, self._weighted, out=self._force)
+        # F = H z ; τ = rnea(q, v, â) + Jᵀ F − D v (+ posture).
+        np.dot(self._H, zf, out=self._force)
         pin.rnea(model, data, q, v, a_hat)
         tau = self._tau
-        np.dot(self._force, self._J, out=tau)
+        np.dot(self._force, J, out=tau)
         tau += self._rnea_tau
-        np.multiply(self.joint_damping, v, out=tmp)
-        tau -= tmp
+        if self._damping_on:
+            np.multiply(self.joint_damping, v, out=tmp)
+            tau -= tmp
         if self._posture_on:  # K_q (q_posture − q), nq == nv checked in __init__
             np.subtract(self._q_posture, q, out=tmp)
             tmp *= self.posture_stiffness
@@ -400,10 +430,11 @@ class ImpedanceController:
             self._allocate(q, dt)
         else:
             np.abs(tau, out=tmp)
-            np.greater(tmp, self.torque_limit, out=self._sat)
-            self.saturated = bool(self._sat.any())
+            tmp -= self.torque_limit
+            self.saturated = bool(_max_reduce(tmp) > 0.0)
             if self.saturated:
-                np.clip(tau, -self.torque_limit, self.torque_limit, out=tau)
+                np.minimum(tau, self.torque_limit, out=tau)
+                np.maximum(tau, self._neg_limit, out=tau)
         if not math.isfinite(tau.dot(tau)):
             tau.fill(0.0)
         self.cycles += 1
@@ -420,27 +451,37 @@ class ImpedanceController:
     @property
     def x(self) -> np.ndarray:
         """Measured task position X of the last cycle (position axes) [m]."""
-        return self._meas[_POS, : self._np].copy()
+        return self._z_pos[: self._np].copy()
 
     @property
     def x_d(self) -> np.ndarray:
         """Target X_d (position axes) [m]."""
-        return self._ref[_POS, : self._np].copy()
+        return self._z_posd[: self._np].copy()
+
+    @property
+    def R_d(self) -> np.ndarray:
+        """Target orientation R_d (world) of a pose task; set at reset or by set_target."""
+        return self._R_d.copy()
 
     @property
     def x_m(self) -> np.ndarray:
         """Virtual reference X_m (position axes) [m]."""
-        return (self._ref[_POS, : self._np] + self._delta[: self._np]).copy()
+        return (self._z_posd[: self._np] + self._delta[: self._np]).copy()
 
     @property
     def error(self) -> np.ndarray:
         """e = X_m − X of the last cycle, every task axis [m, rad]."""
-        return self._err[_EPOS].copy()
+        return self._E @ self._zf
+
+    @property
+    def target_error(self) -> np.ndarray:
+        """X_d − X of the last cycle, every task axis (log(R_d Rᵀ) on rotations) [m, rad]."""
+        return self._z_posd - self._z_pos
 
     @property
     def integral(self) -> np.ndarray:
         """∫e dt of the compensator [m·s]."""
-        return self._ref[_EINT].copy()
+        return self._int.copy()
 
     @property
     def task_force(self) -> np.ndarray:
@@ -460,6 +501,31 @@ class ImpedanceController:
     def allocation_status(self) -> object | None:
         """The allocator's :class:`~controller.allocation.AllocationStatus` (None: clipping)."""
         return None if self._alloc is None else self._alloc.status
+
+    @property
+    def commanded_torque(self) -> np.ndarray | None:
+        """τ_cmd of the last cycle, before allocation (nv,) [N·m]; a copy. None without ``allocation=``."""
+        return None if self._alloc is None else self._tau_cmd.copy()
+
+    @property
+    def commanded_task_acceleration(self) -> np.ndarray | None:
+        """Ẍ_cmd of the last cycle (n,) [m/s², rad/s²]; a copy. None without ``allocation=``.
+
+        The endpoint acceleration that τ_cmd asks for, given to the QP:
+        ``Ẍ_cmd = Ẍ + J M̂⁻¹ (τ_cmd − rnea(q, v, â) + Jᵀ F_e)``. The allocated torque τ gives
+        ``Ẍ_cmd + J M̂⁻¹ (τ − τ_cmd)`` by the same model.
+        """
+        return None if self._alloc is None else self._xdd_cmd.copy()
+
+    @property
+    def inverse_inertia(self) -> np.ndarray | None:
+        """M̂(q)⁻¹ of the last cycle (nv, nv) [1/(kg·m²)], Pinocchio's; a copy. None without ``allocation=``."""
+        return None if self._alloc is None else self._Minv.copy()
+
+    @property
+    def task_jacobian(self) -> np.ndarray:
+        """Task Jacobian J of the last cycle (n, nv), world-aligned task rows; a copy."""
+        return self._J.copy()
 
     @property
     def compensator_gains(self) -> np.ndarray:
@@ -487,11 +553,12 @@ class ImpedanceController:
             self._blend = 1.0
             self._gc[:] = self._gain_to
             if np.all(ki <= 0):
-                self._ref[_EINT] = 0.0
+                self._int.fill(0.0)
         else:
             self._blend = 0.0
         if self._schedule is not None:
             self._scale_gains()
+        self._gains_changed()
 
     def _scale_gains(self) -> None:
         """Effective compensator rows s · base and the integral bound limit / (s K_i)."""
@@ -499,6 +566,7 @@ class ImpedanceController:
         np.multiply(self._gc, s, out=self._gain[_EPOS:])
         np.multiply(self._imax_base, 1.0 / s, out=self._integral_max)
         np.negative(self._integral_max, out=self._integral_min)
+        self._gains_changed()
 
     def _apply_schedule(self, h: float) -> None:
         """Advance the gain schedule on the measured force; bumpless in the integral term."""
@@ -506,7 +574,7 @@ class ImpedanceController:
         f = self._f_lin
         s_new = self._schedule.update(math.sqrt(f.dot(f)), h)
         if s_new != self._scale_now:
-            self._ref[_EINT] *= self._scale_now / s_new  # s_old K_i ∫e_old = s_new K_i ∫e_new
+            self._int *= self._scale_now / s_new  # s_old K_i ∫e_old = s_new K_i ∫e_new
             self._scale_now = s_new
         self._scale_gains()
 
@@ -526,7 +594,7 @@ class ImpedanceController:
         np.dot(self._Minv, tmp, out=t2)
         xdd = self._xdd_cmd
         np.dot(J, t2, out=xdd)
-        xdd += self._meas[_ACC]
+        xdd += self._z_acc
         alloc.allocate(cmd, J, self._Minv, self._tau_prev, dt, out=tau, xdd_cmd=xdd)
         self.saturated = alloc.status.saturated
         self._tau_prev[:] = tau
@@ -539,7 +607,50 @@ class ImpedanceController:
         g *= s
         g += self._gain_from
         if s >= 1.0 and not np.any(self._gain_to[2] > 0):
-            self._ref[_EINT] = 0.0  # integral fully faded out: forget it
+            self._int.fill(0.0)  # integral fully faded out: forget it
+        self._gains_changed()
+
+    def _gains_changed(self) -> None:
+        """The compensator rows of ``_gain`` changed: refresh H before the next force."""
+        if hasattr(self, "_H"):
+            self._maps_stale = True
+            self._ki_on = bool(self._gain[_EINT].any())
+
+    def _build_maps(self) -> None:
+        """The constant maps D, E and the parts of H (module docstring), from the impedance."""
+        n = self.task.dim
+        nz = _NZ * n
+        eye = np.eye(n)
+
+        def block(i: int, diag: np.ndarray) -> np.ndarray:
+            out = np.zeros((n, nz))
+            out[:, i * n : (i + 1) * n] = eye * diag
+            return out
+
+        m, b, k = self.impedance.inertia, self.impedance.damping, self.impedance.stiffness
+        one = np.ones(n)
+        self._D = block(_Z_FEXT, 1.0 / m) + block(_Z_DELV, -b / m) + block(_Z_DEL, -k / m)
+        self._E = block(_Z_POSD, one) + block(_Z_DEL, one) + block(_Z_POS, -one) + block(_Z_CORR, one)
+        self._H0 = (block(_Z_ACCD, m) + block(_Z_ACC, -m) + block(_Z_VELD, b) + block(_Z_VEL, -b)
+                    + block(_Z_POSD, k) + block(_Z_POS, -k))
+        self._P_kp = self._E.copy()  # K_p multiplies e = E z
+        self._P_kv = block(_Z_VELD, one) + block(_Z_DELV, one) + block(_Z_VEL, -one)  # ė
+        self._P_ki = block(_Z_INT, one)
+        self._H = self._H0.copy()
+        self._H_tmp = np.zeros((n, nz))
+        self._k_cols = [self._gain[r].reshape(n, 1) for r in (_EPOS, _EVEL, _EINT)]
+        self._filter_rate = -2.0 * math.pi * self.acceleration_filter_hz
+        self._maps_stale = True
+        self._ki_on = False
+
+    def _build_force_map(self) -> None:
+        """H = H0 + P_kp K_p + P_kv K_v + P_ki K_i for the compensator gains in effect."""
+        H, T = self._H, self._H_tmp
+        H[:] = self._H0
+        for pattern, col in zip((self._P_kp, self._P_kv, self._P_ki), self._k_cols):
+            np.multiply(pattern, col, out=T)
+            H += T
+        self._maps_stale = False
 
     def _check(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> None:
         if not self._ready:
@@ -553,13 +664,27 @@ class ImpedanceController:
             model = self.model
             for name, arr, size in (("q", q, model.nq), ("v", v, model.nv), ("wrench", wrench, 6)):
                 self._as_vector(name, arr, size)  # raises with the precise reason
-        s = q.dot(q) + v.dot(v) + wrench.dot(wrench)
-        if not math.isfinite(s):
-            for name, arr in (("q", q), ("v", v), ("wrench", wrench)):
+        # NaN fails every comparison, so one test per array covers non-finite and implausible.
+        if not (
+            q.dot(q) <= MAX_JOINT_POSITION**2 and v.dot(v) <= MAX_JOINT_VELOCITY**2
+            and wrench.dot(wrench) <= MAX_WRENCH**2
+        ):
+            for name, arr, bound, unit in (
+                ("q", q, MAX_JOINT_POSITION, "rad"), ("v", v, MAX_JOINT_VELOCITY, "rad/s"),
+                ("wrench", wrench, MAX_WRENCH, "N, N·m"),
+            ):
                 self._as_vector(name, arr, arr.shape[0])
-            raise InvalidStateError("q, v, wrench", "values too large to be physical (overflow)")
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise InvalidStateError("dt", f"measured period must be finite and >= 0 s, got {dt!r}")
+                norm = float(np.linalg.norm(arr))
+                if not norm <= bound:
+                    raise InvalidStateError(
+                        name, f"norm {norm:.3g} [{unit}] is beyond the plausible {bound:g}: "
+                        "a sensor or transport fault",
+                    )
+        if not (isinstance(dt, _NUMBER) and not isinstance(dt, bool) and math.isfinite(dt)
+                and dt >= 0.0):
+            raise InvalidStateError(
+                "dt", f"measured period must be a finite number >= 0 [s], got {dt!r}"
+            )
 
     @staticmethod
     def _as_vector(name: str, value: object, size: int) -> np.ndarray:
@@ -580,11 +705,25 @@ class ImpedanceController:
 
 
 def _coerce(value: object) -> object:
-    """Array-likes become float64 arrays outside the hot path; anything else is left to fail."""
+    """Real array-likes become float64 arrays outside the hot path; anything else (complex,
+    strings, ragged lists) is returned as is, for the shape/dtype check to refuse clearly."""
     try:
-        return np.asarray(value, dtype=float)
+        arr = np.asarray(value)
     except (TypeError, ValueError):
         return value
+    return arr.astype(float) if arr.dtype.kind in "iuf" else value
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, _NUMBER) and not isinstance(value, bool)
+
+
+def _joint_vector(name: str, value: object, nv: int) -> np.ndarray:
+    """A scalar or (nv,) real vector as a fresh float64 (nv,) array, or InvalidGainError."""
+    arr = _coerce(value)
+    if not isinstance(arr, np.ndarray) or arr.dtype != _F64 or arr.shape not in ((), (1,), (nv,)):
+        raise InvalidGainError(name, value, f"expected a real number or {nv} of them (one per joint)")
+    return np.broadcast_to(arr, (nv,)).copy()
 
 
 def _as_slice(indices: tuple[int, ...]) -> slice:

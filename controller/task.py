@@ -34,6 +34,8 @@ class TaskSpace:
     @classmethod
     def position(cls, axes: str = "xyz") -> TaskSpace:
         """Position task on the named world axes, e.g. ``"xz"`` (the paper's vertical plane)."""
+        if not isinstance(axes, str):
+            raise ConfigError("task", f"axes must be a string of 'x', 'y', 'z', got {axes!r}")
         try:
             idx = tuple(_AXIS[c] for c in axes.lower())
         except KeyError:
@@ -48,6 +50,8 @@ class TaskSpace:
     @classmethod
     def parse(cls, spec: str) -> TaskSpace:
         """``"xz"``, ``"xyz"`` or ``"pose"``."""
+        if not isinstance(spec, str):
+            raise ConfigError("task", f"task must be 'pose' or axes such as 'xz', got {spec!r}")
         return cls.pose() if spec.lower() in ("pose", "6d", "6") else cls.position(spec)
 
     @property

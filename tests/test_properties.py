@@ -16,10 +16,8 @@ Two families of properties, over every registered arm:
 Hypothesis runs derandomised (a fixed seed) with bounded example counts, so that CI is
 reproducible and the file stays well under a minute.
 
-Known gaps in code owned elsewhere (``controller/law.py``, ``controller/gains.py``,
-``controller/task.py``) are listed in :data:`KNOWN_GAPS`: the random tests skip those
-(input, kind) pairs, and ``test_known_gap_is_still_open`` asserts each of them as a strict
-``xfail``, so that a fix turns into an XPASS failure that asks for the entry to be removed.
+Open gaps go in :data:`KNOWN_GAPS` (the random tests skip those (input, kind) pairs); gaps the
+campaign found and that were fixed are in :data:`FIXED_GAPS`, each kept as a regression test.
 """
 
 from __future__ import annotations
@@ -229,9 +227,6 @@ def test_integral_stays_bounded_while_held_against_a_wall_for_seconds(name):
     assert_torque_ok(ctrl, tau)
 
 
-@pytest.mark.xfail(strict=True, reason="controller/law.py integrates ∫e in conventional/pd "
-                   "modes too (clamp ±inf since K_i = 0); switching to pid while the output is "
-                   "saturated carries that integral in unclamped")
 def test_integral_term_bounded_after_switching_to_pid_while_saturated():
     r = robot("artra2")
     imp = TargetImpedance.from_frequency([1.2, 2.0], [1.2, 1.0], [0.2, 0.4])
@@ -299,39 +294,7 @@ MAY_ACCEPT = {
 #: (where, kind) pairs that currently raise a bare TypeError/ValueError/AttributeError, or
 #: accept nonsense, in code this file's author does not own (reported in issue 7's note).
 KNOWN_GAPS: dict[tuple[str, str], str] = {
-    ("update.dt", "none"): "math.isfinite(None) raises TypeError in ImpedanceController._check",
-    ("update.dt", "string"): "TypeError from math.isfinite in ImpedanceController._check",
-    ("update.dt", "list"): "TypeError from math.isfinite in ImpedanceController._check",
-    ("update.dt", "array1"): "TypeError from math.isfinite on a 1-element array",
-    ("set_target.R_d", "complex"): "imaginary part silently discarded (ComplexWarning)",
-    ("set_target", "complex"): "imaginary part silently discarded by _coerce (ComplexWarning)",
-    ("reset", "complex"): "imaginary part silently discarded by _coerce (ComplexWarning)",
-    ("set_target.R_d", "ragged"): "np.asarray(R_d, float) raises ValueError in set_target",
-    ("set_target.R_d", "list_nan"): "a ragged nested list: ValueError in set_target",
-    ("set_target.R_d", "dict"): "np.asarray(R_d, float) raises TypeError in set_target",
-    ("set_target.atomic", "xd_d"): "set_target writes x_d before validating xd_d/xdd_d",
-    ("TargetImpedance", "string"): "np.asarray('1.0x', float) ValueError in gains._axes",
-    ("TargetImpedance", "ragged"): "inhomogeneous-shape ValueError in gains._broadcast",
-    ("TargetImpedance", "dict"): "float() TypeError in gains._broadcast",
-    ("TargetImpedance", "empty"): "an impedance with 0 axes is accepted",
-    ("TargetImpedance", "complex"): "imaginary part silently discarded in gains._axes",
-    ("CompensatorGains", "string"): "ValueError in gains._broadcast",
-    ("CompensatorGains", "ragged"): "ValueError in gains._broadcast",
-    ("CompensatorGains", "dict"): "TypeError in gains._broadcast",
-    ("CompensatorGains", "empty"): "gains with 0 axes are accepted",
-    ("CompensatorGains", "complex"): "imaginary part silently discarded in gains._axes",
-    ("design.integral_ratio", "none"): "TypeError: '<' between float and NoneType",
-    ("design.integral_ratio", "string"): "TypeError: '<' between float and str",
-    ("design.integral_ratio", "list"): "TypeError: '<' between float and list",
-    ("ImpedanceController.scalar", "none"): "math.isfinite(None) TypeError in __init__",
-    ("ImpedanceController.scalar", "string"): "math.isfinite(str) TypeError in __init__",
-    ("ImpedanceController.scalar", "list"): "math.isfinite(list) TypeError in __init__",
-    ("ImpedanceController.vector", "string"): "np.asarray(str, float) ValueError in __init__",
-    ("ImpedanceController.vector", "ragged"): "ValueError in __init__",
-    ("ImpedanceController.vector", "dict"): "TypeError in __init__",
-    ("ImpedanceController.vector", "longer"): "np.broadcast_to ValueError in __init__",
-    ("TaskSpace.position", "none"): "AttributeError: None.lower()",
-    ("TaskSpace.position", "number"): "AttributeError: float.lower()",
+    # (where, kind): reason. Empty: every gap found by the campaign has been fixed.
 }
 
 _STRING_LIKE = {"string", "dict", "ragged"}
@@ -545,9 +508,6 @@ def test_task_space_refuses_unknown_axes(spec):
         TaskSpace.parse(spec)
 
 
-@pytest.mark.xfail(strict=True, reason="controller/law.py accepts any finite |v| or |wrench| "
-                   "whose squares do not overflow; one absurd sample (1e30 rad/s) poisons â and "
-                   "X_m and the arm gets limit torques long after the inputs are sane again")
 @pytest.mark.parametrize("field", ["v", "wrench"])
 def test_one_absurd_finite_sample_does_not_poison_the_next_cycles(field):
     name = "ur5"
@@ -569,10 +529,54 @@ def test_one_absurd_finite_sample_does_not_poison_the_next_cycles(field):
 
 
 # ---------------------------------------------------------------------------------------------
-# the known gaps, one strict xfail each
+# gaps this campaign found and that were fixed: one regression test each
 # ---------------------------------------------------------------------------------------------
+FIXED_GAPS: dict[tuple[str, str], str] = {
+    # Found by this campaign and fixed; each stays as a regression test (what it used to do).
+    ("update.dt", "none"): "math.isfinite(None) raises TypeError in ImpedanceController._check",
+    ("update.dt", "string"): "TypeError from math.isfinite in ImpedanceController._check",
+    ("update.dt", "list"): "TypeError from math.isfinite in ImpedanceController._check",
+    ("update.dt", "array1"): "TypeError from math.isfinite on a 1-element array",
+    ("set_target.R_d", "complex"): "imaginary part silently discarded (ComplexWarning)",
+    ("set_target", "complex"): "imaginary part silently discarded by _coerce (ComplexWarning)",
+    ("reset", "complex"): "imaginary part silently discarded by _coerce (ComplexWarning)",
+    ("set_target.R_d", "ragged"): "np.asarray(R_d, float) raises ValueError in set_target",
+    ("set_target.R_d", "list_nan"): "a ragged nested list: ValueError in set_target",
+    ("set_target.R_d", "dict"): "np.asarray(R_d, float) raises TypeError in set_target",
+    ("set_target.atomic", "xd_d"): "set_target writes x_d before validating xd_d/xdd_d",
+    ("TargetImpedance", "string"): "np.asarray('1.0x', float) ValueError in gains._axes",
+    ("TargetImpedance", "ragged"): "inhomogeneous-shape ValueError in gains._broadcast",
+    ("TargetImpedance", "dict"): "float() TypeError in gains._broadcast",
+    ("TargetImpedance", "empty"): "an impedance with 0 axes is accepted",
+    ("TargetImpedance", "complex"): "imaginary part silently discarded in gains._axes",
+    ("CompensatorGains", "string"): "ValueError in gains._broadcast",
+    ("CompensatorGains", "ragged"): "ValueError in gains._broadcast",
+    ("CompensatorGains", "dict"): "TypeError in gains._broadcast",
+    ("CompensatorGains", "empty"): "gains with 0 axes are accepted",
+    ("CompensatorGains", "complex"): "imaginary part silently discarded in gains._axes",
+    ("design.integral_ratio", "none"): "TypeError: '<' between float and NoneType",
+    ("design.integral_ratio", "string"): "TypeError: '<' between float and str",
+    ("design.integral_ratio", "list"): "TypeError: '<' between float and list",
+    ("ImpedanceController.scalar", "none"): "math.isfinite(None) TypeError in __init__",
+    ("ImpedanceController.scalar", "string"): "math.isfinite(str) TypeError in __init__",
+    ("ImpedanceController.scalar", "list"): "math.isfinite(list) TypeError in __init__",
+    ("ImpedanceController.vector", "string"): "np.asarray(str, float) ValueError in __init__",
+    ("ImpedanceController.vector", "ragged"): "ValueError in __init__",
+    ("ImpedanceController.vector", "dict"): "TypeError in __init__",
+    ("ImpedanceController.vector", "longer"): "np.broadcast_to ValueError in __init__",
+    ("TaskSpace.position", "none"): "AttributeError: None.lower()",
+    ("TaskSpace.position", "number"): "AttributeError: float.lower()",
+}
+
+
+@pytest.mark.parametrize(("where", "kind"), sorted(FIXED_GAPS))
+def test_former_gap_is_refused_clearly(where, kind):
+    with pytest.raises(ImpedanceError):
+        _exercise_gap(where, kind)
+
+
 def _exercise_gap(where: str, kind: str) -> None:
-    """Run the input of a known gap; must raise an ImpedanceError (it does not, today)."""
+    """Run the input of a former gap; raises an ImpedanceError now that it is fixed."""
     name = "ur5"
     q, v, w = _valid_inputs(name)
     if where in ("reset", "set_target"):
@@ -617,10 +621,3 @@ def _exercise_gap(where: str, kind: str) -> None:
         TaskSpace.position(None if kind == "none" else 1.0)  # type: ignore[arg-type]
     else:  # pragma: no cover
         raise AssertionError(where)
-
-
-@pytest.mark.parametrize(("where", "kind"), sorted(KNOWN_GAPS))
-def test_known_gap_is_still_open(where, kind, request):
-    request.applymarker(pytest.mark.xfail(strict=True, reason=KNOWN_GAPS[(where, kind)]))
-    with pytest.raises(ImpedanceError):
-        _exercise_gap(where, kind)
