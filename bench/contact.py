@@ -46,6 +46,34 @@ an ideal sensor no loop zero enters the right half-plane. A force-sensor lag doe
 (100 Hz sensor, continuous model: zeros at 23 ± 214j rad/s for k_e = 10⁵ N/m), which is the
 paper's mechanism: then s* falls sharply with k_e.
 
+**The matched simulation axis and the dip near 6.5·10³ N/m.** For the axis the nonlinear check
+uses (:func:`matched_axis`: artra2, m = 0.779 kg, m̂ = 0.670 kg, PID, 50 Hz sensor low-pass),
+s* is 53.0, 53.7, 54.2 at k_e = 10³, 3·10³, 6·10³ N/m, then 14.2 at 7·10³, 10.9 at 10⁴,
+11.4 at 2·10⁴, 14.5 at 5·10⁴ and 17.3 at 10⁵. The sharp drop is a change of which pole pair
+crosses, and it is physical (in the model; the simulation agrees within 1–9 %, see
+:func:`simulated_boundary`):
+
+- below it, the pair that crosses is at ≈ 88 Hz (552 rad/s at s*), the sampled velocity loop
+  (s K_v on 0.78 kg through the 20 Hz lag, the 40 Hz estimator and the 1 ms sample), nearly
+  independent of k_e: not a contact instability;
+- the contact branch (10–21 Hz) ends, as s → ∞, at a complex pair of loop zeros. These are the
+  zero dynamics "X follows X_m": the virtual reference (M_o, B_o, K_o) driven through the lagging
+  sensor by the wall, :math:`(M_o\lambda^2 + B_o\lambda + K_o)(1 + \lambda/\omega_s) +
+  k_e + b_e\lambda = 0`, unstable when :math:`k_e` exceeds roughly
+  :math:`\omega_s (B_o + b_e)` (Routh; continuous estimate 5.2·10³ N/m, the sampled model's
+  zeros cross at 6.6·10³ N/m: −0.03 + 57.1j at 6.5·10³, +0.22 + 59.1j at 7·10³ rad/s). Below
+  that stiffness the contact branch never crosses; above it, it crosses at a finite s, and that
+  s* falls abruptly to ≈ 11 — the paper's "zero moves into the instability region" (Fig. 7);
+- above ≈ 1.3·10⁴ N/m s* rises slowly again (17.3 at 10⁵) because with ζ_e fixed the wall's
+  damping b_e = 2 ζ_e √(k_e m) grows and the branch starts further left.
+
+Near 10⁴ N/m the contact branch is flat in s (σ changes by ≈ 0.3 s⁻¹ per unit of s), so the
+boundary is only as good as the growth-rate estimate; :func:`identify_modes` recovers the model's
+σ to within 0.03 s⁻¹ there (σ = −0.86 vs −0.83 s⁻¹ at 0.8 s*, +0.48 vs +0.51 s⁻¹ at 1.2 s*).
+An earlier estimate (slope of the peak-to-peak force in 50 ms windows over 0.6 s) reported
+growth at 0.8 s*: the window was half the 10 Hz period and the p-p was dominated by the
+decaying non-oscillating modes (−4.9 and −6.6 s⁻¹).
+
 The analysis functions take plain numbers (:class:`ContactAxis`, :class:`Environment`) so that a
 simulation can call :func:`critical_gain_scale` with the parameters of its arm and wall and compare
 the nonlinear boundary with the prediction.
@@ -81,6 +109,8 @@ __all__ = [
     "loop_zeros",
     "critical_gain_scale",
     "critical_gain_curve",
+    "identify_modes",
+    "growth_rate",
     "analyse",
     "add_parser",
 ]
@@ -686,6 +716,10 @@ def critical_gain_curve(
 #     noise, no torque non-linearity, exact link masses (those are not in the linear model);
 #   * the law: 1 kHz, 40 Hz acceleration filter, PID, only the contact axis's gains scaled by s;
 #   * the wall: k_e, b_e = 2 ζ_e √(k_e m) with ζ_e = 0.05, pre-loaded to the contact equilibrium.
+# Not matched, and measured: the plant integrates at physics_dt = 1e-4 s, which adds ≈ 7 s⁻¹ of
+# numerical damping to the 88 Hz velocity-loop branch (σ at k_e = 10³, s = 50: −11.6 s⁻¹ at
+# 1e-4 s, −8.0 at 5e-5, −5.8 at 2e-5, −5.1 at 1e-5; linear −4.4), so where that branch is the
+# one that crosses (k_e below ≈ 6.5·10³ N/m) the simulated boundary lies 5–9 % above s*.
 
 
 @dataclass(frozen=True)
@@ -801,6 +835,79 @@ def _scaled_gains(scale_z: float) -> Any:
                             kp_pid=base.kp_pid * f, kv_pid=base.kv_pid * f)
 
 
+def identify_modes(
+    y: Sequence[float] | FloatArray,
+    dt: float,
+    max_order: int = 16,
+    rel_tol: float = 1e-9,
+) -> list[dict[str, float]]:
+    """Modes of a sampled free response by the matrix-pencil method: λ [1/s] and amplitude.
+
+    The signal is modelled as :math:`y_k = c + \\sum_j a_j z_j^k` (an LTI system's free
+    response from any initial state). The constant c (the equilibrium) is removed exactly by
+    working on the first difference :math:`\\Delta y_k = \\sum_j a_j (z_j - 1) z_j^k`, whose
+    Hankel matrix has rank equal to the number of modes; its leading singular vectors give the
+    poles as the eigenvalues of the shift pencil (Hua & Sarkar's matrix pencil). The amplitudes
+    a_j of the *original* signal then come from a least-squares fit of c and the a_j. Each mode's
+    weight is its RMS contribution over the record, so a mode that starts small and grows counts
+    by where it ends up.
+
+    Unlike an envelope of peak-to-peak values in fixed windows, this needs no window longer than
+    the oscillation's period, separates the decaying non-oscillating modes from the oscillation,
+    and resolves a real part of a fraction of 1/s from a few tenths of a second of record.
+
+    Args:
+        y: Samples of the response (at least 40).
+        dt: Sample period [s].
+        max_order: Largest number of modes kept.
+        rel_tol: Singular values below ``rel_tol`` × the largest are noise (model order).
+
+    Returns:
+        One dict per mode, ``{"real" [1/s], "imag" [rad/s] (>= 0: one entry per complex pair),
+        "amplitude", "weight"}`` (weight: RMS contribution / the largest one), by decreasing
+        weight.
+
+    Raises:
+        ConfigError: Too short a record, or a non-finite sample.
+    """
+    x = np.asarray(y, dtype=np.float64)
+    if x.ndim != 1 or x.size < 40 or not np.all(np.isfinite(x)):
+        raise ConfigError("y", f"needs >= 40 finite samples, got shape {x.shape}")
+    d = np.diff(x)
+    n = d.size
+    rows = n // 2
+    hankel = np.lib.stride_tricks.sliding_window_view(d, n - rows + 1)[:rows]
+    _, sv, vt = np.linalg.svd(hankel, full_matrices=False)
+    if sv[0] == 0.0:
+        return []
+    order = int(min(max_order, np.count_nonzero(sv > rel_tol * sv[0])))
+    v = vt[:order].T
+    z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:]).astype(np.complex128)
+    z = z[np.abs(z) > 1e-12]
+    k = np.arange(x.size)
+    basis = np.column_stack([np.ones(x.size, dtype=np.complex128)] + [zj**k for zj in z])
+    coef = np.linalg.lstsq(basis, x.astype(np.complex128), rcond=None)[0][1:]
+    lam = np.log(z) / dt
+    rms = np.abs(coef) * np.sqrt(np.mean(np.abs(basis[:, 1:]) ** 2, axis=0))
+    top = float(rms.max()) if rms.size else 0.0
+    modes = [
+        {"real": float(lj.real), "imag": float(lj.imag), "amplitude": float(abs(cj)),
+         "weight": float(wj / top) if top > 0.0 else 0.0}
+        for lj, cj, wj in zip(lam, coef, rms, strict=True) if lj.imag >= -1e-9
+    ]
+    return sorted(modes, key=lambda m: -m["weight"])
+
+
+def growth_rate(y: Sequence[float] | FloatArray, dt: float, min_weight: float = 1e-3) -> float:
+    """Largest real part [1/s] among the modes of ``y`` that carry weight (:func:`identify_modes`).
+
+    > 0: the response grows (unstable); < 0: every significant mode decays.
+    Modes whose RMS contribution is below ``min_weight`` × the largest are fitting residue.
+    """
+    modes = [m for m in identify_modes(y, dt) if m["weight"] >= min_weight]
+    return max(m["real"] for m in modes) if modes else -math.inf
+
+
 def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = ContactSim(),
                      q0: FloatArray | None = None, mass: float | None = None) -> dict[str, Any]:
     """Simulate the arm on a wall of stiffness k_e with the contact-axis gains scaled by s.
@@ -808,12 +915,15 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
     The wall is placed so that the endpoint at q0 penetrates by F/k_e and X_d lies F/K_o beyond
     it: the conventional law is then at its contact equilibrium, where X_m = X, so switching the
     compensator on (0.2 s ramp) adds nothing; a 5 ms unsensed force pulse then perturbs it.
-    The growth rate σ of the oscillation is the slope of log(peak-to-peak contact force in 50 ms
-    windows) over the observation [1/s]: σ > 0 is a growing oscillation (unstable).
+    The contact force after the pulse is a free response of the (now time-invariant) loop; its
+    modes are identified (:func:`identify_modes`) and the growth rate σ is the largest real part
+    among them [1/s] (σ > 0: a growing oscillation, unstable). The record is cut where the force
+    first leaves ``(0, 2F)`` (contact about to be lost: the wall is no longer linear).
 
     Returns:
-        ``{"stiffness", "gain_scale", "growth_rate", "envelope" (N, per 50 ms), "stable",
-        "lost_contact"}``.
+        ``{"stiffness", "gain_scale", "growth_rate", "frequency_hz" (of the mode with the largest
+        real part), "modes" (the significant ones), "envelope" (N, peak-to-peak per 50 ms),
+        "stable", "lost_contact"}``.
     """
     from controller.law import ImpedanceController
     from controller.robots import load_robot
@@ -830,8 +940,9 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
     arm.reset(q0)
     p0 = arm.endpoint_position()
     F = setup.force
-    arm.environment = Wall.with_damping_ratio(p0 + [0.0, 0.0, F / stiffness], [0.0, 0.0, 1.0],
-                                              stiffness, setup.env_damping_ratio, mass)
+    wall = Wall.with_damping_ratio(p0 + [0.0, 0.0, F / stiffness], [0.0, 0.0, 1.0],
+                                   stiffness, setup.env_damping_ratio, mass)
+    arm.environment = wall
     ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, _scaled_gains(gain_scale),
                                mode="conventional")
     r = arm.read()
@@ -849,47 +960,82 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
         r = arm.read()
         tau = ctrl.update(r.q, r.v, r.wrench, dt if i else 0.0)
         arm.step(tau, dt)
-        fz[i] = arm._f_env[2]
+        fz[i] = wall.last_force
     w = fz[n_kick + 5:]
+    out_of_range = np.flatnonzero(np.abs(w - F) >= 0.5 * F)
+    rec = w if out_of_range.size == 0 else w[: max(40, int(out_of_range[0]))]
+    modes = [m for m in identify_modes(rec, dt) if m["weight"] >= 1e-3]
+    lead = max(modes, key=lambda m: m["real"]) if modes else None
+    sigma = lead["real"] if lead is not None else -math.inf
     win = int(round(0.05 / dt))
     env = np.array([np.ptp(w[j:j + win]) for j in range(0, w.size - win + 1, win)])
-    slope = float(np.polyfit(np.arange(env.size) * win * dt, np.log(env + 1e-9), 1)[0])
     return {
-        "stiffness": float(stiffness), "gain_scale": float(gain_scale), "growth_rate": slope,
-        "envelope": env.tolist(), "stable": bool(slope < 0.0),
+        "stiffness": float(stiffness), "gain_scale": float(gain_scale), "growth_rate": sigma,
+        "frequency_hz": None if lead is None else lead["imag"] / (2.0 * math.pi),
+        "modes": modes, "envelope": env.tolist(), "stable": bool(sigma < 0.0),
         "lost_contact": bool(np.any(w <= 0.0)),
     }
 
 
 def simulated_boundary(stiffness: float, setup: ContactSim = ContactSim(), bracket: float = 0.2,
-                       bisections: int = 3) -> dict[str, Any]:
-    """Predicted s* against the simulation: runs at (1 ± bracket) s*, then bisects the boundary.
+                       refinements: int = 1) -> dict[str, Any]:
+    """Predicted s* against the simulation: runs at (1 ± bracket) s*, then the simulated boundary.
+
+    The real part σ(s) of the branch that crosses is smooth in s, so the boundary σ = 0 is found
+    by regula falsi on the bracket: the branch is the mode that is unstable in the run above
+    (followed by frequency in the other runs), its σ interpolated linearly between the two
+    runs, then ``refinements`` more runs at the interpolated scale, each replacing the bracket
+    end of its stability. Each run
+    is also compared with the linear model at the same scale: ``sigma_linear`` is the largest
+    real part of the sampled model's poles, the figure the simulation's σ estimates.
 
     Returns:
         ``{"stiffness", "predicted", "below": run at (1−bracket) s*, "above": run at
-        (1+bracket) s*, "agrees": stable below and unstable above, "simulated": the bisected
-        boundary (or None when the bracket does not hold), "ratio": simulated / predicted}``.
+        (1+bracket) s*, "agrees": stable below and unstable above, "simulated": the boundary
+        (None when the bracket does not hold), "ratio": simulated / predicted, "runs": every run
+        as (s, σ_sim, σ_linear)}``.
     """
     q0 = contact_configuration(setup)
     axis = matched_axis(setup, q0)
+    env = Environment.with_damping_ratio(stiffness, setup.env_damping_ratio, axis.mass)
     s_pred = critical_gain_scale(stiffness, axis, damping_ratio=setup.env_damping_ratio)
-    lo_run = simulate_contact(stiffness, (1 - bracket) * s_pred, setup, q0, axis.mass)
-    hi_run = simulate_contact(stiffness, (1 + bracket) * s_pred, setup, q0, axis.mass)
+    runs: list[dict[str, float]] = []
+
+    def run(s: float) -> dict[str, Any]:
+        res = simulate_contact(stiffness, s, setup, q0, axis.mass)
+        res["sigma_linear"] = stability_margin(axis, env, s)
+        runs.append({"gain_scale": s, "sigma_sim": res["growth_rate"],
+                     "sigma_linear": res["sigma_linear"]})
+        return res
+
+    lo_run = run((1 - bracket) * s_pred)
+    hi_run = run((1 + bracket) * s_pred)
     agrees = lo_run["stable"] and not hi_run["stable"]
     s_sim: float | None = None
     if agrees:
-        lo, hi = (1 - bracket) * s_pred, (1 + bracket) * s_pred
-        for _ in range(bisections):
-            mid = math.sqrt(lo * hi)
-            if simulate_contact(stiffness, mid, setup, q0, axis.mass)["stable"]:
-                lo = mid
+        # Follow the branch that is unstable in the run above: in every run, the mode nearest
+        # in frequency to it (below s*, the largest real part may belong to another branch).
+        f_u = hi_run["frequency_hz"]
+
+        def branch_sigma(res: dict[str, Any]) -> float:
+            near = min(res["modes"], key=lambda m: abs(m["imag"] / (2.0 * math.pi) - f_u))
+            return float(near["real"])
+
+        s_lo, g_lo = lo_run["gain_scale"], branch_sigma(lo_run)
+        s_hi, g_hi = hi_run["gain_scale"], hi_run["growth_rate"]
+        for i in range(refinements + 1):
+            s_sim = s_lo - g_lo * (s_hi - s_lo) / (g_hi - g_lo)
+            if i == refinements:
+                break
+            res = run(s_sim)
+            if res["stable"]:
+                s_lo, g_lo = s_sim, branch_sigma(res)
             else:
-                hi = mid
-        s_sim = math.sqrt(lo * hi)
+                s_hi, g_hi = s_sim, branch_sigma(res)
     return {
         "stiffness": float(stiffness), "predicted": s_pred, "below": lo_run, "above": hi_run,
         "agrees": bool(agrees), "simulated": s_sim,
-        "ratio": None if s_sim is None else s_sim / s_pred,
+        "ratio": None if s_sim is None else s_sim / s_pred, "runs": runs,
     }
 
 
@@ -946,8 +1092,9 @@ def schedule_comparison(
         arm.reset(q0)
         p0 = arm.endpoint_position()
         wall_z = p0[2] - 0.005
-        arm.environment = Wall.with_damping_ratio([p0[0], p0[1], wall_z], [0.0, 0.0, 1.0],
-                                                  stiffness, setup.env_damping_ratio, axis.mass)
+        wall = Wall.with_damping_ratio([p0[0], p0[1], wall_z], [0.0, 0.0, 1.0],
+                                       stiffness, setup.env_damping_ratio, axis.mass)
+        arm.environment = wall
         ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, _scaled_gains(1.0),
                                    mode="pid", schedule=sched)
         r = arm.read()
@@ -969,7 +1116,7 @@ def schedule_comparison(
             taus[i] = tau
             s[i] = ctrl.gain_scale
             arm.step(tau, dt)
-            f[i] = arm._f_env[2]
+            f[i] = wall.last_force
         last = f[-int(round(1.0 / dt)):]
         win = int(round(0.05 / dt))
         tail = f[int(round(2.0 / dt)):]
@@ -999,8 +1146,8 @@ def allocation_comparison(duration_s: float = 0.4, step_m: float = 0.2,
     artra2 (rated 120 N·m), a stiff target impedance (2 kg, ``frequency_hz``, ζ 0.7) and a
     diagonal step of X_d by ``step_m`` in x and z: the law commands several hundred N·m. Each
     saturated cycle, the angle between the commanded endpoint acceleration Ẍ_cmd (what τ_cmd
-    would give, the law's ``xdd_cmd``) and the one the allocated torque gives,
-    Ẍ_cmd + J M̂⁻¹ (τ − τ_cmd), is recorded (model-based: the allocator's own criterion).
+    would give, ``ImpedanceController.commanded_task_acceleration``) and the one the allocated
+    torque gives, Ẍ_cmd + J M̂⁻¹ (τ − τ_cmd), is recorded (model-based: the allocator's own criterion).
 
     Returns:
         Per policy: median / p90 angle [deg] over saturated cycles, their count, the final
@@ -1033,8 +1180,10 @@ def allocation_comparison(duration_s: float = 0.4, step_m: float = 0.2,
             r = arm.read()
             tau = ctrl.update(r.q, r.v, r.wrench, dt if i else 0.0)
             if ctrl.saturated:
-                cmd = ctrl._xdd_cmd
-                ach = cmd + ctrl._J @ ctrl._Minv @ (tau - ctrl._tau_cmd)
+                cmd, minv, tau_cmd = (ctrl.commanded_task_acceleration, ctrl.inverse_inertia,
+                                      ctrl.commanded_torque)
+                assert cmd is not None and minv is not None and tau_cmd is not None
+                ach = cmd + ctrl.task_jacobian @ minv @ (tau - tau_cmd)
                 c = float(cmd @ ach / (np.linalg.norm(cmd) * np.linalg.norm(ach) + 1e-300))
                 angles.append(math.degrees(math.acos(max(-1.0, min(1.0, c)))))
             arm.step(tau, dt)
@@ -1234,15 +1383,18 @@ def _run_sim(args: argparse.Namespace, result: dict[str, Any]) -> None:
     axis = matched_axis(setup, q0)
     print(f"\nsimulated contact (matched plant, q = {np.round(q0, 4).tolist()} rad): {axis!r}")
     print(f"{'k_e [N/m]':>12}  {'s* linear':>10}  {'s* sim':>8}  {'sim/lin':>7}  "
-          f"{'σ at 0.8 s*':>11}  {'σ at 1.2 s*':>11}")
+          f"{'σ sim|lin at 0.8 s*':>19}  {'σ sim|lin at 1.2 s*':>19}  {'f [Hz]':>6}")
     rows = []
     for k in args.sim_stiffness:
-        b = simulated_boundary(k, setup, bisections=args.sim_bisections)
+        b = simulated_boundary(k, setup, refinements=args.sim_refinements)
         rows.append(b)
         sim = "—" if b["simulated"] is None else f"{b['simulated']:.3g}"
         ratio = "—" if b["ratio"] is None else f"{b['ratio']:.3f}"
+        lo, hi = b["below"], b["above"]
+        f_hz = "—" if hi["frequency_hz"] is None else f"{hi['frequency_hz']:.3g}"
         print(f"{k:12.4g}  {b['predicted']:10.4g}  {sim:>8}  {ratio:>7}  "
-              f"{b['below']['growth_rate']:11.3g}  {b['above']['growth_rate']:11.3g}")
+              f"{lo['growth_rate']:9.3g}|{lo['sigma_linear']:<9.3g}  "
+              f"{hi['growth_rate']:9.3g}|{hi['sigma_linear']:<9.3g}  {f_hz:>6}")
     result["simulation"] = {"setup": asdict(setup), "q": q0.tolist(), "boundary": rows}
     sc = schedule_comparison(args.sim_stiffness[-1], high_scale=args.high_scale, setup=setup)
     result["scheduling"] = sc
@@ -1350,9 +1502,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     sim = p.add_argument_group("nonlinear check (simulated arm against a wall)")
     sim.add_argument("--sim", action="store_true",
                      help="also simulate: boundary vs prediction, scheduling, QP vs clip")
-    sim.add_argument("--sim-stiffness", type=float, nargs="+", default=[1e3, 1e4, 1e5],
+    sim.add_argument("--sim-stiffness", type=float, nargs="+", default=[1e3, 3e3, 1e4, 3e4, 1e5],
                      help="[N/m]; the last one is the rigid wall of the scheduling comparison")
-    sim.add_argument("--sim-bisections", type=int, default=3)
+    sim.add_argument("--sim-refinements", type=int, default=1,
+                     help="runs refining the simulated boundary after the ±20 %% bracket")
     sim.add_argument("--high-scale", type=float, default=30.0,
                      help="fixed high gain scale of the scheduling comparison")
     out = p.add_argument_group("output")

@@ -40,6 +40,11 @@ class Wall:
         stiffness: k_e [N/m], > 0.
         damping: b_e [N·s/m], >= 0.
 
+    Attributes:
+        contact: The endpoint pushed on the wall at the last evaluation.
+        last_force: Normal force f_n of the last evaluation [N] (the simulator evaluates the
+            wall once per physics step, so after ``SimulatedArm.step`` it is the force at its end).
+
     Raises:
         ConfigError: A non-finite or non-positive stiffness, a negative damping, a zero normal.
     """
@@ -65,6 +70,7 @@ class Wall:
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.contact = False  # in contact at the last evaluation
+        self.last_force = 0.0  # normal force f_n of the last evaluation [N]
 
     @classmethod
     def with_damping_ratio(
@@ -99,6 +105,7 @@ class Wall:
         """Force on the arm F_e = f_n n, world axes (3,) [N]."""
         f = self.normal_force(p, v)
         self.contact = f > 0.0
+        self.last_force = f
         return f * self.normal
 
     def __repr__(self) -> str:

@@ -236,3 +236,68 @@ def test_reset_forgets_warm_start_and_status(artra3: Robot) -> None:
     alloc.reset()
     assert not alloc.status.saturated and alloc.status.iterations == 0
     np.testing.assert_allclose(alloc.allocate(tau_cmd, J, minv, None, 1e-3), first, atol=1e-6)
+
+
+# --- inside the law: anti-windup and the rate limit in closed loop ---------------------------
+
+
+def _closed_loop(policy: str, disturbance: float, rate: float | None = None, n: int = 1500,
+                 push: tuple[int, int] = (100, 700), step: float = 0.0, limit: float = 120.0):
+    """artra2 under the PID law with ``allocation=``; an unsensed endpoint force in −x while
+    ``push[0] <= i < push[1]``; X_d stepped by ``step`` [m] in x at i = 0. Per cycle: τ, ∫e,
+    saturated, X."""
+    from controller import ImpedanceController, TargetImpedance, TaskSpace
+    from rt.sim import PlantConfig, SimulatedArm
+
+    robot = load_robot("artra2")
+    imp = TargetImpedance.from_frequency([1.2, 2.0], [1.2, 1.0], [0.2, 0.4])
+    cfg = AllocationConfig(limit, policy, torque_rate_limit=rate)  # type: ignore[arg-type]
+    ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, mode="pid", allocation=cfg)
+    arm = SimulatedArm(robot, PlantConfig.ideal())
+    arm.reset()
+    r = arm.read()
+    ctrl.reset(r.q, r.v)
+    x_d = ctrl.x_d
+    if step:
+        ctrl.set_target(x_d + np.array([step, 0.0]))
+    dt = 1e-3  # [s]
+    taus, ints, sats, xs = np.empty((n, 2)), np.empty((n, 2)), np.empty(n, bool), np.empty((n, 2))
+    for i in range(n):
+        arm.disturbance_force[0] = -disturbance if push[0] <= i < push[1] else 0.0
+        r = arm.read()
+        taus[i] = ctrl.update(r.q, r.v, r.wrench, dt if i else 0.0)
+        ints[i], sats[i], xs[i] = ctrl.integral, ctrl.saturated, ctrl.x
+        arm.step(taus[i], dt)
+    return taus, ints, sats, xs, x_d
+
+
+@pytest.mark.parametrize("policy", ["clip", "qp"])
+def test_integral_freezes_while_saturated_and_does_not_wind_up(policy: str) -> None:
+    # A 0.1 m step in x with the actuators limited to 30 N·m (gravity takes 20): saturated at
+    # first; the same step with limits never reached is the reference.
+    step, n = 0.1, 2000
+    taus, ints, sats, xs, x_d = _closed_loop(policy, 0.0, n=n, step=step, limit=30.0)
+    _t, ints_free, sats_free, xs_free, _x = _closed_loop(policy, 0.0, n=n, step=step, limit=1e4)
+    assert sats.sum() > 100 and not sats_free.any()
+    assert np.all(np.abs(taus) <= 30.0 + 1e-12)
+    # The law integrates in cycle i only if cycle i−1 was free: frozen exactly while saturated.
+    frozen = np.flatnonzero(sats[:-1]) + 1
+    np.testing.assert_array_equal(ints[frozen], ints[frozen - 1])
+    # No windup: the integral never exceeds the unsaturated run's, nor does the overshoot much.
+    assert np.abs(ints).max() <= 1.05 * np.abs(ints_free).max()
+    over = float(np.max(xs[:, 0] - x_d[0] - step))
+    over_free = float(np.max(xs_free[:, 0] - x_d[0] - step))
+    assert over < 1.5 * over_free
+    assert abs(xs[-1, 0] - x_d[0] - step) < 1e-3  # [m]
+
+
+@pytest.mark.parametrize("policy", ["clip", "qp"])
+def test_torque_rate_limit_holds_in_closed_loop(policy: str) -> None:
+    rate, dt = 2000.0, 1e-3  # [N·m/s], [s]
+    taus, _ints, sats, xs, x_d = _closed_loop(policy, disturbance=0.0, rate=rate, n=600,
+                                              step=0.15)
+    dtau = np.abs(np.diff(taus, axis=0))
+    assert sats.any()  # the step asks for more than the rate allows
+    assert np.all(dtau <= rate * dt + 1e-9)
+    assert np.all(np.abs(taus) <= 120.0 + 1e-12)
+    assert abs(xs[-1, 0] - (x_d[0] + 0.15)) < 0.03  # and it still gets there [m]

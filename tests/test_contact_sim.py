@@ -9,6 +9,8 @@ from bench.contact import (
     ContactSim,
     allocation_comparison,
     contact_configuration,
+    growth_rate,
+    identify_modes,
     matched_axis,
     schedule_comparison,
     simulated_boundary,
@@ -22,6 +24,7 @@ def test_wall_pushes_only_when_penetrated() -> None:
     np.testing.assert_allclose(w(np.array([0, 0, -0.001]), np.zeros(3)), [0, 0, 10.0])
     # leaving fast: the damper would pull, the unilateral wall does not
     np.testing.assert_array_equal(w(np.array([0, 0, -0.001]), np.array([0, 0, 5.0])), np.zeros(3))
+    assert w.last_force == 0.0 and not w.contact
 
 
 def test_contact_configuration_decouples_the_axes() -> None:
@@ -30,11 +33,38 @@ def test_contact_configuration_decouples_the_axes() -> None:
     assert 0.5 < ax.mass < 1.2 and ax.model_mass is not None and ax.model_mass < ax.mass
 
 
-@pytest.mark.parametrize("stiffness", [1e3, 1e5])
-def test_simulated_boundary_within_20_percent_of_prediction(stiffness: float) -> None:
-    b = simulated_boundary(stiffness, bisections=0)
+def test_identify_modes_recovers_the_poles_of_a_synthetic_response() -> None:
+    dt = 1e-3  # [s]
+    t = np.arange(600) * dt
+    y = 10.0 + 2.0 * np.exp(-0.8 * t) * np.cos(62.0 * t + 0.3) + 3.0 * np.exp(-5.0 * t) \
+        + 0.05 * np.exp(1.5 * t) * np.sin(560.0 * t)
+    modes = {round(m["imag"]): m for m in identify_modes(y, dt) if m["weight"] > 1e-3}
+    assert set(modes) == {0, 62, 560}
+    np.testing.assert_allclose([modes[62]["real"], modes[0]["real"], modes[560]["real"]],
+                               [-0.8, -5.0, 1.5], atol=1e-6)
+    assert growth_rate(y, dt) == pytest.approx(1.5, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def boundaries() -> dict[float, dict]:
+    return {k: simulated_boundary(k, refinements=0) for k in (1e3, 1e4, 1e5)}
+
+
+@pytest.mark.parametrize("stiffness", [1e3, 1e4, 1e5])
+def test_simulated_boundary_within_20_percent_of_prediction(boundaries, stiffness: float) -> None:
+    b = boundaries[stiffness]
     assert b["below"]["stable"], b["below"]["growth_rate"]
     assert not b["above"]["stable"], b["above"]["growth_rate"]
+    assert not b["below"]["lost_contact"]
+    assert 0.8 < b["ratio"] < 1.2
+
+
+def test_simulated_growth_rate_matches_the_linear_poles_on_the_contact_branch(boundaries) -> None:
+    # k_e = 10⁴ N/m: the contact branch crosses at ≈ 10 Hz, flat in s (σ changes by ≈ 0.3 /s per
+    # unit of s), so the boundary is only as good as σ; the simulation's σ is the model's.
+    for run in (boundaries[1e4]["below"], boundaries[1e4]["above"]):
+        assert run["growth_rate"] == pytest.approx(run["sigma_linear"], abs=0.1)
+        assert run["frequency_hz"] == pytest.approx(10.0, abs=0.5)
 
 
 def test_critical_gain_falls_from_soft_to_rigid() -> None:
