@@ -123,7 +123,7 @@ ARMS: dict[str, ArmSpec] = {
         description="the paper's 3-DOF ARTRA arm (2 shoulder + 1 elbow joints)",
     ),
     "artra2": ArmSpec(
-        "project", "artra3.urdf", "tool", "ft_sensor", ("shoulder_yaw",), (-_PI / 4, _PI / 2),
+        "project", "artra2.urdf", "tool", "ft_sensor", (), (-_PI / 4, _PI / 2),
         description="the paper's experiment: artra3 with the shoulder yaw fixed (vertical x-z plane)",
     ),
     "ur3": ArmSpec(

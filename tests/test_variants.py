@@ -24,19 +24,30 @@ def _tool(robot, q):
     return d.oMf[robot.frame_id].translation.copy()
 
 
-def test_artra2_urdf_is_the_same_model_as_load_robot_artra2(artra2, rng):
-    from_file = load_urdf(URDF_DIR / "artra2.urdf", frame="tool", sensor_frame="ft_sensor")
-    assert from_file.nv == artra2.nv == 2
-    np.testing.assert_allclose(from_file.torque_limit, artra2.torque_limit)
-    np.testing.assert_allclose(from_file.model.friction, artra2.model.friction)
+def test_artra2_urdf_is_artra3_with_the_shoulder_yaw_locked(artra2, rng):
+    """load_robot("artra2") reads urdf/artra2.urdf; it must stay the experiment's arm: artra3.urdf
+    with shoulder_yaw locked at 0 (the registry's former definition), on M, h, FK and limits."""
+    assert artra2.urdf_path == URDF_DIR / "artra2.urdf"
+    locked = load_urdf(URDF_DIR / "artra3.urdf", frame="tool", sensor_frame="ft_sensor",
+                       lock_joints=("shoulder_yaw",))
+    assert locked.nv == artra2.nv == 2
+    assert list(locked.model.names) == list(artra2.model.names)
+    np.testing.assert_allclose(locked.torque_limit, artra2.torque_limit)
+    for attr in ("friction", "damping", "lowerPositionLimit", "upperPositionLimit"):
+        np.testing.assert_allclose(getattr(locked.model, attr), getattr(artra2.model, attr))
+    np.testing.assert_allclose(artra2.q_home, [-np.pi / 4, np.pi / 2])
+    a, b = artra2.model, locked.model
+    da, db = a.createData(), b.createData()
     for _ in range(5):
-        q = rng.uniform(-1.5, 1.5, 2)
-        a, b = artra2.model, from_file.model
-        da, db = a.createData(), b.createData()
+        q, v, acc = rng.uniform(-1.5, 1.5, 2), rng.normal(size=2), rng.normal(size=2)
         np.testing.assert_allclose(pin.crba(a, da, q), pin.crba(b, db, q), atol=1e-12)
-        np.testing.assert_allclose(pin.computeGeneralizedGravity(a, da, q),
-                                   pin.computeGeneralizedGravity(b, db, q), atol=1e-12)
-        np.testing.assert_allclose(_tool(artra2, q), _tool(from_file, q), atol=1e-12)
+        np.testing.assert_allclose(pin.rnea(a, da, q, v, acc), pin.rnea(b, db, q, v, acc),
+                                   atol=1e-12)
+        np.testing.assert_allclose(_tool(artra2, q), _tool(locked, q), atol=1e-12)
+        pin.framesForwardKinematics(a, da, q)
+        pin.framesForwardKinematics(b, db, q)
+        np.testing.assert_allclose(da.oMf[artra2.sensor_frame_id].homogeneous,
+                                   db.oMf[locked.sensor_frame_id].homogeneous, atol=1e-12)
 
 
 @pytest.mark.parametrize("factor", [1.2, 0.8])
