@@ -58,9 +58,9 @@ crosses, and it is physical (in the model; the simulation agrees within 1–9 %,
   independent of k_e: not a contact instability;
 - the contact branch (10–21 Hz) ends, as s → ∞, at a complex pair of loop zeros. These are the
   zero dynamics "X follows X_m": the virtual reference (M_o, B_o, K_o) driven through the lagging
-  sensor by the wall, :math:`(M_o\lambda^2 + B_o\lambda + K_o)(1 + \lambda/\omega_s) +
-  k_e + b_e\lambda = 0`, unstable when :math:`k_e` exceeds roughly
-  :math:`\omega_s (B_o + b_e)` (Routh; continuous estimate 5.2·10³ N/m, the sampled model's
+  sensor by the wall, :math:`(M_o\\lambda^2 + B_o\\lambda + K_o)(1 + \\lambda/\\omega_s) +
+  k_e + b_e\\lambda = 0`, unstable when :math:`k_e` exceeds roughly
+  :math:`\\omega_s (B_o + b_e)` (Routh; continuous estimate 5.2·10³ N/m, the sampled model's
   zeros cross at 6.6·10³ N/m: −0.03 + 57.1j at 6.5·10³, +0.22 + 59.1j at 7·10³ rad/s). Below
   that stiffness the contact branch never crosses; above it, it crosses at a finite s, and that
   s* falls abruptly to ≈ 11 — the paper's "zero moves into the instability region" (Fig. 7);
