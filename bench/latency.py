@@ -7,7 +7,9 @@ interleaved blocks (ours, naive, MuJoCo, ours, ...) so that a noisy neighbour sl
 alike; the C++ floor runs as a subprocess once per block. The garbage collector is disabled while
 timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
 ``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
-of any Python implementation built on the same calls.
+of any Python implementation built on the same calls. ``ours_qp_allocation`` is our cycle with
+the proxsuite QP torque allocation on (issue 6) under limits tight enough that about half the
+cycles saturate (``qp_saturated_fraction``), beside ``ours_clip_tight`` with the same limits.
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ def _stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
 class PinocchioCallsFloor:
     """Only the Pinocchio calls of our cycle, from Python, with no task-space maths.
 
-    ``forwardKinematics(q, v, a)``, ``computeJointJacobians``, ``updateFramePlacement``,
-    ``getFrameJacobian``, ``getFrameClassicalAcceleration``, ``rnea``: the floor of any Python
+    ``forwardKinematics(q, v, a)``, ``computeFrameJacobian``, ``getFrameClassicalAcceleration``,
+    ``rnea`` (the calls ``controller/law.py`` makes): the floor of any Python
     implementation that makes these calls (binding overhead included). Not a control law: its
     output is rnea's torque, so it is timed but not cross-checked.
 
@@ -75,9 +77,7 @@ class PinocchioCallsFloor:
         """The calls of one cycle; returns rnea's torque."""
         pin, model, data = self.pin, self.model, self.data
         pin.forwardKinematics(model, data, q, v, self.a)
-        pin.computeJointJacobians(model, data)
-        pin.updateFramePlacement(model, data, self.fid)
-        pin.getFrameJacobian(model, data, self.fid, self.lwa)
+        pin.computeFrameJacobian(model, data, q, self.fid, self.lwa)
         pin.getFrameClassicalAcceleration(model, data, self.fid, self.lwa)
         return pin.rnea(model, data, q, v, self.a)
 
@@ -177,6 +177,20 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
             skipped["cpp_floor"] = Skipped(str(exc))
             exe = skipped["cpp_floor"]
 
+    # The QP allocation's cost: limits at half the unconstrained peak torque of the sequence.
+    from controller.allocation import AllocationConfig
+
+    tight = np.maximum(0.5 * np.abs(ref).max(axis=0), 1e-3)
+    qp_ctrl = make_controller(robot, torque_limit=tight,
+                              allocation=AllocationConfig(torque_limit=tight, policy="qp"))
+    timed_only["ours_qp_allocation"] = qp_ctrl
+    timed_only["ours_clip_tight"] = make_controller(robot, torque_limit=tight)
+    qp_sat = []
+    qp_ctrl.reset(inputs.q[0], inputs.v[0])
+    for k in range(len(inputs)):
+        qp_ctrl.update(inputs.q[k], inputs.v[k], inputs.wrench[k], 0.0 if k == 0 else inputs.dt)
+        qp_sat.append(qp_ctrl.saturated)
+
     laws.update(timed_only)
     samples: dict[str, list[np.ndarray]] = {k: [] for k in laws}
     if not isinstance(exe, Skipped):
@@ -219,6 +233,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         "ratio_to_ours": ratio,
         "agreement_max_abs_tau_Nm": agreement,
         "saturated_fraction_ours": float(np.mean(np.abs(ref) >= ctrl.torque_limit - 1e-12, axis=0).max()),
+        "qp_saturated_fraction": float(np.mean(qp_sat)),
         "allocations": allocations,
     }
 
@@ -272,6 +287,9 @@ def format_report(section: dict[str, Any]) -> str:
         if "p50" in calls:
             lines.append(f"    ours / its Pinocchio calls alone (Python binding floor) at p50: "
                          f"{ours_p50 / calls['p50']:.2f}x")
+        if "qp_saturated_fraction" in r:
+            lines.append(f"    QP allocation active (saturated) on {100 * r['qp_saturated_fraction']:.0f} % "
+                         "of the cycles of ours_qp_allocation / ours_clip_tight")
         ag = ", ".join(f"{k} {v:.1e}" for k, v in r["agreement_max_abs_tau_Nm"].items())
         lines.append(f"    torque agreement with ours, max |Δτ| [N·m]: {ag}")
         for key, a in r["allocations"].items():
