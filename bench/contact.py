@@ -571,7 +571,8 @@ def state_matrix(axis: ContactAxis, env: Environment, gain_scale: float) -> Floa
 def closed_loop_poles(axis: ContactAxis, env: Environment, gain_scale: float) -> ComplexArray:
     """Closed-loop poles [1/s] (log(z)/T for the sampled model), by decreasing real part."""
     ss = state_space(axis, env)
-    poles = ss.to_continuous(np.linalg.eigvals(ss.matrix(_positive("gain_scale", gain_scale, True))))
+    poles = ss.to_continuous(
+        np.linalg.eigvals(ss.matrix(_positive("gain_scale", gain_scale, True))).astype(np.complex128))
     return poles[np.argsort(-poles.real, kind="stable")]
 
 
@@ -593,7 +594,7 @@ def root_locus(
     rows: list[ComplexArray] = []
     prev: ComplexArray | None = None
     for s in scales:
-        poles = ss.to_continuous(np.linalg.eigvals(ss.matrix(float(s))))
+        poles = ss.to_continuous(np.linalg.eigvals(ss.matrix(float(s))).astype(np.complex128))
         if prev is None or poles.size != prev.size:
             poles = poles[np.argsort(-poles.real, kind="stable")]
         else:
@@ -880,7 +881,7 @@ def identify_modes(
     _, sv, vt = np.linalg.svd(hankel, full_matrices=False)
     if sv[0] == 0.0:
         return []
-    order = int(min(max_order, np.count_nonzero(sv > rel_tol * sv[0])))
+    order = min(int(max_order), int(np.count_nonzero(sv > rel_tol * sv[0])))
     v = vt[:order].T
     z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:]).astype(np.complex128)
     z = z[np.abs(z) > 1e-12]

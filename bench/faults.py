@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from rt.driver import Driver
+
 DT = 1e-3  # control period [s]
 T_INJECT = 1.5  # [s], once the arm has settled under its payload
 PAYLOAD_KG = 0.5  # the paper's load (SPEC §4) [kg]
@@ -104,7 +106,7 @@ def _watchdog(robot: Any, ctrl: Any, stale_cycles: int, clock: Any) -> Any:
         gravity=ctrl.gravity_torque, monitor=MonitorConfig(period_s=DT), clock=clock)
 
 
-class FaultyDriver:
+class FaultyDriver(Driver):
     """A lock-step driver whose samples a scenario corrupts (wraps ``rt.driver.LockstepDriver``).
 
     Args:
@@ -230,7 +232,8 @@ def _lockstep(fault: str, duration_s: float = 4.5, seed: int = 0) -> Row:
     reason, declared = expected
     recs = [(f.reason, f.cycle, f.detail) for f in wd.faults] + [
         (e.reason, e.cycle, e.detail) for e in wd.events]
-    hits = sorted((c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
+    hits: list[tuple[int, Any, str]] = sorted(
+        (c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
     detected = bool(hits)
     ttd = (hits[0][0] - k_inj) * DT * 1e3 if detected else None
     finite = bool(np.all(np.isfinite(tau_log)))
@@ -345,13 +348,15 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
     finite = bool(np.all(np.isfinite(taus)))
     recs = [(f.reason, f.cycle, f.detail) for f in wd.faults] + [
         (e.reason, e.cycle, e.detail) for e in wd.events]
+    reason: MonitorReason | FaultReason
     if fault == "controller_stall":
         reason, declared = MonitorReason.STALL, "rides_through"
     elif fault == "controller_stall_long":
         reason, declared = FaultReason.DRIVER_FAULT, "arm_safe"
     else:
         reason, declared = FaultReason.DRIVER_FAULT, "safe_mode"
-    hits = sorted((c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
+    hits: list[tuple[int, Any, str]] = sorted(
+        (c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
     detected = bool(hits)
     ttd = (hits[0][0] - k_inj) * DT * 1e3 if detected else None
     if fault == "controller_stall":

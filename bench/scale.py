@@ -54,7 +54,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             update = ctrl.update
             gc.disable()
             try:
-                ns = time_cycles(lambda k: update(q[k], v[k], w[k], dt), len(inputs), warmup, cycles)
+                ns = time_cycles(lambda k: update(q[k], v[k], w[k], dt), len(inputs), warmup, cycles)  # noqa: B023 (called here)
             finally:
                 gc.enable()
             row: dict[str, Any] = {

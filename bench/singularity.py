@@ -345,7 +345,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     for scene in scenes(quick):
         res = {name: run_scene(scene, name, dt, physics_dt) for name in LAWS}
         ours = res["ours_JT_unclamped"]["peak_tau_Nm"]
-        for name, r in res.items():
+        for r in res.values():
             r["peak_tau_ratio_to_ours"] = (
                 r["peak_tau_Nm"] / ours if (r["peak_tau_Nm"] is not None and ours) else None)
         out["scenes"][scene.key] = {"robot": scene.robot.name, "task": scene.task,

@@ -26,7 +26,14 @@ from controller.errors import (
 )
 from controller.gains import MODES, CompensatorGains, TargetImpedance
 from controller.law import ImpedanceController
-from controller.robots import ARMS, Robot, example_robot_data_dir, load_robot, load_urdf, robot_names
+from controller.robots import (
+    ARMS,
+    Robot,
+    example_robot_data_dir,
+    load_robot,
+    load_urdf,
+    robot_names,
+)
 from controller.task import TaskSpace
 
 __all__ = [

@@ -18,6 +18,7 @@ import numpy as np
 
 from controller.errors import InvalidGainError
 
+#: A scalar or a per-axis (per-joint) vector.
 ArrayLike = float | Sequence[float] | np.ndarray
 
 
@@ -239,6 +240,7 @@ class CompensatorGains:
         if mode == "pd":
             return self.kp, self.kv, np.zeros_like(self.kp)
         if mode == "pid":
+            assert self.kp_pid is not None and self.kv_pid is not None  # set in __post_init__
             return self.kp_pid, self.kv_pid, self.ki
         raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
 

@@ -33,14 +33,14 @@ log(R_d Rᵀ)`` corrects the first-order composition, so both errors are the exa
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import typing
 
 import numpy as np
 import pinocchio as pin
 
 from controller.allocation import AllocationConfig, TorqueAllocator, compute_minverse
 from controller.errors import ConfigError, InvalidGainError, InvalidStateError
-from controller.gains import MODES, CompensatorGains, TargetImpedance
+from controller.gains import MODES, ArrayLike, CompensatorGains, TargetImpedance
 from controller.robots import Robot
 from controller.schedule import GainSchedule
 from controller.task import TaskSpace
@@ -109,12 +109,12 @@ class ImpedanceController:
         mode: str = "pid",
         *,
         acceleration_filter_hz: float = 40.0,
-        joint_damping: float | Sequence[float] = 0.0,
-        posture_stiffness: float | Sequence[float] = 0.0,
-        q_posture: Sequence[float] | None = None,
+        joint_damping: ArrayLike = 0.0,
+        posture_stiffness: ArrayLike = 0.0,
+        q_posture: ArrayLike | None = None,
         switch_time: float = 0.2,
         max_dt: float = 0.02,
-        torque_limit: Sequence[float] | None = None,
+        torque_limit: ArrayLike | None = None,
         schedule: GainSchedule | None = None,
         allocation: AllocationConfig | None = None,
     ) -> None:
@@ -308,7 +308,7 @@ class ImpedanceController:
         self._z_veld[:] = 0.0 if vel is None else vel
         self._z_accd[:] = 0.0 if acc is None else acc
         if R is not None:
-            self._R_d[:] = R
+            self._R_d[:] = typing.cast(np.ndarray, R)
 
     # ------------------------------------------------------------------------------------------
     # the cycle

@@ -276,8 +276,8 @@ def load_urdf(
     *,
     sensor_frame: str | None = None,
     lock_joints: Sequence[str] = (),
-    q_home: Sequence[float] | None = None,
-    torque_limit: Sequence[float] | float | None = None,
+    q_home: Sequence[float] | np.ndarray | None = None,
+    torque_limit: Sequence[float] | float | np.ndarray | None = None,
     name: str | None = None,
 ) -> Robot:
     """Load any URDF as a :class:`Robot`.
@@ -373,7 +373,7 @@ def _frame_id(model: pin.Model, name: str) -> int:
 
 
 def _torque_limit(
-    path: Path, model: pin.Model, override: Sequence[float] | float | None
+    path: Path, model: pin.Model, override: Sequence[float] | float | np.ndarray | None
 ) -> np.ndarray:
     if override is not None:
         limit = np.broadcast_to(np.asarray(override, dtype=float), (model.nv,)).copy()

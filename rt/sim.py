@@ -64,7 +64,7 @@ class PlantConfig:
 
     physics_dt: float = 1e-4
     torque_lag_hz: float | None = 20.0
-    armature: float | Sequence[float] = 0.04
+    armature: float | Sequence[float] | np.ndarray = 0.04
     mass_scale: float = 1.0
     friction_scale: float = 1.0
     viscous_scale: float = 1.0

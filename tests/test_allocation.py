@@ -165,8 +165,8 @@ def test_qp_distortion_is_no_larger_than_clipping(artra3: Robot) -> None:
         h += cfg.regularization * np.trace(h) / artra3.nv * np.eye(artra3.nv)
 
         def cost(tau: np.ndarray) -> float:
-            d = tau - tau_cmd
-            return float(d @ h @ d)
+            d = tau - tau_cmd  # noqa: B023 (used in this iteration)
+            return float(d @ h @ d)  # noqa: B023
 
         t_qp = qp.allocate(tau_cmd, J, minv, None, 1e-3).copy()
         t_clip = clip.allocate(tau_cmd, J, minv, None, 1e-3).copy()

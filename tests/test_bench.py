@@ -78,7 +78,7 @@ def test_latency_section_structure_and_finiteness(quick_report: dict[str, Any]) 
             _check_stats(st, f"latency.{name}.{key}")
         for key, ratio in r["ratio_to_ours"].items():
             assert all(_finite(v) and v > 0 for v in ratio.values()), (name, key)
-        for key, alloc in r["allocations"].items():
+        for alloc in r["allocations"].values():
             assert _finite(alloc["net_bytes_per_cycle"]) and _finite(alloc["peak_transient_bytes"])
         # Every implementation computes the same law: same torques as ours.
         for key, diff in r["agreement_max_abs_tau_Nm"].items():

@@ -8,7 +8,12 @@ import pinocchio as pin
 import pytest
 
 from controller import (
-    CompensatorGains, ImpedanceController, InvalidStateError, TargetImpedance, TaskSpace, load_robot,
+    CompensatorGains,
+    ImpedanceController,
+    InvalidStateError,
+    TargetImpedance,
+    TaskSpace,
+    load_robot,
 )
 from rt.sim import PlantConfig, SimulatedArm
 

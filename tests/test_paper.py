@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.paper import Experiment, ideal_response, run_all
+from bench.paper import Experiment, ideal_response
 
 
 @pytest.fixture(scope="module")

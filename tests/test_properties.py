@@ -32,8 +32,14 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from controller import (CompensatorGains, ImpedanceController, TargetImpedance, TaskSpace,
-                        load_robot, robot_names)
+from controller import (
+    CompensatorGains,
+    ImpedanceController,
+    TargetImpedance,
+    TaskSpace,
+    load_robot,
+    robot_names,
+)
 from controller.errors import ImpedanceError
 
 SETTINGS = settings(derandomize=True, max_examples=60, deadline=None, database=None,
@@ -313,7 +319,6 @@ def _valid_inputs(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @SETTINGS
 @given(data=st.data())
 def test_garbage_in_update_is_refused_and_leaves_the_controller_untouched(name, data):
-    r = robot(name)
     ctrl, twin = make(name), make(name)
     q, v, w = _valid_inputs(name)
     for c in (ctrl, twin):
@@ -351,7 +356,6 @@ def test_garbage_in_update_is_refused_and_leaves_the_controller_untouched(name, 
 @SETTINGS_FEW
 @given(data=st.data())
 def test_garbage_in_reset_is_refused_before_anything_changes(name, data):
-    r = robot(name)
     ctrl = make(name)
     q, v, w = _valid_inputs(name)
     ctrl.reset(q, v)

@@ -3,7 +3,12 @@ import pinocchio as pin
 import pytest
 
 from controller import (
-    ConfigError, FrameNotFoundError, RobotNotFoundError, UrdfError, load_robot, load_urdf,
+    ConfigError,
+    FrameNotFoundError,
+    RobotNotFoundError,
+    UrdfError,
+    load_robot,
+    load_urdf,
     robot_names,
 )
 from controller.robots import URDF_DIR
