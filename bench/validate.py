@@ -7,22 +7,25 @@ non-linearity and noisy, quantised sensors — plus, with ``--plant-variant``, o
 perturbations of :mod:`controller.variants` (masses ±20 %, a 5 kg payload, a longer forearm, more
 friction). The fixed battery, each run in the three modes (conventional, PD, PID):
 
-1. **hold** a pose for ``HOLD_S``: the steady-state error ``‖X − X_d‖`` under the model error
+1. **hold** a pose for ``HOLD_S`` under the model error plus an unsensed constant endpoint
+   force d of two friction bands (:func:`friction_band`): the steady-state error ``‖X − X_d‖``
    (mean over the last 0.5 s);
 2. **force step**: a constant *sensed* force ``F`` (world −z, or the task's last position axis) at
-   the endpoint; the realised stiffness ``|F| / |Δx|`` along the force (quasi-static: after
-   ``FORCE_S``) is compared with ``K_o`` on that axis;
-3. **track** a slow trajectory (a raised-cosine stroke of a few cm at 0.25 Hz): RMS ``‖X − X_d‖``;
+   the endpoint, at least two friction bands; the realised stiffness ``|F| / |Δx|`` along the
+   force (quasi-static: after ``FORCE_S``) is compared with ``K_o`` on that axis;
+3. **track** a slow trajectory (a raised-cosine stroke of a few cm at 0.25 Hz, then a rest at
+   its end point): RMS ``‖X − X_d‖`` over the stroke;
 4. **approach a singular pose**: the target follows the forward kinematics of a joint path from
    home to the most singular configuration one joint can reach (elbow stretched, wrist axes
    aligned...), found by a scan of ``σ_min(J)``: the command stays finite and bounded (Jᵀ only).
 
 Timing **[choice]**: control at 1 kHz, plant physics at ``PHYSICS_DT`` = 5e-4 s (coarser than the
-simulator's default 1e-4 s, to keep a full ``--all`` sweep to minutes; the torque lag and the
-friction are still resolved, 10 and 100 physics steps per lag time constant and per control
-cycle... see docs/VALIDATION.md).
+simulator's default 1e-4 s, to keep a full ``--all`` sweep to minutes; the 20 Hz torque lag's
+8 ms time constant still spans 16 physics steps, two per control cycle; see docs/VALIDATION.md).
 
-Gains per arm are derived from the arm (no per-arm tuning table), see :func:`design`.
+Gains per arm are derived from the arm (no per-arm tuning table), see :func:`design`. "Stable"
+means bounded, finite and not diverging (:func:`_stable`), not "settled". A check that cannot move
+the arm (friction holding the joints) is reported as a failure of the battery (:func:`summarise`).
 
 The sweep runs on a local process pool (progress on stderr) or, with ``--scheduler
 tcp://HOST:PORT``, on a Dask distributed cluster (``pip install 'impedance-pid[dask]'``).
@@ -45,7 +48,13 @@ import numpy as np
 import pinocchio as pin
 
 from controller import (
-    CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace, load_robot, load_urdf,
+    CompensatorGains,
+    ImpedanceController,
+    Robot,
+    TargetImpedance,
+    TaskSpace,
+    load_robot,
+    load_urdf,
     robot_names,
 )
 from controller.variants import VARIANTS, apply_variant
@@ -57,11 +66,20 @@ MODES = ("conventional", "pd", "pid")
 #: Control period [s] (1 kHz) and plant integration step [s] (see the module docstring).
 CONTROL_DT = 1e-3
 PHYSICS_DT = 5e-4
-#: Durations of the battery [s].
-HOLD_S = 2.5
-FORCE_S = 2.5
+#: Durations of the battery [s]. The hold and the force step are long enough for the PID
+#: integral to work through the plant's friction (stick-slip: the integral's rate falls with the
+#: error) and for the slowest arm to become quasi-static: the xArm7, whose URDF viscous friction
+#: (10 N·m·s/rad at the shoulder, 2 at the wrist) is many times its 0.5 kg / 0.0125 kg·m² target
+#: damping, rings at ~0.2 Hz through its wrist friction: PID stiffness error 11.6 / 6.0 / 9.8 /
+#: 6.3 / 1.4 / 0.7 % at 4 / 6 / 7 / 8 / 10 / 12 s after the step (docs/VALIDATION.md). TRACK_S is one period of the 0.25 Hz stroke, followed by
+#: TRACK_REST_S holding its end point (the part the stability check looks at).
+HOLD_S = 4.0
+FORCE_S = 10.0
 TRACK_S = 4.0
+TRACK_REST_S = 1.5
 SINGULAR_S = 3.0
+#: Link masses and inertias of every plant relative to the model (PlantConfig.mass_scale).
+PLANT_MASS_SCALE = 1.1
 #: Steady-state windows [s].
 WINDOW_S = 0.5
 
@@ -71,6 +89,17 @@ SSE_RATIO = 0.1  # PID steady-state error below 10 % of conventional's ...
 SSE_FLOOR_M = 2e-4  # ... or below 0.2 mm (when conventional's is itself tiny)
 SATURATION_MAX = 0.01  # PID runs saturate the torque on < 1 % of cycles
 NULL_DRIFT_MAX_RAD = 0.1  # redundant arms: joint drift while holding (PID)
+#: Stability ("bounded, finite, not diverging", docs/VALIDATION.md): joint speeds below
+#: SPEED_MAX_RAD_S; no sustained growth of the error envelope or of the joint-speed envelope
+#: over the last three WINDOW_S windows of a phase (growth that does not slow down and whose
+#: last step exceeds the floor).
+SPEED_MAX_RAD_S = 20.0
+GROWTH_FLOOR_M = 1e-3
+GROWTH_FLOOR_RAD_S = 0.05
+#: Battery validity: a check that cannot move the arm is a failure of the battery. Conventional
+#: must move the endpoint by at least MOVE_FRACTION of the impedance's prediction (|d| / K_o
+#: while holding, |F| / K_o in every mode under the force step).
+MOVE_FRACTION = 0.25
 
 #: Arms of ``--all`` (every registered arm except the 9-DOF Panda variant with its fingers, whose
 #: finger joints are prismatic grippers rather than arm joints) and the arms the variants apply to.
@@ -138,8 +167,16 @@ class Setup:
         joint_damping: Null-space damping D [N·m·s/rad] (0 for non-redundant tasks).
         posture_stiffness: Null-space posture stiffness K_q [N·m/rad] (0 for non-redundant).
         reach: Distance from the first joint to the endpoint at home [m].
-        force: Sensed force of the force step, world axes [N].
+        force: Sensed force of the force step, world axes [N]: sized for 5 cm at K_o (at most
+            10 % of the reach), and at least FRICTION_MARGIN friction bands.
         force_axis: Task row of the force step.
+        hold_disturbance: Unsensed constant endpoint force during the hold and the force step,
+            world axes [N]: FRICTION_MARGIN friction bands along the force step's axis, signed
+            to add to the plant's gravity-model error (:func:`hold_direction`), so that the hold
+            check moves the arm whatever its friction (SPEC §2: e_ss = d / K_o conventional,
+            d / (K_o + K_p) PD, 0 PID).
+        friction_band: The plant's friction band at the endpoint along the force direction [N]
+            (:func:`friction_band`).
         stroke: Trajectory stroke, world axes [m].
         q_singular: The singular configuration approached.
         armature: The plant's reflected rotor inertia [kg·m²], (nv,).
@@ -154,6 +191,8 @@ class Setup:
     reach: float
     force: np.ndarray
     force_axis: int
+    hold_disturbance: np.ndarray
+    friction_band: float
     stroke: np.ndarray
     q_singular: np.ndarray
     armature: np.ndarray
@@ -176,6 +215,21 @@ DAMPING_ZETA = 1.0
 #: The plant's reflected rotor inertia on arms without a documented value: this fraction of the
 #: nominal joint-space inertia diagonal at home (the paper's arm: 0.04 kg·m², SPEC §4).
 ARMATURE_FRACTION = 0.2
+#: Plant friction where the URDF gives none [choice]: Coulomb FRICTION_GRAVITY_FRACTION of the
+#: arm's gravity-torque scale g_s = max_i |g_i(q_home)| (at least 1e-3 × the largest rated torque),
+#: shared out in proportion to each joint's rated torque, and the same figure per rad/s viscous.
+#: 5 % is the paper's arm as simulated here: 4.08 N·m × 0.25 = 1.02 N·m sliding friction under
+#: joint torque feedback against a 20.2 N·m shoulder gravity torque. A fraction of the *rated*
+#: torque is not used: the URDF ratings of the SO arms (10–35 N·m for 0.5–0.6 kg) and of the UR3
+#: (330 N·m) are far above what gravity loads them with, so friction would lock them.
+FRICTION_GRAVITY_FRACTION = 0.05
+#: URDF Coulomb friction is the open-loop figure; under joint torque feedback it is this fraction
+#: (as bench/paper.py: sliding friction with the paper's torque loop).
+URDF_FRICTION_SCALE = 0.25
+#: The battery's disturbances exceed the plant's friction band (the endpoint force that breaks
+#: every loaded joint free) by this factor: the unsensed hold disturbance is FRICTION_MARGIN
+#: bands, the sensed force step at least that.
+FRICTION_MARGIN = 2.0
 
 
 def task_for(robot: Robot) -> TaskSpace:
@@ -241,15 +295,15 @@ def acceleration_loop_matrix(
         The (2 nv, 2 nv) matrix acting on ``(â, τ_a)`` (or (nv, nv) on ``â`` without a lag).
     """
     nv = M_hat.shape[0]
-    I = np.eye(nv)
+    eye = np.eye(nv)
     G = M_hat - J.T @ np.diag(m_o) @ J
     Minv = np.linalg.inv(M_plant)
     a = 1.0 if filter_hz is None else 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
     if lag_hz is None:
-        return (1.0 - a) * I + a * Minv @ G
+        return (1.0 - a) * eye + a * Minv @ G
     b = 1.0 - math.exp(-2.0 * math.pi * lag_hz * dt)
-    return np.block([[(1.0 - a) * I + a * b * Minv @ G, a * (1.0 - b) * Minv],
-                     [b * G, (1.0 - b) * I]])
+    return np.block([[(1.0 - a) * eye + a * b * Minv @ G, a * (1.0 - b) * Minv],
+                     [b * G, (1.0 - b) * eye]])
 
 
 def acceleration_loop_radius(M_hat: np.ndarray, M_plant: np.ndarray, J: np.ndarray,
@@ -259,8 +313,11 @@ def acceleration_loop_radius(M_hat: np.ndarray, M_plant: np.ndarray, J: np.ndarr
         acceleration_loop_matrix(M_hat, M_plant, J, m_o, dt, **kw)))))
 
 
-def design(robot: Robot) -> Setup:
+def design(robot: Robot, variant: str = "nominal") -> Setup:
     """Gains and battery parameters derived from the arm's nominal model.
+
+    The gains depend on the nominal model only; the battery's disturbances also on the plant's
+    friction (``variant``: :data:`controller.variants.VARIANTS`), see :func:`friction_band`.
 
     * M_o: the paper's 2.0 kg (0.05 kg·m² rotational), halved until the acceleration loop of
       :func:`acceleration_loop_matrix` (nominal plant, the controller's 40 Hz filter, a 20 Hz
@@ -316,9 +373,13 @@ def design(robot: Robot) -> Setup:
     pos_axes = task.position_axes
     force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
     force_row = pos_axes.index(force_axis_world)
+    unit = np.zeros(3)
+    unit[force_axis_world] = -1.0
+    plant = plant_robot(robot, variant)
+    band = friction_band(plant, robot.q_home, unit)
     disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
-    force = np.zeros(3)
-    force[force_axis_world] = -imp.stiffness[force_row] * disp
+    force = unit * max(float(imp.stiffness[force_row]) * disp, FRICTION_MARGIN * band)
+    hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
     stroke = np.zeros(3)
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
@@ -329,7 +390,8 @@ def design(robot: Robot) -> Setup:
         armature = np.maximum(ARMATURE_FRACTION * np.diag(M), 1e-5)
     return Setup(
         task=task, impedance=imp, compensator=comp, joint_damping=d_q, posture_stiffness=k_q,
-        reach=reach, force=force, force_axis=force_row, stroke=stroke,
+        reach=reach, force=force, force_axis=force_row, hold_disturbance=hold_disturbance,
+        friction_band=band, stroke=stroke,
         q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
     )
 
@@ -378,28 +440,87 @@ def _non_singular_home(robot: Robot) -> np.ndarray:
     return q
 
 
+def plant_friction(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's joint friction for the nominal arm: (Coulomb [N·m], viscous [N·m·s/rad]).
+
+    From the URDF where it gives Coulomb friction (× :data:`URDF_FRICTION_SCALE`, viscous as
+    given); otherwise :data:`FRICTION_GRAVITY_FRACTION` of the arm's gravity-torque scale, in
+    proportion to each joint's rated torque (Coulomb, and the same per rad/s viscous, at least
+    the URDF's damping).
+    """
+    model = robot.model
+    coulomb = np.array(model.friction, dtype=float)
+    viscous = np.array(model.damping, dtype=float)
+    if coulomb.any():
+        return URDF_FRICTION_SCALE * coulomb, viscous
+    rated = np.asarray(robot.torque_limit, dtype=float)
+    g = pin.computeGeneralizedGravity(model, model.createData(), robot.q_home)
+    g_scale = max(float(np.max(np.abs(g))), 1e-3 * float(np.max(rated)))
+    share = FRICTION_GRAVITY_FRACTION * g_scale * rated / float(np.max(rated))
+    return share, np.maximum(viscous, share)
+
+
+def plant_robot(robot: Robot, variant: str = "nominal") -> Robot:
+    """The plant's arm before the simulator's own errors: the friction of :func:`plant_friction`,
+    then the variant (so that ``high_friction`` doubles the default friction too)."""
+    coulomb, viscous = plant_friction(robot)
+    model = robot.copy_model()
+    model.friction = coulomb
+    model.damping = viscous
+    return apply_variant(dataclasses.replace(robot, model=model), variant)
+
+
+def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray) -> float:
+    """The endpoint force along ``unit`` that breaks every loaded joint of ``plant`` free at q [N].
+
+    Joint i carries ``|uᵀ J_i|`` N·m per N (J: world-aligned position Jacobian); the loaded
+    joints are those carrying at least 20 % of the most loaded one's share. The band is the
+    largest ``coulomb_i / |uᵀ J_i|`` over them (Coulomb = static friction in the simulator).
+    """
+    model = plant.model
+    J = _jacobian(model, model.createData(), q, plant.frame_id)[:3]
+    lever = np.abs(unit @ J)
+    coulomb = np.array(model.friction, dtype=float)
+    loaded = lever >= 0.2 * float(np.max(lever))
+    if not loaded.any() or float(np.max(lever)) <= 0.0:
+        return 0.0
+    return float(np.max(coulomb[loaded] / lever[loaded]))
+
+
+def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
+    """``±unit``: the sign along which an endpoint force adds to the gravity-model error at home.
+
+    The controller compensates its model's gravity ĝ; the plant (``plant`` with its masses
+    × :data:`PLANT_MASS_SCALE`) needs g, so the arm feels the joint torque ĝ − g. A force f at
+    the endpoint adds Jᵀ f; the hold disturbance takes the sign for which the two add (a lighter
+    plant, ``mass_minus20``, is pushed up by its over-compensated gravity: the disturbance then
+    pushes up too, instead of cancelling it). ``unit`` (downwards) when they are orthogonal.
+    """
+    q = robot.q_home
+    model = robot.model
+    g_hat = pin.computeGeneralizedGravity(model, model.createData(), q)
+    heavy = pin.Model(plant.model)
+    for j in range(1, heavy.njoints):
+        Y = heavy.inertias[j]
+        heavy.inertias[j] = pin.Inertia(Y.mass * PLANT_MASS_SCALE, Y.lever,
+                                        Y.inertia * PLANT_MASS_SCALE)
+    g = pin.computeGeneralizedGravity(heavy, heavy.createData(), q)
+    J = _jacobian(model, model.createData(), q, robot.frame_id)[:3]
+    along = float((g_hat - g) @ (J.T @ unit))
+    return -unit if along < 0.0 else unit.copy()
+
+
 def plant_for(robot: Robot, setup: Setup, variant: str, seed: int) -> SimulatedArm:
-    """The simulated arm: the variant, masses +10 %, armature, friction, lag, noise."""
-    plant_robot = apply_variant(robot, variant)
-    model = plant_robot.model
-    friction = np.array(model.friction, dtype=float)
-    if not friction.any():
-        # Arms whose URDF gives no friction: 1 % of rated torque (Coulomb) and a light viscous
-        # term, so that every plant sticks and slips like a geared arm.
-        model.friction = 0.01 * np.asarray(robot.torque_limit, dtype=float)
-        model.damping = np.maximum(np.array(model.damping, dtype=float),
-                                   0.005 * np.asarray(robot.torque_limit, dtype=float))
-        friction_scale = 1.0
-    else:
-        friction_scale = 0.25  # as bench/paper.py: sliding friction under joint torque feedback
+    """The simulated arm: friction, the variant, masses +10 %, armature, lag, noise."""
+    plant = plant_robot(robot, variant)
     # Force sensor noise/resolution relative to the force step (a small arm carries a small
     # sensor): 0.05 N / 0.02 N at a 1.6 N step (the paper's arm), proportionally less below.
     scale = min(1.0, float(np.linalg.norm(setup.force)) / 1.6)
     cfg = PlantConfig(
-        physics_dt=PHYSICS_DT, armature=setup.armature, mass_scale=1.1,
-        friction_scale=friction_scale, force_noise=0.05 * scale, force_resolution=0.02 * scale,
+        physics_dt=PHYSICS_DT, armature=setup.armature, mass_scale=PLANT_MASS_SCALE,
+        friction_scale=1.0, force_noise=0.05 * scale, force_resolution=0.02 * scale,
     )
-    return SimulatedArm(plant_robot, cfg, seed=seed)
+    return SimulatedArm(plant, cfg, seed=seed)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -412,6 +533,7 @@ class Trace:
     x: np.ndarray  # controller's measured X (position axes, world) [m]
     x_true: np.ndarray  # plant's true endpoint [m]
     x_d: np.ndarray  # target [m]
+    x_m: np.ndarray  # virtual reference X_m, the ideal impedance response to the sensed force [m]
     rot_err: np.ndarray  # ‖log(R_d Rᵀ)‖ [rad] (pose tasks)
     tau_ratio: np.ndarray  # max_i |τ_i| / limit_i
     saturated: np.ndarray
@@ -442,6 +564,7 @@ def closed_loop(
     x = np.empty((n, npos))
     xt = np.empty((n, 3))
     xd = np.empty((n, npos))
+    xm = np.empty((n, npos))
     rot = np.zeros(n)
     ratio = np.empty(n)
     sat = np.zeros(n, dtype=bool)
@@ -460,6 +583,7 @@ def closed_loop(
         arm.step(tau, CONTROL_DT)
         x[k] = ctrl.x
         xd[k] = ctrl.x_d
+        xm[k] = ctrl.x_m
         xt[k] = arm.endpoint_position()
         if ctrl.task.orientation:
             rot[k] = float(np.linalg.norm(ctrl.target_error[3:]))
@@ -470,22 +594,73 @@ def closed_loop(
             break
     if not finite:
         k += 1
-        x, xt, xd, rot, ratio, sat, vmax, qs = (a[:k] for a in (x, xt, xd, rot, ratio, sat, vmax, qs))
+        x, xt, xd, xm, rot, ratio, sat, vmax, qs = (
+            a[:k] for a in (x, xt, xd, xm, rot, ratio, sat, vmax, qs))
     del pos_axes
-    return Trace(x, xt, xd, rot, ratio, sat, vmax, qs, finite)
+    return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite)
 
 
-def _settled(tr: Trace, window: int) -> bool:
-    """Finite, and the endpoint no longer moving in the last ``window`` cycles (std < 1 mm)."""
-    if not tr.finite or len(tr.x) < window:
+def _growing(envelope: np.ndarray, window: int, floor: float) -> bool:
+    """Sustained growth of a non-negative signal over its last three ``window``-cycle windows.
+
+    With E1, E2, E3 the maxima over those windows: E1 < E2 < E3, the last rise no smaller than
+    the one before (growth that does not slow down: exponential divergence, or a drift at
+    constant speed), and the last rise above ``floor``. A converging response (a slow sag
+    towards d / K_o, a decaying oscillation) rises less and less and is not growing; a bounded
+    limit cycle does not rise at all.
+    """
+    n = len(envelope)
+    if window < 1 or n < 3 * window:
         return False
-    return bool(np.max(np.std(tr.x[-window:], axis=0)) < 1e-3 and np.all(np.isfinite(tr.x)))
+    e1, e2, e3 = (float(np.max(envelope[n - (3 - i) * window: n - (2 - i) * window]))
+                  for i in range(3))
+    return e3 - e2 > floor and e2 - e1 > 0.0 and e3 - e2 >= (e2 - e1) * (1.0 - 1e-9)
+
+
+def _stable(tr: Trace, start: int = 0, stop: int | None = None,
+            growth_start: int | None = None) -> tuple[bool, str]:
+    """"Stable" = bounded, finite and not diverging over the cycles ``start:stop`` of a run.
+
+    ``growth_start``: judge growth over ``growth_start:stop`` only (where the reference no longer
+    moves: a tracking error that follows the stroke's phase is not a divergence); speeds are
+    bounded over ``start:stop`` anyway.
+
+    Finite positions and torques (``tr.finite``); joint speeds below :data:`SPEED_MAX_RAD_S`;
+    neither the error envelope ``‖X − X_m‖`` (against the ideal impedance response: under the
+    force step the endpoint is meant to move to X_m) nor the joint-speed envelope growing
+    (:func:`_growing` over the last three windows of WINDOW_S, or of a third of a shorter
+    phase). Whether the arm has *settled* is not asked: a large slow sag of the conventional
+    law under an unsensed payload is the d / K_o behaviour the compensator exists to remove
+    (docs/VALIDATION.md).
+
+    Returns:
+        ``(stable, reason)``; the reason is empty when stable.
+    """
+    if not tr.finite:
+        return False, "non-finite state or torque"
+    stop = len(tr.x) if stop is None else stop
+    v = tr.v_max[start:stop]
+    if len(v) == 0:
+        return False, "no cycles"
+    if float(np.max(v)) >= SPEED_MAX_RAD_S:
+        return False, f"joint speed {float(np.max(v)):.1f} rad/s >= {SPEED_MAX_RAD_S:g}"
+    if growth_start is not None:
+        start = growth_start
+        v = tr.v_max[start:stop]
+    window = min(int(round(WINDOW_S / CONTROL_DT)), len(v) // 3)
+    err = np.linalg.norm(tr.x[start:stop] - tr.x_m[start:stop], axis=1)
+    if _growing(err, window, GROWTH_FLOOR_M):
+        return False, "error envelope growing"
+    if _growing(v, window, GROWTH_FLOOR_RAD_S):
+        return False, "joint-speed envelope growing"
+    return True, ""
 
 
 def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S."""
     arm = plant_for(robot, setup, job.variant, job.seed)
     arm.reset(robot.q_home)
+    arm.disturbance_force = setup.hold_disturbance.copy()  # unsensed, the whole run
     ctrl = _controller(robot, setup, mode)
     k_step = int(round(HOLD_S / CONTROL_DT))
     force = setup.force.copy()
@@ -498,7 +673,8 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
     w = int(round(WINDOW_S / CONTROL_DT))
     out: dict[str, Any] = {"finite": tr.finite}
     if not tr.finite or len(tr.x) < k_step + w:
-        out.update(stable=False, sse_m=math.inf, stiffness_error_pct=math.inf,
+        out.update(stable=False, unstable_reason="non-finite state or torque", sse_m=math.inf,
+                   stiffness_error_pct=math.inf, displacement_m=0.0,
                    peak_tau_ratio=float(np.max(tr.tau_ratio, initial=0.0)), saturation=1.0,
                    null_drift_rad=math.inf, rot_sse_rad=math.inf)
         return out
@@ -515,9 +691,14 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
     k_meas = f / abs(dx) if dx != 0.0 else math.inf
     k_true = f / abs(dx_true) if dx_true != 0.0 else math.inf
     drift = float(np.max(np.abs(tr.q[:k_step] - tr.q[0])))
+    ok_hold, why_hold = _stable(tr, 0, k_step)
+    ok_force, why_force = _stable(tr, k_step)
     out.update(
-        stable=_settled(tr, w) and bool(np.all(np.abs(tr.x[:k_step] - tr.x[0]) < 0.5)),
+        stable=ok_hold and ok_force,
+        unstable_reason="; ".join(f"{phase}: {why}" for phase, why in
+                                  (("hold", why_hold), ("force step", why_force)) if why),
         sse_m=sse,
+        displacement_m=abs(dx),
         rot_sse_rad=float(np.mean(tr.rot_err[hold])),
         stiffness_target=k_o,
         stiffness_realised=k_meas,
@@ -545,26 +726,37 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     xd = np.zeros(n)
     xdd = np.zeros(n)
 
+    k_rest = int(round(TRACK_S / CONTROL_DT))
+
     def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
-        if k == 0:
+        if k == 0 or k > k_rest:
             return
         if k == 1:
             x0[:] = c.x_d
             R0[:] = c.R_d
         t = k * CONTROL_DT
-        xd[: len(axes)] = stroke * 0.5 * w * math.sin(w * t)
-        xdd[: len(axes)] = stroke * 0.5 * w * w * math.cos(w * t)
+        if k == k_rest:  # the rest: hold the stroke's end point
+            xd.fill(0.0)
+            xdd.fill(0.0)
+        else:
+            xd[: len(axes)] = stroke * 0.5 * w * math.sin(w * t)
+            xdd[: len(axes)] = stroke * 0.5 * w * w * math.cos(w * t)
         c.set_target(x0 + stroke * 0.5 * (1.0 - math.cos(w * t)), xd, xdd,
                      R0 if c.task.orientation else None)
 
-    tr = closed_loop(ctrl, arm, TRACK_S, hook)
+    tr = closed_loop(ctrl, arm, TRACK_S + TRACK_REST_S, hook)
     if not tr.finite:
-        return {"finite": False, "stable": False, "rms_m": math.inf,
-                "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)), "saturation": 1.0}
-    e = np.linalg.norm(tr.x[1:] - tr.x_d[1:], axis=1)
+        return {"finite": False, "stable": False, "unstable_reason": "non-finite state or torque",
+                "rms_m": math.inf, "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
+                "saturation": 1.0}
+    e = np.linalg.norm(tr.x[1:k_rest] - tr.x_d[1:k_rest], axis=1)
+    # Speeds bounded over the whole run; growth judged over the rest, where the reference no
+    # longer moves (a tracking error that follows the stroke's phase is not a divergence).
+    ok, why = _stable(tr, 1, growth_start=k_rest)
     return {
         "finite": True,
-        "stable": bool(np.max(tr.v_max) < 20.0 and np.max(e) < 0.5),
+        "stable": ok,
+        "unstable_reason": why,
         "rms_m": float(np.sqrt(np.mean(e**2))),
         "peak_tau_ratio": float(np.max(tr.tau_ratio)),
         "saturation": float(np.mean(tr.saturated)),
@@ -603,6 +795,7 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
                      oMf.rotation.copy() if c.task.orientation else None)
 
     tr = closed_loop(ctrl, arm, SINGULAR_S, hook)
+    k_hold = int(round(t_move / CONTROL_DT))
     out: dict[str, Any] = {
         "finite": tr.finite,
         "sigma_min_end": float(sv_end[-1]),
@@ -610,10 +803,13 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
         "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
     }
     if not tr.finite:
-        out.update(stable=False, final_error_m=math.inf, saturation=1.0)
+        out.update(stable=False, unstable_reason="non-finite state or torque",
+                   final_error_m=math.inf, saturation=1.0)
         return out
+    ok, why = _stable(tr, 1, growth_start=k_hold)  # growth: while the target holds the pose
     out.update(
-        stable=bool(np.max(tr.v_max) < 20.0),
+        stable=ok,
+        unstable_reason=why,
         final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
         saturation=float(np.mean(tr.saturated)),
     )
@@ -624,7 +820,7 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
     """The full battery on one arm, in the three modes; the checks and the verdict."""
     t0 = time.perf_counter()
     robot = job.load()
-    setup = design(robot)
+    setup = design(robot, job.variant)
     runs: dict[str, dict[str, Any]] = {}
     for mode in MODES:
         runs[mode] = {
@@ -645,8 +841,27 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
         for test, m in r.items():
             if not m["stable"]:
                 stable = False
-                failures.append(f"{label}: {test} ({mode}) not stable")
+                why = m.get("unstable_reason")
+                failures.append(f"{label}: {test} ({mode}) not stable" + (f": {why}" if why else ""))
     pid, conv = runs["pid"], runs["conventional"]
+    # Battery validity: a check that cannot move the arm measures nothing (friction holds the
+    # joints); that is a failure of the battery, never a 0.000 mm pass.
+    k_o = float(setup.impedance.stiffness[setup.force_axis])
+    d = float(np.linalg.norm(setup.hold_disturbance))
+    sse_conv = conv["hold_force"]["sse_m"]
+    if not sse_conv >= MOVE_FRACTION * d / k_o:
+        failures.append(
+            f"{label}: battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
+            f"under the unsensed {d:.3g} N (|d|/K_o = {1e3 * d / k_o:.2f} mm): friction holds the "
+            "joints, the hold check measures nothing")
+    f = float(np.linalg.norm(setup.force))
+    for mode in MODES:
+        moved = runs[mode]["hold_force"].get("displacement_m", 0.0)
+        if not moved >= MOVE_FRACTION * f / k_o:
+            failures.append(
+                f"{label}: battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
+                f"under {f:.3g} N (|F|/K_o = {1e3 * f / k_o:.2f} mm): friction holds the joints, "
+                "the stiffness check measures nothing")
     stiff = pid["hold_force"]["stiffness_error_pct"]
     if not stiff <= STIFFNESS_TOL_PCT:
         failures.append(f"{label}: stiffness (pid) realised {stiff:.2f} % off K_o "
@@ -688,6 +903,8 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
             "joint_damping": setup.joint_damping.tolist(),
             "posture_stiffness": setup.posture_stiffness.tolist(),
             "force_n": setup.force.tolist(),
+            "hold_disturbance_n": setup.hold_disturbance.tolist(),
+            "friction_band_n": setup.friction_band,
             "armature": setup.armature.tolist(),
             "singular_cond": runs["pid"]["singular"]["cond_end"],
         },
@@ -768,7 +985,8 @@ def run_dask(jobs: Sequence[ArmJob], scheduler: Any, progress: bool = True) -> l
         ImportError: Dask distributed is not installed (``pip install 'impedance-pid[dask]'``).
     """
     try:
-        from distributed import Client, as_completed as dask_completed
+        from distributed import Client
+        from distributed import as_completed as dask_completed
     except ImportError as exc:
         raise ImportError(
             "--scheduler needs Dask distributed: pip install 'impedance-pid[dask]'"

@@ -13,9 +13,9 @@ import pytest
 from bench import validate as val
 from controller import load_robot
 
-SHORT = {"HOLD_S": 1.5, "FORCE_S": 1.8, "TRACK_S": 1.0, "SINGULAR_S": 0.9}
+SHORT = {"HOLD_S": 1.5, "FORCE_S": 1.8, "TRACK_S": 1.0, "TRACK_REST_S": 0.6, "SINGULAR_S": 0.9}
 #: For the plumbing tests (CLI, Dask): the figures are not asserted there.
-TINY = {"HOLD_S": 0.6, "FORCE_S": 0.6, "TRACK_S": 0.3, "SINGULAR_S": 0.3}
+TINY = {"HOLD_S": 0.6, "FORCE_S": 0.6, "TRACK_S": 0.3, "TRACK_REST_S": 0.3, "SINGULAR_S": 0.3}
 
 
 @pytest.fixture
@@ -117,6 +117,134 @@ def test_singular_approach_keeps_the_command_finite_and_within_limits(short_batt
     assert out["finite"] and out["stable"]
     assert out["cond_end"] < 0.01  # the configuration reached is singular
     assert out["peak_tau_ratio"] <= 1.0
+
+
+# --- the battery's own validity: every check must move the arm ------------------------------
+
+@pytest.mark.parametrize("name", ["so100", "so101", "ur3", "ur5"])
+def test_default_friction_is_a_small_fraction_of_the_gravity_torque_not_of_the_rating(name):
+    """Arms whose URDF has no friction: Coulomb 5 % of the gravity-torque scale, shared by rated
+    torque, so that the 10 % mass error and the hold disturbance can move the joints."""
+    import pinocchio as pin
+
+    robot = load_robot(name)
+    assert not np.any(robot.model.friction)
+    coulomb, viscous = val.plant_friction(robot)
+    g = pin.computeGeneralizedGravity(robot.model, robot.model.createData(), robot.q_home)
+    g_scale = np.max(np.abs(g))
+    np.testing.assert_allclose(
+        coulomb, val.FRICTION_GRAVITY_FRACTION * g_scale * robot.torque_limit
+        / np.max(robot.torque_limit))
+    assert np.max(coulomb) < 0.01 * np.max(robot.torque_limit)  # far below 1 % of rated
+    assert np.all(viscous >= coulomb)
+    # the gravity error of the +10 % plant exceeds the friction on the most loaded joint
+    i = int(np.argmax(np.abs(g)))
+    assert 0.1 * abs(g[i]) > coulomb[i]
+
+
+def test_urdf_friction_is_kept_and_high_friction_doubles_the_default_too():
+    artra = load_robot("artra3")
+    coulomb, _ = val.plant_friction(artra)
+    np.testing.assert_allclose(coulomb, val.URDF_FRICTION_SCALE * artra.model.friction)
+    ur5 = load_robot("ur5")
+    base = val.plant_robot(ur5)
+    rough = val.plant_robot(ur5, "high_friction")
+    assert np.all(base.model.friction > 0)
+    np.testing.assert_allclose(rough.model.friction, 2.0 * base.model.friction)
+
+
+@pytest.mark.parametrize(("name", "variant"), [("artra3", "high_friction"), ("so100", "nominal"),
+                                                ("ur3", "nominal"), ("artra2", "nominal")])
+def test_hold_disturbance_and_force_step_exceed_the_friction_band(name, variant):
+    robot = load_robot(name)
+    setup = val.design(robot, variant)
+    band = setup.friction_band
+    assert band > 0.0
+    # band: the endpoint force that frees every loaded joint, checked on the plant's numbers
+    plant = val.plant_robot(robot, variant)
+    J = val._jacobian(plant.model, plant.model.createData(), robot.q_home, robot.frame_id)[:3]
+    unit = setup.force / np.linalg.norm(setup.force)
+    lever = np.abs(unit @ J)
+    loaded = lever >= 0.2 * lever.max()
+    assert np.all(band * lever[loaded] >= plant.model.friction[loaded] - 1e-12)
+    assert np.linalg.norm(setup.hold_disturbance) >= val.FRICTION_MARGIN * band - 1e-12
+    assert np.linalg.norm(setup.force) >= val.FRICTION_MARGIN * band - 1e-12
+    np.testing.assert_allclose(setup.hold_disturbance / np.linalg.norm(setup.hold_disturbance),
+                               unit)
+
+
+def test_hold_and_force_step_move_a_light_arm_measurably(short_battery):
+    """SO-100: before, friction held its joints and every mode read 0.000 mm."""
+    robot = load_robot("so100")
+    setup = val.design(robot)
+    job = val.ArmJob(robot="so100")
+    k_o = setup.impedance.stiffness[setup.force_axis]
+    d = np.linalg.norm(setup.hold_disturbance)
+    conv = val.hold_and_force_step(robot, setup, job, "conventional")
+    assert conv["stable"]
+    assert conv["sse_m"] >= val.MOVE_FRACTION * d / k_o
+    assert conv["displacement_m"] >= val.MOVE_FRACTION * np.linalg.norm(setup.force) / k_o
+
+
+def test_a_check_that_cannot_move_the_arm_is_a_battery_failure_not_a_pass():
+    robot = load_robot("ur3")
+    setup = val.design(robot)
+    hold = {"stable": True, "sse_m": 0.0, "stiffness_error_pct": 0.5, "peak_tau_ratio": 0.1,
+            "saturation": 0.0, "null_drift_rad": 0.0, "displacement_m": 0.0}
+    runs = {m: {"hold_force": dict(hold), "track": {"stable": True, "rms_m": 1e-4,
+                                                     "peak_tau_ratio": 0.1, "saturation": 0.0},
+                "singular": {"stable": True, "peak_tau_ratio": 0.1, "saturation": 0.0,
+                             "cond_end": 1e-3}} for m in val.MODES}
+    rec = val.summarise(val.ArmJob(robot="ur3"), robot, setup, runs, 0.0)
+    assert not rec["passed"]
+    text = "\n".join(rec["failures"])
+    assert "ur3: battery: hold (conventional) moved the endpoint 0.000 mm" in text
+    for mode in val.MODES:
+        assert f"ur3: battery: force step ({mode}) moved the endpoint 0.000 mm" in text
+
+
+# --- stability: bounded, finite, not diverging (not "settled") ------------------------------
+
+def _trace(err, v):
+    n = len(err)
+    x = np.zeros((n, 1))
+    x[:, 0] = err
+    z = np.zeros((n, 1))
+    return val.Trace(x=x, x_true=np.zeros((n, 3)), x_d=z, x_m=z, rot_err=np.zeros(n),
+                     tau_ratio=np.zeros(n), saturated=np.zeros(n, bool), v_max=np.asarray(v),
+                     q=np.zeros((n, 1)), finite=True)
+
+
+def test_stability_is_bounded_and_not_diverging_rather_than_settled():
+    t = np.arange(3000) * val.CONTROL_DT
+    sag = 0.6 * (1.0 - np.exp(-t / 1.5))  # still moving 6 mm per 0.5 s at the end: converging
+    assert val._stable(_trace(sag, np.full_like(t, 0.1)))[0]
+    ringing = 0.01 * np.sin(2 * np.pi * 3 * t)  # bounded limit cycle
+    assert val._stable(_trace(ringing, np.abs(np.cos(2 * np.pi * 3 * t))))[0]
+    growing = 1e-3 * np.exp(t) * np.sin(2 * np.pi * 3 * t)
+    ok, why = val._stable(_trace(np.abs(growing), np.full_like(t, 0.1)))
+    assert not ok and "error envelope growing" in why
+    drift = 0.05 * t  # constant-speed drift: unbounded
+    assert not val._stable(_trace(drift, np.full_like(t, 0.1)))[0]
+    ok, why = val._stable(_trace(sag, np.full_like(t, 25.0)))
+    assert not ok and "joint speed" in why
+    spin = 0.1 * np.exp(t)  # joint speeds growing without bound
+    ok, why = val._stable(_trace(sag, spin))
+    assert not ok and "joint-speed envelope growing" in why
+    bad = _trace(sag, np.full_like(t, 0.1))
+    bad.finite = False
+    assert not val._stable(bad)[0]
+
+
+def test_conventional_sag_under_an_unsensed_payload_is_stable_and_far_from_pid(short_battery):
+    robot = load_robot("artra2")
+    job = val.ArmJob(robot="artra2", variant="payload_5kg")
+    setup = val.design(robot, job.variant)
+    conv = val.hold_and_force_step(robot, setup, job, "conventional")
+    pid = val.hold_and_force_step(robot, setup, job, "pid")
+    assert conv["stable"], conv["unstable_reason"]
+    assert conv["sse_m"] > 0.3  # d / K_o: 5 kg × 9.81 / 79 N/m, the sag the PID exists to fix
+    assert pid["stable"] and pid["sse_m"] < 0.1 * conv["sse_m"]
 
 
 def test_a_failed_check_names_the_arm_and_the_check():

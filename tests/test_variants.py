@@ -7,8 +7,13 @@ import pytest
 from controller import ConfigError, load_robot, load_urdf
 from controller.robots import URDF_DIR
 from controller.variants import (
-    VARIANTS, add_point_mass, apply_variant, forearm_joint, lengthen_link, scale_friction,
-    scale_link_masses, variant_names,
+    VARIANTS,
+    apply_variant,
+    forearm_joint,
+    lengthen_link,
+    scale_friction,
+    scale_link_masses,
+    variant_names,
 )
 
 G = 9.81  # [m/s²]
