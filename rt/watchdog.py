@@ -171,7 +171,7 @@ class Watchdog:
         self._tau_ro = self._tau.view()
         self._tau_ro.flags.writeable = False
         self._abs = np.zeros(self.nv)
-        self._over = np.zeros(self.nv, dtype=np.bool_)
+        self._excess = np.zeros(self.nv)
         self._finite_tau = np.zeros(self.nv, dtype=np.bool_)
         self._finite_state = np.zeros(self.nq + self.nv + 6, dtype=np.bool_)
         self._damp = np.zeros(self.nv)
@@ -221,8 +221,10 @@ class Watchdog:
         watchdog has not faulted.
         """
         c = self._c
-        finite = bool(np.isfinite(state.data, out=self._finite_state).all()) and math.isfinite(
-            state.t)
+        d = state.data
+        # One dot product is finite iff every value is (or an overflow: then check exactly).
+        finite = (math.isfinite(d.dot(d)) or bool(np.isfinite(d, out=self._finite_state).all())
+                  ) and math.isfinite(state.t)
         if finite:
             self._q_good[:] = state.q
             c.have_good_q = True
@@ -288,15 +290,16 @@ class Watchdog:
             if tau.shape != (self.nv,):
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"torque of shape {tau.shape}, expected ({self.nv},)")
-            elif not np.isfinite(tau, out=self._finite_tau).all():
+            elif not (math.isfinite(tau.dot(tau))
+                      or bool(np.isfinite(tau, out=self._finite_tau).all())):
                 bad = np.flatnonzero(~np.isfinite(tau))
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"non-finite torque tau[{', '.join(map(str, bad))}] = "
                            f"{np.array2string(tau[bad])} N·m")
             else:
                 np.abs(tau, out=self._abs)
-                np.greater(self._abs, self.torque_limit, out=self._over)
-                if self._over.any():
+                np.subtract(self._abs, self.torque_limit, out=self._excess)
+                if np.maximum.reduce(self._excess) > 0.0:
                     j = int(np.argmax(self._abs - self.torque_limit))
                     self.fault(FaultReason.TORQUE_LIMIT, cycle, state.t,
                                f"tau[{j}] = {tau[j]:.6g} N·m beyond its limit "
