@@ -44,14 +44,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
 
 import numpy as np
 
 from rt.clock import NS_PER_S, Clock
 from rt.driver import RobotState
 from rt.errors import RtConfigError
-from rt.watchdog import GravityFn, Watchdog, WatchdogConfig
+from rt.watchdog import FaultRecord, GravityFn, Watchdog, WatchdogConfig
 
 
 class MonitorReason(str, Enum):
@@ -67,26 +66,8 @@ class MonitorReason(str, Enum):
     STALL = "controller_stall"
 
 
-@dataclass(frozen=True)
-class MonitorEvent:
-    """A non-latching observation (the loop goes on).
-
-    Attributes:
-        reason: What was seen.
-        cycle: Loop cycle.
-        t: The arm's timestamp [s].
-        detail: The values involved.
-    """
-
-    reason: MonitorReason
-    cycle: int
-    t: float
-    detail: str
-
-    def as_dict(self) -> dict[str, Any]:
-        """JSON-ready values."""
-        return {"reason": self.reason.value, "cycle": self.cycle, "t": self.t,
-                "detail": self.detail}
+class MonitorEvent(FaultRecord):
+    """A non-latching observation (the loop goes on); the fields of a fault record."""
 
 
 @dataclass(frozen=True)

@@ -66,13 +66,14 @@ class FaultRecord:
     """One fault.
 
     Attributes:
-        reason: The kind of fault.
+        reason: The kind of fault (a :class:`FaultReason`, or a ``rt.monitors.MonitorReason``
+            for the monitors' records).
         cycle: The loop cycle at which it was detected.
         t: The arm's timestamp of the last sample [s].
         detail: What was at fault, with its value.
     """
 
-    reason: FaultReason
+    reason: Enum
     cycle: int
     t: float
     detail: str
