@@ -57,6 +57,12 @@ from controller import (
     load_urdf,
     robot_names,
 )
+from controller.analysis import (
+    _jacobian,
+    mass_matrix,
+    stable_target_inertia,
+    task_inertia,
+)
 from controller.variants import VARIANTS, apply_variant
 from rt.sim import PlantConfig, SimulatedArm
 
@@ -243,76 +249,6 @@ def task_for(robot: Robot) -> TaskSpace:
     return TaskSpace(tuple(sorted(int(i) for i in order)))
 
 
-def _jacobian(model: pin.Model, data: pin.Data, q: np.ndarray, frame_id: int) -> np.ndarray:
-    return pin.computeFrameJacobian(model, data, q, frame_id, _LWA)
-
-
-def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
-    """M(q), symmetric (CRBA fills the upper triangle)."""
-    M = pin.crba(model, data, q)
-    return np.triu(M) + np.triu(M, 1).T
-
-
-def task_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: np.ndarray) -> np.ndarray:
-    """Λ = (J M⁻¹ Jᵀ)⁻¹ of the task rows — analysis only, never in the control law."""
-    data = model.createData()
-    J = _jacobian(model, data, q, frame_id)[rows]
-    M = mass_matrix(model, data, q)
-    return np.linalg.inv(J @ np.linalg.solve(M, J.T))
-
-
-def acceleration_loop_matrix(
-    M_hat: np.ndarray,
-    M_plant: np.ndarray,
-    J: np.ndarray,
-    m_o: np.ndarray,
-    dt: float,
-    filter_hz: float | None = 40.0,
-    lag_hz: float | None = 20.0,
-) -> np.ndarray:
-    """Iteration matrix of the acceleration feedback of the law, per control cycle (SPEC §2).
-
-    The part of τ that depends on the estimated acceleration is ``G â`` with
-    ``G = M̂ − Jᵀ M_o J``. With the controller's first-order filter ``â ← â + α (a − â)``
-    (``α = 1 − exp(−2π f_a dt)``), the actuator lag ``τ_a ← τ_a + β (τ − τ_a)``
-    (``β = 1 − exp(−2π f_lag dt)``) and the plant ``a = M⁻¹ τ_a``, the state ``(â, τ_a)`` obeys::
-
-        τ_a' = (1 − β) τ_a + β G â
-        â'   = (1 − α) â + α M⁻¹ τ_a'
-
-    Without filter or lag (α = β = 1) and with ``M = M̂`` this is SPEC §2's ``I − M⁻¹ Jᵀ M_o J``.
-
-    Args:
-        M_hat: Controller's joint inertia (nv, nv) [kg·m²].
-        M_plant: Plant's joint inertia (armature, mass error) (nv, nv).
-        J: Task Jacobian (n, nv).
-        m_o: Target inertia per task row (n,).
-        dt: Control period [s].
-        filter_hz: Acceleration-filter cut-off [Hz]; ``None``: â_k = a_(k−1) exactly.
-        lag_hz: Actuator torque bandwidth [Hz]; ``None``: ideal actuator.
-
-    Returns:
-        The (2 nv, 2 nv) matrix acting on ``(â, τ_a)`` (or (nv, nv) on ``â`` without a lag).
-    """
-    nv = M_hat.shape[0]
-    eye = np.eye(nv)
-    G = M_hat - J.T @ np.diag(m_o) @ J
-    Minv = np.linalg.inv(M_plant)
-    a = 1.0 if filter_hz is None else 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
-    if lag_hz is None:
-        return (1.0 - a) * eye + a * Minv @ G
-    b = 1.0 - math.exp(-2.0 * math.pi * lag_hz * dt)
-    return np.block([[(1.0 - a) * eye + a * b * Minv @ G, a * (1.0 - b) * Minv],
-                     [b * G, (1.0 - b) * eye]])
-
-
-def acceleration_loop_radius(M_hat: np.ndarray, M_plant: np.ndarray, J: np.ndarray,
-                             m_o: np.ndarray, dt: float, **kw: float | None) -> float:
-    """Spectral radius of :func:`acceleration_loop_matrix`."""
-    return float(np.max(np.abs(np.linalg.eigvals(
-        acceleration_loop_matrix(M_hat, M_plant, J, m_o, dt, **kw)))))
-
-
 def design(robot: Robot, variant: str = "nominal") -> Setup:
     """Gains and battery parameters derived from the arm's nominal model.
 
@@ -337,16 +273,10 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     n = task.dim
     Lam = task_inertia(model, q, robot.frame_id, rows)
     m_o = np.array([NOMINAL_INERTIA_KG] * task.n_position + [NOMINAL_INERTIA_ROT] * (n - task.n_position))
-    M_hat = mass_matrix(model, data, q)
-    J = _jacobian(model, data, q, robot.frame_id)[rows]
     # Halve M_o until the discrete acceleration loop (filter + lag, nominal plant) has no
     # eigenvalue outside the unit circle; marginal ones (|λ| = 1, the null space) are left to
     # the joint damping and posture term.
-    for _ in range(12):
-        rho = acceleration_loop_radius(M_hat, M_hat, J, m_o, CONTROL_DT)
-        if rho <= 1.0 + 1e-9:
-            break
-        m_o = 0.5 * m_o
+    m_o = stable_target_inertia(robot, task, m_o, q, dt=CONTROL_DT)
     mu = float(np.max(np.linalg.eigvals(np.linalg.solve(Lam, np.diag(m_o))).real))
     imp = TargetImpedance.from_frequency(m_o, IMPEDANCE_HZ, IMPEDANCE_ZETA)
 

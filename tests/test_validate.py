@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bench import validate as val
-from controller import load_robot
+from controller import analysis, load_robot
 
 SHORT = {"HOLD_S": 1.5, "FORCE_S": 1.8, "TRACK_S": 1.0, "TRACK_REST_S": 0.6, "SINGULAR_S": 0.9}
 #: For the plumbing tests (CLI, Dask): the figures are not asserted there.
@@ -41,16 +41,16 @@ def test_unfiltered_loop_is_spec_iteration_matrix_with_null_space_eigenvalues_at
     """I − M⁻¹ Jᵀ M_o J: eigenvalues 1 − μ (μ of Λ⁻¹ M_o) and exactly 1 on the null space."""
     setup = val.design(panda)
     m, d, q = panda.model, panda.model.createData(), panda.q_home
-    M = val.mass_matrix(m, d, q)
+    M = analysis.mass_matrix(m, d, q)
     for task_rows, n_null in ((setup.task.rows, 1), (np.arange(3), 4)):
         J = val._jacobian(m, d, q, panda.frame_id)[task_rows]
         m_o = np.full(len(task_rows), 0.2)
-        A = val.acceleration_loop_matrix(M, M, J, m_o, 1e-3, filter_hz=None, lag_hz=None)
+        A = analysis.acceleration_loop_matrix(M, M, J, m_o, 1e-3, filter_hz=None, lag_hz=None)
         np.testing.assert_allclose(A, np.eye(7) - np.linalg.solve(M, J.T @ np.diag(m_o) @ J),
                                    atol=1e-12)
         ev = np.linalg.eigvals(A)
         assert np.sum(np.abs(ev - 1.0) < 1e-9) == n_null
-        Lam = val.task_inertia(m, q, panda.frame_id, task_rows)
+        Lam = analysis.task_inertia(m, q, panda.frame_id, task_rows)
         mu = np.linalg.eigvals(np.linalg.solve(Lam, np.diag(m_o))).real
         task_ev = np.sort(ev[np.abs(ev - 1.0) >= 1e-9].real)
         np.testing.assert_allclose(task_ev, np.sort(1.0 - mu), atol=1e-9)
@@ -59,13 +59,13 @@ def test_unfiltered_loop_is_spec_iteration_matrix_with_null_space_eigenvalues_at
 def test_plant_armature_pulls_the_null_space_eigenvalue_inside_the_unit_circle(panda):
     setup = val.design(panda)
     m, d, q = panda.model, panda.model.createData(), panda.q_home
-    M = val.mass_matrix(m, d, q)
+    M = analysis.mass_matrix(m, d, q)
     J = val._jacobian(m, d, q, panda.frame_id)[setup.task.rows]
     m_o = setup.impedance.inertia
-    exact = val.acceleration_loop_radius(M, M, J, m_o, 1e-3)
+    exact = analysis.acceleration_loop_radius(M, M, J, m_o, 1e-3)
     plant = 1.1 * M + np.diag(setup.armature)
     assert exact == pytest.approx(1.0, abs=1e-9)  # marginal: the null space is not damped
-    assert val.acceleration_loop_radius(M, plant, J, m_o, 1e-3) < 0.999
+    assert analysis.acceleration_loop_radius(M, plant, J, m_o, 1e-3) < 0.999
 
 
 @pytest.mark.parametrize("name", val.ALL_ARMS)
@@ -73,9 +73,9 @@ def test_designed_target_inertia_keeps_the_filtered_acceleration_loop_stable(nam
     robot = load_robot(name)
     setup = val.design(robot)
     m, d, q = robot.model, robot.model.createData(), robot.q_home
-    M = val.mass_matrix(m, d, q)
+    M = analysis.mass_matrix(m, d, q)
     J = val._jacobian(m, d, q, robot.frame_id)[setup.task.rows]
-    rho = val.acceleration_loop_radius(M, M, J, setup.impedance.inertia, val.CONTROL_DT)
+    rho = analysis.acceleration_loop_radius(M, M, J, setup.impedance.inertia, val.CONTROL_DT)
     assert rho <= 1.0 + 1e-9
     assert setup.task.dim == (6 if robot.nv >= 6 else min(3, robot.nv))
     redundant = robot.nv > setup.task.dim
