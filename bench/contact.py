@@ -82,6 +82,7 @@ the nonlinear boundary with the prediction.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -405,6 +406,13 @@ def _expm(a: FloatArray) -> FloatArray:
     return out
 
 
+def _selector(index: dict[str, int], name: str) -> FloatArray:
+    """The row vector that picks state ``name`` out of a state laid out by ``index``."""
+    r = np.zeros(len(index))
+    r[index[name]] = 1.0
+    return r
+
+
 def _continuous(axis: ContactAxis, env: Environment) -> StateSpace:
     names = ["x", "xdot", "f_a"]
     if axis.accel_filter_hz is not None:
@@ -418,11 +426,7 @@ def _continuous(axis: ContactAxis, env: Environment) -> StateSpace:
         names.append("xi")
     n = len(names)
     i = {name: k for k, name in enumerate(names)}
-
-    def e(name: str) -> FloatArray:
-        r = np.zeros(n)
-        r[i[name]] = 1.0
-        return r
+    e = functools.partial(_selector, i)
 
     m = axis.mass
     m_hat = axis.mass if axis.model_mass is None else axis.model_mass
@@ -493,11 +497,7 @@ def _sampled(axis: ContactAxis, env: Environment, dt: float) -> StateSpace:
     names = pn + cn + dn
     n = len(names)
     i = {name: k for k, name in enumerate(names)}
-
-    def e(name: str) -> FloatArray:
-        r = np.zeros(n)
-        r[i[name]] = 1.0
-        return r
+    e = functools.partial(_selector, i)
 
     x, xd = e("x"), e("xdot")
     f_now = e("f_s") if axis.sensor_bandwidth_hz is not None else (
