@@ -665,16 +665,18 @@ class ImpedanceController:
             for name, arr, size in (("q", q, model.nq), ("v", v, model.nv), ("wrench", wrench, 6)):
                 self._as_vector(name, arr, size)  # raises with the precise reason
         # NaN fails every comparison, so one test per array covers non-finite and implausible.
+        # np.vdot, unlike ndarray.dot, overflows to inf without a RuntimeWarning: huge input
+        # raises InvalidStateError even where warnings are errors.
         if not (
-            q.dot(q) <= MAX_JOINT_POSITION**2 and v.dot(v) <= MAX_JOINT_VELOCITY**2
-            and wrench.dot(wrench) <= MAX_WRENCH**2
+            np.vdot(q, q) <= MAX_JOINT_POSITION**2 and np.vdot(v, v) <= MAX_JOINT_VELOCITY**2
+            and np.vdot(wrench, wrench) <= MAX_WRENCH**2
         ):
             for name, arr, bound, unit in (
                 ("q", q, MAX_JOINT_POSITION, "rad"), ("v", v, MAX_JOINT_VELOCITY, "rad/s"),
                 ("wrench", wrench, MAX_WRENCH, "N, N·m"),
             ):
                 self._as_vector(name, arr, arr.shape[0])
-                norm = float(np.linalg.norm(arr))
+                norm = math.hypot(*arr.tolist())  # no overflow warning, unlike linalg.norm
                 if not norm <= bound:
                     raise InvalidStateError(
                         name, f"norm {norm:.3g} [{unit}] is beyond the plausible {bound:g}: "

@@ -223,8 +223,9 @@ class Watchdog:
         """
         c = self._c
         d = state.data
-        # One dot product is finite iff every value is (or an overflow: then check exactly).
-        finite = (math.isfinite(d.dot(d)) or bool(np.isfinite(d, out=self._finite_state).all())
+        # One dot product is finite iff every value is (or an overflow: then check exactly);
+        # np.vdot overflows to inf without a RuntimeWarning.
+        finite = (math.isfinite(np.vdot(d, d)) or bool(np.isfinite(d, out=self._finite_state).all())
                   ) and math.isfinite(state.t)
         if finite:
             self._q_good[:] = state.q
@@ -291,7 +292,7 @@ class Watchdog:
             if tau.shape != (self.nv,):
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"torque of shape {tau.shape}, expected ({self.nv},)")
-            elif not (math.isfinite(tau.dot(tau))
+            elif not (math.isfinite(np.vdot(tau, tau))
                       or bool(np.isfinite(tau, out=self._finite_tau).all())):
                 bad = np.flatnonzero(~np.isfinite(tau))
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
