@@ -172,7 +172,9 @@ def test_loop_against_server_runs_without_faults_and_never_sends_nan():
     drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3,
                                                           max_missed_commands=1000))
     arm = make_joint_arm()
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=50,
+    # Tolerant of a loaded machine (the other core may stall the server for tens of ms):
+    # staleness and misses have tests of their own; this one is about the data path.
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
                                        max_consecutive_misses=0), gravity=arm.gravity)
     g = np.zeros(2)
     tau = np.zeros(2)
