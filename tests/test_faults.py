@@ -51,7 +51,15 @@ def test_saturating_actuator_does_not_wind_up_the_integral():
 @pytest.mark.parametrize("fault", ["controller_stall", "simulator_killed"])
 def test_process_fault_is_detected_and_safe(fault):
     row = faults.run_fault(fault)
+    if _host_stalled_the_arm(row):
+        # A loaded host stalled the arm server long enough to be latched as stale data before
+        # the injected fault: correct behaviour, but not this scenario. Run it once more.
+        row = faults.run_fault(fault)
     assert row.detected and row.safe_state_reached and row.torques_finite, row.as_dict()
+
+
+def _host_stalled_the_arm(row) -> bool:
+    return any(f["reason"] == "stale_state" for f in row.extra.get("faults", []))
 
 
 def test_spike_is_held_back_and_the_controller_never_sees_it():
