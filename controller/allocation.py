@@ -66,6 +66,7 @@ deliver what the law asks, integrating the error only winds the integrator up.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -251,9 +252,16 @@ def compute_minverse(model: pin.Model, data: pin.Data, q: FloatArray, out: Float
     if q.shape != (model.nq,):
         raise InvalidStateError("q", f"has shape {q.shape}, expected ({model.nq},)")
     np.copyto(out, pin.computeMinverse(model, data, q))
-    lower = np.tril_indices(nv, -1)
-    out[lower] = out.T[lower]
+    np.copyto(out, out.T, where=_strictly_lower(nv))
     return out
+
+
+@functools.cache
+def _strictly_lower(nv: int) -> npt.NDArray[np.bool_]:
+    """The (nv, nv) mask below the diagonal, built once per size (not every cycle)."""
+    mask = np.tril(np.ones((nv, nv), dtype=bool), -1)
+    mask.setflags(write=False)
+    return mask
 
 
 class TorqueAllocator:
@@ -301,6 +309,8 @@ class TorqueAllocator:
         assert isinstance(config.task_weight, np.ndarray)
         self.torque_limit = per("torque_limit", config.torque_limit, nv, "nv")
         self._neg_limit = -self.torque_limit
+        # A result within this of a bound is on it (the solver's resolution).
+        self._active_tol = 1e-9 * (1.0 + float(self.torque_limit.max()))
         self.torque_rate_limit: FloatArray | None = None
         if config.torque_rate_limit is not None:
             assert isinstance(config.torque_rate_limit, np.ndarray)
@@ -315,6 +325,9 @@ class TorqueAllocator:
         # Buffers.
         self._lo = np.empty(nv)
         self._hi = np.empty(nv)
+        self._lo_view, self._hi_view = self._lo.view(), self._hi.view()
+        self._lo_view.setflags(write=False)
+        self._hi_view.setflags(write=False)
         self._step = np.empty(nv)
         self._tmp = np.empty(nv)
         self._mask = np.empty(nv, dtype=bool)
@@ -392,10 +405,7 @@ class TorqueAllocator:
         else:
             np.copyto(lo, self._neg_limit)
             np.copyto(hi, self.torque_limit)
-        lv, hv = lo.view(), hi.view()
-        lv.setflags(write=False)
-        hv.setflags(write=False)
-        return lv, hv
+        return self._lo_view, self._hi_view
 
     def allocate(
         self,
@@ -447,12 +457,12 @@ class TorqueAllocator:
         nv = self.nv
         if tau_cmd.shape != (nv,):
             raise InvalidStateError("tau_cmd", f"has shape {tau_cmd.shape}, expected ({nv},)")
-        if not math.isfinite(float(np.dot(tau_cmd, tau_cmd))):
+        if not math.isfinite(np.vdot(tau_cmd, tau_cmd)):
             raise InvalidStateError("tau_cmd", f"is not finite: {tau_cmd}")
         if tau_prev is not None:
             if tau_prev.shape != (nv,):
                 raise InvalidStateError("tau_prev", f"has shape {tau_prev.shape}, expected ({nv},)")
-            if not math.isfinite(float(np.dot(tau_prev, tau_prev))):
+            if not math.isfinite(np.vdot(tau_prev, tau_prev)):
                 raise InvalidStateError("tau_prev", f"is not finite: {tau_prev}")
         if not (math.isfinite(dt) and dt >= 0.0):
             raise InvalidStateError("dt", f"= {dt!r} must be finite and >= 0 [s]")
@@ -484,7 +494,7 @@ class TorqueAllocator:
 
         self._solve_qp(tau_cmd, J, Minv, lo, hi, res, xdd_cmd)
         # Active set of the result (on a bound, to the solver's resolution).
-        tol = 1e-9 * (1.0 + float(self.torque_limit.max()))
+        tol = self._active_tol
         np.subtract(res, lo, out=self._tmp)
         np.less_equal(self._tmp, tol, out=self._mask)
         np.subtract(hi, res, out=self._tmp)

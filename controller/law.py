@@ -435,7 +435,7 @@ class ImpedanceController:
             if self.saturated:
                 np.minimum(tau, self.torque_limit, out=tau)
                 np.maximum(tau, self._neg_limit, out=tau)
-        if not math.isfinite(tau.dot(tau)):
+        if not math.isfinite(np.vdot(tau, tau)):
             tau.fill(0.0)
         self.cycles += 1
         return self._tau_view
