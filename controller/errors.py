@@ -50,14 +50,24 @@ class RobotNotFoundError(ImpedanceError, KeyError):
         return f"unknown robot {self.name!r}; choose one of: {', '.join(self.choices)}"
 
 
-class InvalidGainError(ImpedanceError, ValueError):
-    """A gain or impedance parameter is out of its valid range."""
+class InvalidValueError(ImpedanceError, ValueError):
+    """A named parameter has a value outside what is accepted (the base of the parameter errors).
+
+    Attributes:
+        name: The parameter at fault.
+        value: The value given.
+        valid: What would have been accepted.
+    """
 
     def __init__(self, name: str, value: object, valid: str) -> None:
         self.name = name
         self.value = value
         self.valid = valid
         super().__init__(f"invalid {name} = {value!r}: {valid}")
+
+
+class InvalidGainError(InvalidValueError):
+    """A gain or impedance parameter is out of its valid range."""
 
 
 class InvalidStateError(ImpedanceError, ValueError):

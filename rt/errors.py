@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from controller.errors import ImpedanceError
+from controller.errors import ImpedanceError, InvalidValueError
 
 if TYPE_CHECKING:  # pragma: no cover
     from rt.watchdog import FaultRecord
@@ -20,20 +20,9 @@ class RtError(ImpedanceError):
     """Base class of the errors raised by the real-time layer."""
 
 
-class RtConfigError(RtError, ValueError):
-    """A loop, driver, channel or watchdog parameter is invalid.
-
-    Attributes:
-        name: The parameter at fault.
-        value: The value given.
-        valid: What would have been accepted.
-    """
-
-    def __init__(self, name: str, value: object, valid: str) -> None:
-        self.name = name
-        self.value = value
-        self.valid = valid
-        super().__init__(f"invalid {name} = {value!r}: {valid}")
+class RtConfigError(RtError, InvalidValueError):
+    """A loop, driver, channel or watchdog parameter is invalid (``name``, ``value`` and
+    ``valid`` as in :class:`controller.errors.InvalidValueError`)."""
 
 
 class DriverError(RtError, RuntimeError):
