@@ -168,7 +168,6 @@ class ImpedanceController:
 
         self.frame_id = robot.frame_id
         self.sensor_frame_id = robot.sensor_frame_id
-        self._rows = task.rows
         self._np = task.n_position
         # Every selection of axes is a basic slice (x, xz = 0:3:2, xyz, 0:6 ...): views, no gather.
         self._pos_sl = _as_slice(task.position_axes)
@@ -200,6 +199,9 @@ class ImpedanceController:
         self._gain_from = np.zeros((3, n))
         self._gain_to = np.zeros((3, n))
         self._R_d = np.eye(3)
+        self._R_err = np.eye(3)  # R_d Rᵀ
+        self._R_tmp = np.eye(3)
+        self._lever = np.zeros(3)  # p_s − p_e [m]
         self._neg_limit = -self.torque_limit
         self._damping_on = bool(self.joint_damping.any())
         m_o = self.impedance
@@ -226,7 +228,6 @@ class ImpedanceController:
             self._tmp_nv2 = np.zeros(nv)
 
         # Views into Pinocchio's data (stable storage, refreshed in place by each algorithm).
-        self._oMf = self.data.oMf[self.frame_id]
         self._p = self.data.oMf[self.frame_id].translation
         self._R = self.data.oMf[self.frame_id].rotation
         self._R_s = self.data.oMf[self.sensor_frame_id].rotation
@@ -368,10 +369,17 @@ class ImpedanceController:
             np.dot(self._R_s, wrench[:3], out=w[:3])
             np.dot(self._R_s, wrench[3:], out=w[3:])
             if self.sensor_frame_id != self.frame_id:
-                # moment about the control point: m_e = m_s + (p_s − p_e) × f
-                w[3:] += np.cross(self._p_s - self._p, w[:3])
+                # moment about the control point: m_e = m_s + (p_s − p_e) × f (np.cross costs
+                # tens of µs on 3-vectors; the three components by hand cost one)
+                r = self._lever
+                np.subtract(self._p_s, self._p, out=r)
+                rx, ry, rz = r
+                fx, fy, fz = w[:3]
+                w[3] += ry * fz - rz * fy
+                w[4] += rz * fx - rx * fz
+                w[5] += rx * fy - ry * fx
             self._f_ext[:] = w
-            R_err = self._R_d @ self._R.T
+            R_err = np.matmul(self._R_d, self._R.T, out=self._R_err)
             eps = pin.log3(R_err)
             self._z_pos[3:] = -eps  # X_d − X on rotational axes is log(R_d Rᵀ)
         elif self._np == 3:
@@ -391,7 +399,7 @@ class ImpedanceController:
             self._delta += da
         if orientation:
             d_rot = self._delta[3:]
-            self._z_corr[3:] = pin.log3(pin.exp3(d_rot) @ R_err)
+            self._z_corr[3:] = pin.log3(np.matmul(pin.exp3(d_rot), R_err, out=self._R_tmp))
             self._z_corr[3:] -= d_rot
             self._z_corr[3:] -= eps
 
