@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import Skipped, make_controller, make_inputs
+from bench.common import Skipped, make_controller, make_inputs, percentiles_us
 
 PERIODS_S = (1e-3, 2.5e-4)
 DEFAULT_PRIORITY = 80
@@ -157,19 +157,11 @@ def run_our_loop(period_s: float, duration_s: float, priority: int,
                        record_capacity=cycles + 16)
     result = loop.run(callback, max_cycles=cycles)
     arrays = loop.recorder.arrays()
-    wake = arrays["wake_latency_ns"].astype(float) * 1e-3
-    compute = arrays["compute_ns"].astype(float) * 1e-3
-
-    def stats(x: np.ndarray) -> dict[str, float]:
-        p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9])
-        return {"n": int(x.size), "p50": float(p50), "p99": float(p99), "p99_9": float(p999),
-                "max": float(x.max()), "mean": float(x.mean())}
-
     return {
-        **stats(wake),
+        **percentiles_us(arrays["wake_latency_ns"]),
         "missed_deadlines": int(result.timing["missed_deadlines"]),
         "skipped_periods": int(result.timing.get("skipped_periods", 0)),
-        "compute_us": stats(compute),
+        "compute_us": percentiles_us(arrays["compute_ns"]),
         "realtime": result.realtime.as_dict(),
         "robot": robot_name,
         "task": str(ctrl.task),
