@@ -215,6 +215,25 @@ def percentiles_us(samples_ns: np.ndarray) -> dict[str, float]:
     }
 
 
+def stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
+    """One control cycle of ``law`` on input sample ``k``, as a function of ``k``.
+
+    Args:
+        law: Anything with ``update(q, v, wrench, dt)`` (our controller or a baseline).
+        inputs: The input sequence.
+
+    Returns:
+        ``step(k)``: ``law.update`` on sample ``k`` with the sequence's period.
+    """
+    q, v, w, dt = inputs.q, inputs.v, inputs.wrench, inputs.dt
+    update = law.update
+
+    def step(k: int) -> Any:
+        return update(q[k], v[k], w[k], dt)
+
+    return step
+
+
 def time_cycles(
     step: Callable[[int], Any], n_samples: int, warmup: int, cycles: int
 ) -> np.ndarray:

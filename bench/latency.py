@@ -30,21 +30,12 @@ from bench.common import (
     make_inputs,
     params_from_controller,
     percentiles_us,
+    stepper,
     time_cycles,
 )
 
 ROBOTS = ("artra3", "ur5", "panda")
 STAT_KEYS = ("p50", "p99", "p99_9", "max")
-
-
-def _stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
-    q, v, w, dt = inputs.q, inputs.v, inputs.wrench, inputs.dt
-    update = law.update
-
-    def step(k: int) -> Any:
-        return update(q[k], v[k], w[k], dt)
-
-    return step
 
 
 class PinocchioCallsFloor:
@@ -198,7 +189,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     per_block = max(1, cycles // blocks)
     for law in laws.values():
         law.reset(inputs.q[0], inputs.v[0])
-    steps = {k: _stepper(law, inputs) for k, law in laws.items()}
+    steps = {k: stepper(law, inputs) for k, law in laws.items()}
     gc_was = gc.isenabled()
     gc.disable()
     try:

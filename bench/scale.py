@@ -19,6 +19,7 @@ from bench.common import (
     make_inputs,
     params_from_controller,
     percentiles_us,
+    stepper,
     time_cycles,
 )
 
@@ -50,11 +51,10 @@ def run(quick: bool = False) -> dict[str, Any]:
         for task in _tasks_for(robot.nv):
             ctrl = make_controller(robot, task)
             ctrl.reset(inputs.q[0], inputs.v[0])
-            q, v, w, dt = inputs.q, inputs.v, inputs.wrench, inputs.dt
-            update = ctrl.update
+            step = stepper(ctrl, inputs)
             gc.disable()
             try:
-                ns = time_cycles(lambda k: update(q[k], v[k], w[k], dt), len(inputs), warmup, cycles)  # noqa: B023 (called here)
+                ns = time_cycles(step, len(inputs), warmup, cycles)
             finally:
                 gc.enable()
             row: dict[str, Any] = {
