@@ -50,7 +50,7 @@ import numpy as np
 from rt.clock import NS_PER_S, Clock
 from rt.driver import RobotState
 from rt.errors import RtConfigError
-from rt.watchdog import FaultRecord, GravityFn, Watchdog, WatchdogConfig
+from rt.watchdog import FaultRecord, GravityFn, Watchdog, WatchdogConfig, _all_finite
 
 
 class MonitorReason(str, Enum):
@@ -183,9 +183,7 @@ class MonitoredWatchdog(Watchdog):
         """Run the monitors on ``state`` (possibly holding its wrench), then the watchdog."""
         self._glitch = False
         self._check_stall(state, cycle)
-        finite = (math.isfinite(state.q.sum()) and math.isfinite(state.v.sum())
-                  and math.isfinite(state.wrench.sum()))
-        if finite:
+        if _all_finite(state.data, self._finite_state):  # q, v and the wrench
             self._check_encoders(state, cycle)
             self._check_wrench(state, cycle)
         self._q_before[:] = self._q_good

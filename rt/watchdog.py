@@ -98,6 +98,16 @@ def _positive_vector(name: str, value: float | np.ndarray | list[float], nv: int
     return arr
 
 
+def _all_finite(arr: np.ndarray, scratch: np.ndarray) -> bool:
+    """True iff every value of ``arr`` is finite; allocates nothing (``scratch``: a bool array
+    of ``arr``'s shape).
+
+    One dot product is finite iff every value is, or it overflowed: then check exactly.
+    ``np.vdot`` overflows to inf without a RuntimeWarning (a ``sum`` would warn).
+    """
+    return math.isfinite(np.vdot(arr, arr)) or bool(np.isfinite(arr, out=scratch).all())
+
+
 @dataclass(frozen=True)
 class WatchdogConfig:
     """Limits and the declared safe mode.
@@ -223,10 +233,7 @@ class Watchdog:
         """
         c = self._c
         d = state.data
-        # One dot product is finite iff every value is (or an overflow: then check exactly);
-        # np.vdot overflows to inf without a RuntimeWarning.
-        finite = (math.isfinite(np.vdot(d, d)) or bool(np.isfinite(d, out=self._finite_state).all())
-                  ) and math.isfinite(state.t)
+        finite = _all_finite(d, self._finite_state) and math.isfinite(state.t)
         if finite:
             self._q_good[:] = state.q
             c.have_good_q = True
@@ -292,8 +299,7 @@ class Watchdog:
             if tau.shape != (self.nv,):
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"torque of shape {tau.shape}, expected ({self.nv},)")
-            elif not (math.isfinite(np.vdot(tau, tau))
-                      or bool(np.isfinite(tau, out=self._finite_tau).all())):
+            elif not _all_finite(tau, self._finite_tau):
                 bad = np.flatnonzero(~np.isfinite(tau))
                 self.fault(FaultReason.NONFINITE_TORQUE, cycle, state.t,
                            f"non-finite torque tau[{', '.join(map(str, bad))}] = "

@@ -11,6 +11,7 @@ from rt.clock import FakeClock
 from rt.driver import DriverStatus, RobotState
 from rt.errors import RtConfigError
 from rt.loop import ControlLoop
+from rt.monitors import MonitoredWatchdog
 from rt.realtime import RealtimeConfig
 from rt.testing import FakeDriver
 from rt.watchdog import FaultReason, SafeMode, Watchdog, WatchdogConfig
@@ -169,6 +170,21 @@ def test_output_is_always_finite_and_within_limits(q, v, tau, mode):
     wd.check_state(s, 0)
     out = wd.filter_torque(np.array(tau), s, 0)
     assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= LIMIT)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_monitored_watchdog_takes_huge_finite_q_without_an_overflow_warning():
+    # A sum of q overflows (with a RuntimeWarning); the all-finite check must not.
+    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=LIMIT, damping=DAMPING),
+                           gravity=gravity)
+    s = RobotState(2, 2)
+    s.q[:] = [1e308, 1e308]
+    for k in range(3):
+        s.seq = k + 1
+        s.t = k * 1e-3
+        assert wd.check_state(s, k)
+    assert not wd.faults
+    np.testing.assert_array_equal(wd._q_good, [1e308, 1e308])
 
 
 def test_invalid_config_names_the_value():
