@@ -234,15 +234,14 @@ class CompensatorGains:
 
     def for_mode(self, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(K_p, K_v, K_i) applied in ``mode`` (``conventional`` gives zeros)."""
+        check_mode(mode)
         if mode == "conventional":
             zero = np.zeros_like(self.kp)
             return zero, zero, zero
         if mode == "pd":
             return self.kp, self.kv, np.zeros_like(self.kp)
-        if mode == "pid":
-            assert self.kp_pid is not None and self.kv_pid is not None  # set in __post_init__
-            return self.kp_pid, self.kv_pid, self.ki
-        raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
+        assert self.kp_pid is not None and self.kv_pid is not None  # set in __post_init__
+        return self.kp_pid, self.kv_pid, self.ki
 
     def broadcast(self, n: int) -> CompensatorGains:
         """The same gains on ``n`` axes."""
@@ -268,3 +267,9 @@ class CompensatorGains:
 
 
 MODES = ("conventional", "pd", "pid")
+
+
+def check_mode(mode: object) -> None:
+    """Refuse anything but one of :data:`MODES`, naming the valid ones."""
+    if not isinstance(mode, str) or mode not in MODES:
+        raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")

@@ -40,7 +40,7 @@ import pinocchio as pin
 
 from controller.allocation import AllocationConfig, TorqueAllocator, compute_minverse
 from controller.errors import ConfigError, InvalidGainError, InvalidStateError
-from controller.gains import MODES, ArrayLike, CompensatorGains, TargetImpedance
+from controller.gains import ArrayLike, CompensatorGains, TargetImpedance, check_mode
 from controller.robots import Robot
 from controller.schedule import GainSchedule
 from controller.task import TaskSpace
@@ -131,8 +131,7 @@ class ImpedanceController:
         self.compensator = (
             compensator if compensator is not None else CompensatorGains.design(self.impedance)
         ).broadcast(n)
-        if not isinstance(mode, str) or mode not in MODES:
-            raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
+        check_mode(mode)
         for name, value in (
             ("acceleration_filter_hz", acceleration_filter_hz),
             ("switch_time", switch_time),
@@ -273,8 +272,7 @@ class ImpedanceController:
 
     def set_mode(self, mode: str) -> None:
         """Switch compensator mode without a torque jump (gains ramp over ``switch_time``)."""
-        if mode not in MODES:
-            raise InvalidGainError("mode", mode, f"choose one of: {', '.join(MODES)}")
+        check_mode(mode)
         if mode != self.mode:
             self.mode = mode
             self._apply_mode_gains(mode, immediate=not self._ready)
@@ -564,9 +562,14 @@ class ImpedanceController:
                 self._int.fill(0.0)
         else:
             self._blend = 0.0
+        self._rows_changed()
+
+    def _rows_changed(self) -> None:
+        """The base compensator rows ``_gc`` changed: rescale them if scheduled, refresh H."""
         if self._schedule is not None:
             self._scale_gains()
-        self._gains_changed()
+        else:
+            self._gains_changed()
 
     def _scale_gains(self) -> None:
         """Effective compensator rows s · base and the integral bound limit / (s K_i)."""
@@ -584,7 +587,7 @@ class ImpedanceController:
         if s_new != self._scale_now:
             self._int *= self._scale_now / s_new  # s_old K_i ∫e_old = s_new K_i ∫e_new
             self._scale_now = s_new
-        self._scale_gains()
+            self._scale_gains()
 
     def _allocate(self, q: np.ndarray, dt: float) -> None:
         """Feasible torque from the allocator; ``saturated`` from its status (anti-windup)."""
@@ -616,13 +619,12 @@ class ImpedanceController:
         g += self._gain_from
         if s >= 1.0 and not np.any(self._gain_to[2] > 0):
             self._int.fill(0.0)  # integral fully faded out: forget it
-        self._gains_changed()
+        self._rows_changed()
 
     def _gains_changed(self) -> None:
         """The compensator rows of ``_gain`` changed: refresh H before the next force."""
-        if hasattr(self, "_H"):
-            self._maps_stale = True
-            self._ki_on = bool(self._gain[_EINT].any())
+        self._maps_stale = True
+        self._ki_on = bool(self._gain[_EINT].any())
 
     def _build_maps(self) -> None:
         """The constant maps D, E and the parts of H (module docstring), from the impedance."""
