@@ -8,9 +8,11 @@ times can be compared and their torques cross-checked.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -232,6 +234,22 @@ def stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
         return update(q[k], v[k], w[k], dt)
 
     return step
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Disable the garbage collector in the block (as the rt loop runs), then restore its state.
+
+    Yields:
+        Nothing; on exit the collector is re-enabled only if it was enabled on entry.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def time_cycles(

@@ -26,6 +26,7 @@ from bench.baselines import MujocoLaw, NaivePinocchioLaw, mujoco_available
 from bench.common import (
     InputSequence,
     Skipped,
+    gc_paused,
     make_controller,
     make_inputs,
     params_from_controller,
@@ -190,18 +191,13 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     for law in laws.values():
         law.reset(inputs.q[0], inputs.v[0])
     steps = {k: stepper(law, inputs) for k, law in laws.items()}
-    gc_was = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused():
         for _ in range(blocks):
             for key, step in steps.items():
                 samples[key].append(time_cycles(step, len(inputs), warmup, per_block))
             if not isinstance(exe, Skipped):
                 out = cpp_floor.run(exe, robot.model, params, inputs, "time", warmup, per_block)
                 samples["cpp_floor"].append(out["ns"])
-    finally:
-        if gc_was:
-            gc.enable()
 
     impls: dict[str, Any] = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
     impls.update({k: s.to_json() for k, s in skipped.items()})

@@ -7,7 +7,6 @@ the same run (interleaved per configuration); the table shows how the cost grows
 
 from __future__ import annotations
 
-import gc
 from typing import Any
 
 import numpy as np
@@ -15,6 +14,7 @@ import numpy as np
 from bench import cpp_floor
 from bench.common import (
     Skipped,
+    gc_paused,
     make_controller,
     make_inputs,
     params_from_controller,
@@ -52,11 +52,8 @@ def run(quick: bool = False) -> dict[str, Any]:
             ctrl = make_controller(robot, task)
             ctrl.reset(inputs.q[0], inputs.v[0])
             step = stepper(ctrl, inputs)
-            gc.disable()
-            try:
+            with gc_paused():
                 ns = time_cycles(step, len(inputs), warmup, cycles)
-            finally:
-                gc.enable()
             row: dict[str, Any] = {
                 "robot": name, "nq": robot.nq, "nv": robot.nv, "task": task,
                 "task_dim": int(ctrl.task.dim), "ours": percentiles_us(ns),
