@@ -108,7 +108,7 @@ _KIND_TEXT = {"str": "a non-empty string", "num": "a finite number",
               "nums": "a finite number or a non-empty list of finite numbers"}
 
 
-def _validate(path: Path, doc: dict[str, Any]) -> None:
+def _validate(path: Path, doc: dict[str, Any]) -> str:
     for section in doc:
         if section not in _SCHEMA:
             raise _err(path, f"[{section}]",
@@ -140,6 +140,7 @@ def _validate(path: Path, doc: dict[str, Any]) -> None:
     mode = doc.get("controller", {}).get("mode", "pid")
     if mode not in MODES:
         raise _err(path, "[controller].mode", f"got {mode!r}; choose one of: {', '.join(MODES)}")
+    return str(mode)
 
 
 def load_config(path: str | os.PathLike[str]) -> ControllerConfig:
@@ -162,9 +163,8 @@ def load_config(path: str | os.PathLike[str]) -> ControllerConfig:
         raise ConfigError(path, f"not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(path, f"cannot be read: {exc}") from None
-    _validate(path, doc)
-    rob, imp_t = doc["robot"], doc["impedance"]
-    comp_t, mode = doc.get("compensator", {}), doc.get("controller", {}).get("mode", "pid")
+    mode = _validate(path, doc)
+    rob, imp_t, comp_t = doc["robot"], doc["impedance"], doc.get("compensator", {})
     key = "[robot]"
     try:
         limit = rob.get("torque_limit_nm")
@@ -173,9 +173,7 @@ def load_config(path: str | os.PathLike[str]) -> ControllerConfig:
             robot = load_robot(rob["name"], frame=rob.get("frame"))
             if limit is not None:
                 key = "[robot].torque_limit_nm"
-                robot = load_urdf(robot.urdf_path, robot.frame, sensor_frame=robot.sensor_frame,
-                                  torque_limit=limit, q_home=robot.q_home, name=robot.name,
-                                  lock_joints=_locked(robot))
+                robot = robot.with_torque_limit(limit)
         else:
             key = "[robot].urdf"
             urdf = Path(rob["urdf"])
@@ -196,14 +194,8 @@ def load_config(path: str | os.PathLike[str]) -> ControllerConfig:
         cfg = ControllerConfig(path, robot, task, imp, comp, mode)
         cfg.build()  # every cross-check the controller makes (task vs arm) happens now
     except ConfigError as exc:
-        raise _err(path, key, exc.reason if exc.source != str(path) else exc.reason) from None
+        raise _err(path, key, exc.reason) from None
     except ImpedanceError as exc:
         raise _err(path, key, str(exc)) from None
     return cfg
 
-
-def _locked(robot: Robot) -> tuple[str, ...]:
-    from controller.robots import ARMS
-
-    spec = ARMS.get(robot.name)
-    return spec.lock_joints if spec is not None else ()

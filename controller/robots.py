@@ -70,6 +70,15 @@ class Robot:
             raise ConfigError(name or self.name, "variant model must keep nq and nv")
         return dataclasses.replace(self, model=model, name=name or self.name)
 
+    def with_torque_limit(self, limit: Sequence[float] | float | np.ndarray) -> Robot:
+        """The same arm with another actuator torque limit (per joint or one for all) [N·m].
+
+        Raises:
+            ConfigError: a limit that is not positive and finite on every joint, naming them.
+        """
+        return dataclasses.replace(
+            self, torque_limit=_torque_limit(self.urdf_path, self.model, limit))
+
     def __repr__(self) -> str:
         return (
             f"Robot({self.name!r}, nq={self.nq}, nv={self.nv}, frame={self.frame!r}, "

@@ -38,7 +38,7 @@ from controller.robots import Robot
 def _replace(robot: Robot, model: pin.Model, suffix: str) -> Robot:
     name = f"{robot.name}+{suffix}"
     model.name = name
-    return dataclasses.replace(robot, model=model, name=name)
+    return robot.with_model(model, name)
 
 
 def scale_link_masses(robot: Robot, factor: float) -> Robot:
@@ -183,7 +183,7 @@ class PlantVariant:
 
 
 def _identity(robot: Robot) -> Robot:
-    return dataclasses.replace(robot, model=robot.copy_model())
+    return robot.with_model(robot.copy_model())
 
 
 def _mass_plus20(robot: Robot) -> Robot:
