@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import functools
 import time
 from typing import Protocol
 
@@ -45,13 +46,26 @@ class _Timespec(ctypes.Structure):
     _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL | None:
+    """libc (with ``use_errno``), loaded once per process, or None where it cannot be loaded.
+
+    ``ctypes.util.find_library`` runs ``ldconfig`` in a subprocess (milliseconds), hence the cache.
+    """
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    except OSError:
+        return None
+
+
 def _load_clock_nanosleep() -> ctypes._CFuncPtr | None:  # type: ignore[name-defined]
     """Return libc's ``clock_nanosleep`` with its prototype set, or None where there is none."""
-    name = ctypes.util.find_library("c")
+    libc = _libc()
+    if libc is None:
+        return None
     try:
-        libc = ctypes.CDLL(name or "libc.so.6", use_errno=True)
         fn = libc.clock_nanosleep
-    except (OSError, AttributeError):
+    except AttributeError:
         return None
     fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec),
                    ctypes.POINTER(_Timespec)]

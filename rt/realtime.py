@@ -17,12 +17,12 @@
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import gc
 import os
 from dataclasses import dataclass, field
 from typing import Any
 
+from rt.clock import _libc
 from rt.errors import RtConfigError
 
 MCL_CURRENT = 1  # Linux <sys/mman.h>
@@ -94,13 +94,6 @@ class RealtimeReport:
                 "affinity": list(self.affinity), "mlockall": self.mlockall,
                 "gc_frozen": self.gc_frozen, "timer_slack_ns": self.timer_slack_ns,
                 "messages": list(self.messages)}
-
-
-def _libc() -> ctypes.CDLL | None:
-    try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    except OSError:
-        return None
 
 
 def set_sched_fifo(priority: int) -> tuple[bool, str]:
