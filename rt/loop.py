@@ -310,10 +310,9 @@ class ControlLoop:
         faults = list(self.watchdog.faults) if self.watchdog is not None else []
         result = LoopResult(cycles, reason, faults, self.recorder.summary(), rt_report)
         if faults and self.raise_on_fault:
-            first = faults[0] if faults else None
+            first = faults[0]
             raise LoopAbortedError(
-                f"control loop stopped on a fault: "
-                f"{first.reason.value + ': ' + first.detail if first else 'unknown'}",
+                f"control loop stopped on a fault: {first.reason.value}: {first.detail}",
                 faults, result.timing)
         return result
 
