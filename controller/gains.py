@@ -243,6 +243,13 @@ class CompensatorGains:
         assert self.kp_pid is not None and self.kv_pid is not None  # set in __post_init__
         return self.kp_pid, self.kv_pid, self.ki
 
+    def integral_bound(self, mode: str) -> np.ndarray:
+        """Anti-windup bound on ∫e in ``mode``: integral_limit / K_i, inf where K_i = 0 [m·s]."""
+        ki = self.for_mode(mode)[2]
+        bound = np.full(ki.shape, np.inf)
+        np.divide(self.integral_limit, ki, out=bound, where=ki > 0.0)
+        return bound
+
     def broadcast(self, n: int) -> CompensatorGains:
         """The same gains on ``n`` axes."""
         if self.dim == n:

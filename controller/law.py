@@ -551,9 +551,7 @@ class ImpedanceController:
         kp, kv, ki = self.compensator.for_mode(mode)
         self._gain_from[:] = self._gc
         self._gain_to[0], self._gain_to[1], self._gain_to[2] = kp, kv, ki
-        with np.errstate(divide="ignore"):
-            np.divide(self.compensator.integral_limit, np.where(ki > 0, ki, 1.0), out=self._imax_base)
-        self._imax_base[ki <= 0] = np.inf
+        self._imax_base[:] = self.compensator.integral_bound(mode)
         np.negative(self._integral_max, out=self._integral_min)
         if immediate:
             self._blend = 1.0
