@@ -87,7 +87,6 @@ class PeriodicSchedule:
     Attributes:
         t0_ns: The first deadline [ns] (set by :meth:`start`).
         index: The deadline index n of the current deadline ``t0 + n * period``.
-        skipped: Periods skipped so far (SKIP policy only).
     """
 
     def __init__(self, period_ns: int, policy: OverrunPolicy | str = OverrunPolicy.SKIP) -> None:
@@ -101,7 +100,6 @@ class PeriodicSchedule:
         self.period_ns = period_ns
         self.t0_ns = 0
         self.index = 0
-        self.skipped = 0
 
     def __repr__(self) -> str:
         return (f"PeriodicSchedule(period={self.period_ns} ns, policy={self.policy.value}, "
@@ -111,7 +109,6 @@ class PeriodicSchedule:
         """Put deadline 0 at ``t0_ns``."""
         self.t0_ns = int(t0_ns)
         self.index = 0
-        self.skipped = 0
 
     @property
     def deadline_ns(self) -> int:
@@ -138,7 +135,6 @@ class PeriodicSchedule:
             if late > 0:
                 skip = -(-late // self.period_ns)  # ceil
                 self.index += skip
-                self.skipped += skip
                 return skip
         return 0
 
@@ -217,7 +213,6 @@ class ControlLoop:
         self.state = driver.new_state()
         self.cycle = 0
         self.state_ok = False
-        self.read_ok = False
         self._zero = np.zeros(driver.nv)
         self._stop = False
 
@@ -235,12 +230,12 @@ class ControlLoop:
     def read_once(self) -> RobotState:
         """Read the newest sample into :attr:`state` and check it.
 
-        Sets :attr:`read_ok` (the driver delivered a new consistent sample) and :attr:`state_ok`
-        (the controller may run on :attr:`state`: the watchdog has not faulted, and there is a
-        sample). A read that fails leaves the previous sample in place; the controller runs on
-        it and the watchdog counts its repeated sequence number against ``stale_cycles``.
+        Sets :attr:`state_ok` (the controller may run on :attr:`state`: the watchdog has not
+        faulted, and there is a sample). A read that fails leaves the previous sample in place;
+        the controller runs on it and the watchdog counts its repeated sequence number against
+        ``stale_cycles``.
         """
-        self.read_ok = self.driver.read(self.state)
+        self.driver.read(self.state)
         wd = self.watchdog
         have_sample = self.state.seq >= 0
         if wd is None:
