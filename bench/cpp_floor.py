@@ -153,6 +153,63 @@ def write_config(
     path.write_text("\n".join(lines) + "\n")
 
 
+class Prepared:
+    """The model binary and the config of one (model, parameters, inputs), written once.
+
+    The files are written to a temporary directory on the first :meth:`run` and reused by every
+    later one (the binary reads them afresh on each run); leaving the ``with`` block, or
+    :meth:`close`, removes them.
+
+    Args:
+        model: Model to hand over.
+        p: Law parameters.
+        inputs: Input sequence.
+    """
+
+    def __init__(self, model: pin.Model, p: LawParams, inputs: InputSequence) -> None:
+        self.model, self.p, self.inputs = model, p, inputs
+        self._dir: tempfile.TemporaryDirectory[str] | None = None
+        self._config: Path | None = None
+
+    def __enter__(self) -> Prepared:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Remove the files (if written)."""
+        if self._dir is not None:
+            self._dir.cleanup()
+            self._dir = self._config = None
+
+    def config(self) -> Path:
+        """The config file, written (with the model binary) on the first call."""
+        if self._config is None:
+            self._dir = tempfile.TemporaryDirectory(prefix="impedance-bench-")
+            mpath = Path(self._dir.name) / "model.bin"
+            cpath = Path(self._dir.name) / "config.txt"
+            self.model.saveToBinary(str(mpath))
+            write_config(cpath, mpath, self.model, self.p, self.inputs)
+            self._config = cpath
+        return self._config
+
+    def run(self, exe: Path, mode: str, warmup: int = 1000, cycles: int = 10000) -> dict:
+        """Run the binary on these files; arguments and result as :func:`run`."""
+        args = [str(exe), str(self.config()), mode]
+        if mode == "time":
+            args += [str(warmup), str(cycles)]
+        proc = subprocess.run(args, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{exe.name} failed ({proc.returncode}): {proc.stderr.strip()}")
+        out = json.loads(proc.stdout)
+        if "tau" in out:
+            out["tau"] = np.asarray(out["tau"], dtype=float)
+        if "ns" in out:
+            out["ns"] = np.asarray(out["ns"], dtype=np.int64)
+        return out
+
+
 def run(
     exe: Path,
     model: pin.Model,
@@ -162,7 +219,7 @@ def run(
     warmup: int = 1000,
     cycles: int = 10000,
 ) -> dict:
-    """Run the binary.
+    """Run the binary once (files written for this run only; see :class:`Prepared` to reuse them).
 
     Args:
         exe: The built binary.
@@ -179,20 +236,5 @@ def run(
     Raises:
         RuntimeError: When the binary fails.
     """
-    with tempfile.TemporaryDirectory(prefix="impedance-bench-") as d:
-        mpath = Path(d) / "model.bin"
-        cpath = Path(d) / "config.txt"
-        model.saveToBinary(str(mpath))
-        write_config(cpath, mpath, model, p, inputs)
-        args = [str(exe), str(cpath), mode]
-        if mode == "time":
-            args += [str(warmup), str(cycles)]
-        proc = subprocess.run(args, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{exe.name} failed ({proc.returncode}): {proc.stderr.strip()}")
-    out = json.loads(proc.stdout)
-    if "tau" in out:
-        out["tau"] = np.asarray(out["tau"], dtype=float)
-    if "ns" in out:
-        out["ns"] = np.asarray(out["ns"], dtype=np.int64)
-    return out
+    with Prepared(model, p, inputs) as prepared:
+        return prepared.run(exe, mode, warmup, cycles)

@@ -161,13 +161,6 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     for key, law in laws.items():
         if key != "ours":
             agreement[key] = float(np.abs(_run_sequence(law, inputs) - ref).max())
-    if not isinstance(exe, Skipped):
-        try:
-            tau = cpp_floor.run(exe, robot.model, params, inputs, "check")["tau"]
-            agreement["cpp_floor"] = float(np.abs(tau - ref).max())
-        except RuntimeError as exc:
-            skipped["cpp_floor"] = Skipped(str(exc))
-            exe = skipped["cpp_floor"]
 
     # The QP allocation's cost: limits at half the unconstrained peak torque of the sequence.
     from controller.allocation import AllocationConfig
@@ -184,20 +177,30 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         qp_sat.append(qp_ctrl.saturated)
 
     laws.update(timed_only)
-    samples: dict[str, list[np.ndarray]] = {k: [] for k in laws}
-    if not isinstance(exe, Skipped):
-        samples["cpp_floor"] = []
     per_block = max(1, cycles // blocks)
-    for law in laws.values():
-        law.reset(inputs.q[0], inputs.v[0])
-    steps = {k: stepper(law, inputs) for k, law in laws.items()}
-    with gc_paused():
-        for _ in range(blocks):
-            for key, step in steps.items():
-                samples[key].append(time_cycles(step, len(inputs), warmup, per_block))
-            if not isinstance(exe, Skipped):
-                out = cpp_floor.run(exe, robot.model, params, inputs, "time", warmup, per_block)
-                samples["cpp_floor"].append(out["ns"])
+    # The C++ floor's model and config files: written once, read by its check and every block.
+    with cpp_floor.Prepared(robot.model, params, inputs) as cpp:
+        # Cross-check of the C++ floor's torques against ours (as of the Python ones above).
+        if not isinstance(exe, Skipped):
+            try:
+                tau = cpp.run(exe, "check")["tau"]
+                agreement["cpp_floor"] = float(np.abs(tau - ref).max())
+            except RuntimeError as exc:
+                skipped["cpp_floor"] = Skipped(str(exc))
+                exe = skipped["cpp_floor"]
+        samples: dict[str, list[np.ndarray]] = {k: [] for k in laws}
+        if not isinstance(exe, Skipped):
+            samples["cpp_floor"] = []
+        for law in laws.values():
+            law.reset(inputs.q[0], inputs.v[0])
+        steps = {k: stepper(law, inputs) for k, law in laws.items()}
+        with gc_paused():
+            for _ in range(blocks):
+                for key, step in steps.items():
+                    samples[key].append(time_cycles(step, len(inputs), warmup, per_block))
+                if not isinstance(exe, Skipped):
+                    out = cpp.run(exe, "time", warmup, per_block)
+                    samples["cpp_floor"].append(out["ns"])
 
     impls: dict[str, Any] = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
     impls.update({k: s.to_json() for k, s in skipped.items()})
