@@ -156,7 +156,6 @@ class LockstepDriver(Driver):
         self.nv = int(nv)
         self.step_s = float(step_s)
         self._tau = np.zeros(self.nv)
-        self.writes = 0
 
     def __repr__(self) -> str:
         return f"LockstepDriver(nq={self.nq}, nv={self.nv}, step={self.step_s * 1e3:g} ms)"
@@ -182,4 +181,3 @@ class LockstepDriver(Driver):
             raise DriverError(f"torque command of shape {tau.shape}, expected ({self.nv},)")
         self._tau[:] = tau
         self.arm.step(self._tau, self.step_s)
-        self.writes += 1

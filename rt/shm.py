@@ -76,11 +76,6 @@ class SeqlockRegion:
     def __repr__(self) -> str:
         return f"SeqlockRegion(n_values={self.n_values}, version={int(self._version[0])})"
 
-    @property
-    def version(self) -> int:
-        """The current version (even: consistent; odd: a write is in progress)."""
-        return int(self._version[0])
-
     def write(self, values: np.ndarray) -> None:
         """Publish ``values`` (n_values,); only one process may write a region."""
         v = self._version[0]

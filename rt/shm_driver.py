@@ -51,7 +51,6 @@ from rt.realtime import RealtimeConfig, RealtimeSession
 from rt.shm import SeqlockRegion, SharedBlock, region_nbytes
 
 MAGIC = 0x494D_5044  # "IMPD"
-HEADER_BYTES = 64
 ERROR_OFFSET = 64
 ERROR_BYTES = 256
 STATE_OFFSET = ERROR_OFFSET + ERROR_BYTES  # 320, a cache-line multiple

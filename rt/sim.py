@@ -122,9 +122,6 @@ class SensorReading:
     t: float = 0.0
     seq: int = 0
 
-    def copy(self) -> SensorReading:
-        return SensorReading(self.q.copy(), self.v.copy(), self.wrench.copy(), self.t, self.seq)
-
 
 class SimulatedArm:
     """A torque-controlled geared arm integrated with Pinocchio's ABA.

@@ -102,7 +102,6 @@ class JointArm:
         self.t = 0.0
         self.seq = 0
         self.payload = 0.0
-        self.steps = 0
         self.nan_from_seq = nan_from_seq
 
     def reset(self, q0: np.ndarray, v0: np.ndarray | None = None) -> None:
@@ -134,7 +133,6 @@ class JointArm:
             self.q += h * self.v
         self.t += duration
         self.seq += 1
-        self.steps += 1
 
     def attach_payload(self, mass_kg: float, offset: tuple[float, float, float] = (0, 0, 0)
                        ) -> None:
