@@ -258,11 +258,11 @@ class RealtimeSession:
                 gc.enable()
         if rep.mlockall:
             unlock_memory()
-        if self.config.timer_slack_ns is not None and self._old_slack > 0:
+        if self._old_slack > 0:  # read only when a timer slack was requested
             set_timer_slack(self._old_slack)
         if self._old_affinity is not None:
             set_affinity(tuple(self._old_affinity))
-        if rep.sched_fifo and self._old_policy is not None and self.config.fifo_priority:
+        if rep.sched_fifo and self._old_policy is not None:  # set only when FIFO was requested
             try:
                 os.sched_setscheduler(0, self._old_policy, self._old_param)
             except (OSError, AttributeError, ValueError):
