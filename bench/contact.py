@@ -767,9 +767,9 @@ class ContactSim:
 
 
 def _impedance() -> Any:
-    from controller.gains import TargetImpedance
+    from bench.paper import Experiment
 
-    return TargetImpedance.from_frequency([1.2, 2.0], [1.2, 1.0], [0.2, 0.4])  # paper §3.2
+    return Experiment().impedance(0.4)  # paper §3.2, ζ 0.4
 
 
 def _lambda_inv(model: pin.Model, q: FloatArray, frame_id: int) -> FloatArray:
@@ -827,9 +827,10 @@ def matched_axis(setup: ContactSim = ContactSim(), q: FloatArray | None = None) 
 
 
 def _scaled_gains(scale_z: float) -> Any:
+    from bench.paper import Experiment
     from controller.gains import CompensatorGains
 
-    base = CompensatorGains.design(_impedance(), frequency_hz=2.0, damping_ratio=0.7)
+    base = Experiment().compensator(0.4)  # paper §3.2, ζ 0.4
     f = np.array([1.0, scale_z])
     assert base.kp_pid is not None and base.kv_pid is not None
     return CompensatorGains(kp=base.kp * f, kv=base.kv * f, ki=base.ki * f,

@@ -87,12 +87,9 @@ class Row:
 
 
 def _controller(robot: Any) -> Any:
-    from controller import CompensatorGains, ImpedanceController, TargetImpedance, TaskSpace
+    from bench.paper import Experiment
 
-    imp = TargetImpedance.from_frequency(inertia=[1.2, 2.0], frequency_hz=[1.2, 1.0],
-                                         damping_ratio=[0.2, 0.4])
-    comp = CompensatorGains.design(imp, frequency_hz=2.0, damping_ratio=0.7)
-    return ImpedanceController(robot, TaskSpace.position("xz"), imp, comp, mode="pid")
+    return Experiment().controller(robot, 0.4, "pid")  # the paper's experiment, ζ 0.4
 
 
 def _watchdog(robot: Any, ctrl: Any, stale_cycles: int, clock: Any) -> Any:

@@ -19,6 +19,7 @@ import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,24 +60,63 @@ class Experiment:
         return PlantConfig(mass_scale=self.plant_mass_scale, friction_scale=self.plant_friction_scale)
 
     def impedance(self, zeta: float) -> TargetImpedance:
+        """The target impedance (x, z), vertical damping ratio ``zeta``."""
         mh, fh, zh = self.horizontal
         return TargetImpedance.from_frequency(
             [mh, self.vertical_inertia], [fh, self.vertical_frequency_hz], [zh, zeta]
         )
 
+    def compensator(self, zeta: float) -> CompensatorGains:
+        """The compensator gains designed for :meth:`impedance` ``(zeta)`` (error dynamics)."""
+        return CompensatorGains.design(
+            self.impedance(zeta), frequency_hz=self.compensator_frequency_hz,
+            damping_ratio=self.compensator_damping_ratio,
+        )
 
-def ideal_response(exp: Experiment, zeta: float, t: np.ndarray) -> np.ndarray:
-    """Vertical displacement of the ideal target impedance carrying the load, from rest [m]."""
-    imp = exp.impedance(zeta)
-    m = imp.inertia[1] + exp.load_kg
-    b, k = imp.damping[1], imp.stiffness[1]
+    def controller(self, robot: Any, zeta: float, mode: str) -> ImpedanceController:
+        """The experiment's controller on ``robot``: the ``xz`` task, :meth:`impedance` and
+        :meth:`compensator` for ``zeta``, compensator ``mode``."""
+        return ImpedanceController(robot, TaskSpace.position("xz"), self.impedance(zeta),
+                                   self.compensator(zeta), mode=mode)
+
+
+def load_step_response(imp: Any, load_kg: float, t_load: float, t: np.ndarray) -> np.ndarray | None:
+    """Vertical displacement of a target impedance carrying a load put on at ``t_load``, from rest [m].
+
+    ``(M_o + m) z̈ + B_o ż + K_o z = −m g`` on the impedance's last (vertical) axis (the load's
+    weight and inertia are what the wrist sensor feels).
+
+    Returns:
+        The response, or None when ``imp`` has no such axis (e.g. None) or the loaded axis is not
+        underdamped (the closed form is for 0 ≤ ζ < 1, which is what the paper's experiment uses).
+    """
+    try:
+        m = float(np.asarray(imp.inertia)[-1]) + load_kg
+        b = float(np.asarray(imp.damping)[-1])
+        k = float(np.asarray(imp.stiffness)[-1])
+    except (AttributeError, IndexError, TypeError):
+        return None
     wn = math.sqrt(k / m)
     z = b / (2.0 * math.sqrt(k * m))
-    final = -exp.load_kg * G / k
-    tau = np.clip(t - exp.t_load, 0.0, None)
+    if not 0.0 <= z < 1.0:
+        return None
+    final = -load_kg * G / k
+    tau = np.clip(t - t_load, 0.0, None)
     wd = wn * math.sqrt(1.0 - z * z)
-    resp = 1.0 - np.exp(-z * wn * tau) * (np.cos(wd * tau) + z / math.sqrt(1 - z * z) * np.sin(wd * tau))
-    return final * resp
+    return final * (1.0 - np.exp(-z * wn * tau) * (
+        np.cos(wd * tau) + z / math.sqrt(1.0 - z * z) * np.sin(wd * tau)))
+
+
+def ideal_response(exp: Experiment, zeta: float, t: np.ndarray) -> np.ndarray:
+    """Vertical displacement of the ideal target impedance carrying the load, from rest [m].
+
+    Raises:
+        ValueError: When the loaded vertical axis is not underdamped (no closed form here).
+    """
+    resp = load_step_response(exp.impedance(zeta), exp.load_kg, exp.t_load, t)
+    if resp is None:
+        raise ValueError(f"the loaded vertical axis is not underdamped (zeta {zeta})")
+    return resp
 
 
 def run_case(
@@ -87,11 +127,7 @@ def run_case(
 ) -> dict:
     """Simulate one case; returns the metrics and the traces."""
     robot = load_robot("artra2")
-    imp = exp.impedance(zeta)
-    comp = CompensatorGains.design(
-        imp, frequency_hz=exp.compensator_frequency_hz, damping_ratio=exp.compensator_damping_ratio
-    )
-    ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, comp, mode=mode)
+    ctrl = exp.controller(robot, zeta, mode)
     arm = SimulatedArm(robot, plant or exp.plant(), seed=exp.seed)
     arm.reset()
     dt = exp.control_dt

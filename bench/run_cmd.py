@@ -34,8 +34,6 @@ from typing import Any
 
 import numpy as np
 
-G = 9.81  # [m/s²]
-
 
 def make_arm(robot_name: str, mass_scale: float, seed: int) -> Any:
     """Build and reset the simulated arm (runs in the arm-server process; picklable by name).
@@ -55,52 +53,23 @@ def make_arm(robot_name: str, mass_scale: float, seed: int) -> Any:
 
 def _build_controller(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """The robot, the controller and the target impedance of the run."""
-    from controller import (
-        CompensatorGains,
-        ImpedanceController,
-        TargetImpedance,
-        TaskSpace,
-        load_robot,
-    )
+    from controller import load_robot
 
     robot = load_robot(args.robot)
     if args.robot == "artra2":
         # The paper's experiment (SPEC §4): horizontal 1.2 kg, 1.2 Hz, ζ 0.2; vertical 2.0 kg,
         # 1.0 Hz, ζ (0.4 by default); compensator error dynamics 2.0 Hz, ζ 0.7.
-        imp = TargetImpedance.from_frequency(inertia=[1.2, 2.0], frequency_hz=[1.2, 1.0],
-                                             damping_ratio=[0.2, args.zeta])
-        comp = CompensatorGains.design(imp, frequency_hz=2.0, damping_ratio=0.7)
-        ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, comp, mode=args.mode)
+        from bench.paper import Experiment
+
+        exp = Experiment()
+        imp = exp.impedance(args.zeta)
+        ctrl = exp.controller(robot, args.zeta, args.mode)
     else:
         from bench.common import make_controller
 
         ctrl = make_controller(robot, "auto", args.mode)
         imp = None  # the ideal response is only worked out for the paper's experiment
     return robot, ctrl, imp
-
-
-def _ideal_vertical(imp: Any, load_kg: float, t_load: float, t: np.ndarray) -> np.ndarray | None:
-    """The ideal target impedance's vertical response to the load [m] (SPEC §4), or None.
-
-    ``(M_o + m) z̈ + B_o ż + K_o z = −m g`` from rest at ``t_load`` (the load's weight and inertia
-    are what the wrist sensor feels). Only for an underdamped vertical axis, which is what the
-    paper's experiment uses.
-    """
-    try:
-        m = float(np.asarray(imp.inertia)[-1]) + load_kg
-        b = float(np.asarray(imp.damping)[-1])
-        k = float(np.asarray(imp.stiffness)[-1])
-    except (AttributeError, IndexError, TypeError):
-        return None
-    wn = math.sqrt(k / m)
-    z = b / (2.0 * math.sqrt(k * m))
-    if not 0.0 <= z < 1.0:
-        return None
-    final = -load_kg * G / k
-    tau = np.clip(t - t_load, 0.0, None)
-    wd = wn * math.sqrt(1.0 - z * z)
-    return final * (1.0 - np.exp(-z * wn * tau) * (
-        np.cos(wd * tau) + z / math.sqrt(1.0 - z * z) * np.sin(wd * tau)))
 
 
 class _Callback:
@@ -149,6 +118,7 @@ class _Callback:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the experiment of ``args``; return the report (the ``--json`` content)."""
+    from bench.paper import load_step_response
     from rt.clock import MonotonicClock
     from rt.loop import ControlLoop
     from rt.realtime import RealtimeConfig
@@ -218,7 +188,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         response = {"sim_time_s": float(t[-1]),
                     "final_dz_mm": 1e3 * float(np.mean(dz[t >= t[-1] - 0.5])),
                     "max_abs_dx_mm": 1e3 * float(np.max(np.abs(x - x_ref)))}
-        ideal = _ideal_vertical(imp, args.load, args.load_at, t) if args.load > 0 else None
+        ideal = load_step_response(imp, args.load, args.load_at, t) if args.load > 0 else None
         if ideal is not None:
             after = t >= args.load_at
             err = dz - ideal
