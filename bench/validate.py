@@ -63,7 +63,7 @@ from controller.analysis import (
     stable_target_inertia,
     task_inertia,
 )
-from controller.variants import VARIANTS, apply_variant
+from controller.variants import VARIANTS, apply_variant, scale_link_masses
 from rt.sim import PlantConfig, SimulatedArm
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -429,11 +429,7 @@ def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
     q = robot.q_home
     model = robot.model
     g_hat = pin.computeGeneralizedGravity(model, model.createData(), q)
-    heavy = pin.Model(plant.model)
-    for j in range(1, heavy.njoints):
-        Y = heavy.inertias[j]
-        heavy.inertias[j] = pin.Inertia(Y.mass * PLANT_MASS_SCALE, Y.lever,
-                                        Y.inertia * PLANT_MASS_SCALE)
+    heavy = scale_link_masses(plant, PLANT_MASS_SCALE).model
     g = pin.computeGeneralizedGravity(heavy, heavy.createData(), q)
     J = _jacobian(model, model.createData(), q, robot.frame_id)[:3]
     along = float((g_hat - g) @ (J.T @ unit))
