@@ -221,9 +221,9 @@ class MonitoredWatchdog(Watchdog):
                 if dq[j] > m.encoder_jump_rad:
                     self._glitch = True
                     self.fault(MonitorReason.ENCODER_GLITCH, cycle, state.t,  # type: ignore[arg-type]
-                               f"q[{j}] moved {state.q[j] - self._prev_q[j]:+.6g} rad in "
-                               f"{dt * 1e3:.3f} ms while v[{j}] = {state.v[j]:.6g} rad/s "
-                               f"(|Δq − vΔt| = {dq[j]:.6g} > {m.encoder_jump_rad:g} rad)")
+                               lambda: f"q[{j}] moved {state.q[j] - self._prev_q[j]:+.6g} rad in "
+                                       f"{dt * 1e3:.3f} ms while v[{j}] = {state.v[j]:.6g} rad/s "
+                                       f"(|Δq − vΔt| = {dq[j]:.6g} > {m.encoder_jump_rad:g} rad)")
         if not self._glitch:
             self._prev_q[:] = state.q
             self._prev_t = state.t
@@ -238,15 +238,16 @@ class MonitoredWatchdog(Watchdog):
                 self._same += 1
                 if self._same >= m.stuck_cycles:
                     self.fault(MonitorReason.FORCE_STUCK, cycle, state.t,  # type: ignore[arg-type]
-                               f"wrench identical for {self._same} samples "
-                               f"(limit {m.stuck_cycles}): f = {np.array2string(w[:3])} N")
+                               lambda: f"wrench identical for {self._same} samples "
+                                       f"(limit {m.stuck_cycles}): f = {np.array2string(w[:3])} N")
             else:
                 self._same = 0
                 self._last_raw[:] = w
         f_norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
         if m.force_range_n is not None and f_norm > m.force_range_n:
             self.fault(MonitorReason.FORCE_RANGE, cycle, state.t,  # type: ignore[arg-type]
-                       f"|f| = {f_norm:.6g} N beyond the sensor range {m.force_range_n:g} N")
+                       lambda: f"|f| = {f_norm:.6g} N beyond the sensor range "
+                               f"{m.force_range_n:g} N")
             return
         if m.spike_threshold_n is None:
             return
@@ -294,8 +295,8 @@ class MonitoredWatchdog(Watchdog):
             times.pop(0)
         if len(times) >= m.max_spikes:
             self.fault(MonitorReason.FORCE_SPIKES, cycle, state.t,  # type: ignore[arg-type]
-                       f"{len(times)} force spikes within {m.spike_window_s:g} s "
-                       f"(limit {m.max_spikes}): force sensor implausible")
+                       lambda: f"{len(times)} force spikes within {m.spike_window_s:g} s "
+                               f"(limit {m.max_spikes}): force sensor implausible")
 
     # -- the torque -----------------------------------------------------------------------
 

@@ -108,6 +108,14 @@ def _all_finite(arr: np.ndarray, scratch: np.ndarray) -> bool:
     return math.isfinite(np.vdot(arr, arr)) or bool(np.isfinite(arr, out=scratch).all())
 
 
+def _status_name(status: int) -> str:
+    """The name of a :class:`DriverStatus` code, or ``unknown status N``."""
+    try:
+        return DriverStatus(status).name
+    except ValueError:
+        return f"unknown status {status}"
+
+
 @dataclass(frozen=True)
 class WatchdogConfig:
     """Limits and the declared safe mode.
@@ -189,6 +197,7 @@ class Watchdog:
         self._q_good = np.zeros(self.nq)
         self._state_trusted = False
         self._c = _Counters()
+        self._reasons: set[Enum] = set()  # the reasons in the fault history
         self.faulted = False
 
     def __repr__(self) -> str:
@@ -215,12 +224,19 @@ class Watchdog:
         self._state_trusted = False
         self.faulted = False
 
-    def fault(self, reason: FaultReason, cycle: int, t: float, detail: str) -> None:
+    def fault(self, reason: FaultReason, cycle: int, t: float,
+              detail: str | Callable[[], str]) -> None:
         """Record a fault and latch the safe mode (only the first of each reason while latched
-        is recorded, so that a persistent condition does not grow the list every cycle)."""
-        if self.faulted and any(f.reason is reason for f in self._c.faults):
+        is recorded, so that a persistent condition does not grow the list every cycle).
+
+        ``detail`` is the record's text, or a function returning it: the function is called only
+        when the record is added, so a condition that persists while latched formats nothing.
+        """
+        if self.faulted and reason in self._reasons:
             return
-        self._c.faults.append(FaultRecord(reason, cycle, float(t), detail))
+        text = detail if isinstance(detail, str) else detail()
+        self._c.faults.append(FaultRecord(reason, cycle, float(t), text))
+        self._reasons.add(reason)
         self.faulted = True
 
     # -- the sample -----------------------------------------------------------------------
@@ -238,24 +254,22 @@ class Watchdog:
             self._q_good[:] = state.q
             c.have_good_q = True
         else:
-            self.fault(FaultReason.NONFINITE_STATE, cycle, state.t, self._nonfinite_detail(state))
+            self.fault(FaultReason.NONFINITE_STATE, cycle, state.t,
+                       lambda: self._nonfinite_detail(state))
         if state.seq == c.last_seq:
             if cycle != c.last_cycle:  # a re-read within the same cycle is not staleness
                 c.unchanged += 1
             if c.unchanged >= self.config.stale_cycles:
                 self.fault(FaultReason.STALE_STATE, cycle, state.t,
-                           f"sequence number stuck at {state.seq} for {c.unchanged} cycles "
-                           f"(limit {self.config.stale_cycles})")
+                           lambda: f"sequence number stuck at {state.seq} for {c.unchanged} "
+                                   f"cycles (limit {self.config.stale_cycles})")
         else:
             c.unchanged = 0
             c.last_seq = state.seq
         c.last_cycle = cycle
         if state.status != DriverStatus.OK:
-            try:
-                name = DriverStatus(state.status).name
-            except ValueError:
-                name = f"unknown status {state.status}"
-            self.fault(FaultReason.DRIVER_FAULT, cycle, state.t, f"arm side reports {name}")
+            self.fault(FaultReason.DRIVER_FAULT, cycle, state.t,
+                       lambda: f"arm side reports {_status_name(state.status)}")
         # Trusted for the safe mode's damping: finite and fresh.
         self._state_trusted = finite and c.unchanged == 0
         return not self.faulted
@@ -278,7 +292,7 @@ class Watchdog:
         limit = self.config.max_consecutive_misses
         if limit and consecutive >= limit:
             self.fault(FaultReason.DEADLINE_MISSES, cycle, t,
-                       f"{consecutive} consecutive deadline misses (limit {limit})")
+                       lambda: f"{consecutive} consecutive deadline misses (limit {limit})")
 
     # -- the torque -----------------------------------------------------------------------
 

@@ -156,6 +156,26 @@ def test_fault_latches_until_reset_and_history_is_kept():
     assert len(wd.faults) == 1
 
 
+def test_a_repeat_while_latched_is_not_recorded_and_its_lazy_detail_never_built():
+    wd = make()
+    built = []
+
+    def detail():
+        built.append(1)
+        return f"stale #{len(built)}"
+
+    for k in range(5):
+        wd.fault(FaultReason.STALE_STATE, k, 0.0, detail)
+    wd.fault(FaultReason.DRIVER_FAULT, 5, 0.0, "arm side reports PEER_DEAD")
+    assert [(f.reason, f.cycle, f.detail) for f in wd.faults] == [
+        (FaultReason.STALE_STATE, 0, "stale #1"),
+        (FaultReason.DRIVER_FAULT, 5, "arm side reports PEER_DEAD")]
+    assert len(built) == 1
+    wd.reset()  # unlatched: the next fault is recorded whatever its reason
+    wd.fault(FaultReason.STALE_STATE, 6, 0.0, detail)
+    assert wd.faults[-1].detail == "stale #2" and len(wd.faults) == 3
+
+
 @settings(max_examples=200, deadline=None)
 @given(q=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=2, max_size=2),
        v=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=2, max_size=2),
