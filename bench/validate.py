@@ -486,7 +486,6 @@ def closed_loop(
     ctrl.reset(s.q, s.v)
     n = int(round(seconds / CONTROL_DT))
     npos = ctrl.task.n_position
-    pos_axes = list(ctrl.task.position_axes)
     x = np.empty((n, npos))
     xt = np.empty((n, 3))
     xd = np.empty((n, npos))
@@ -522,7 +521,6 @@ def closed_loop(
         k += 1
         x, xt, xd, xm, rot, ratio, sat, vmax, qs = (
             a[:k] for a in (x, xt, xd, xm, rot, ratio, sat, vmax, qs))
-    del pos_axes
     return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite)
 
 
