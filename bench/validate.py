@@ -832,7 +832,7 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
             "armature": setup.armature.tolist(),
             "singular_cond": runs["pid"]["singular"]["cond_end"],
         },
-        "runs": _jsonable(runs),
+        "runs": runs,
         "wall_s": wall_s,
     }
 
