@@ -144,6 +144,7 @@ class MonitoredWatchdog(Watchdog):
         self.events: list[MonitorEvent] = []
         self.spikes_rejected = 0
         self.saturation_limit = self.torque_limit.copy()
+        self._sat_margin = np.zeros(nv)
         self._prev_q = np.zeros(nq)
         self._prev_t = math.nan
         self._have_prev = False
@@ -153,6 +154,7 @@ class MonitoredWatchdog(Watchdog):
         self._pending = 0  # cycles a jump has persisted
         self._have_held = False
         self._last_raw = np.zeros(6)
+        self._raw_equal = np.zeros(6, dtype=np.bool_)
         self._same = 0
         self._spike_times: list[float] = []
         self._sat = 0
@@ -234,7 +236,7 @@ class MonitoredWatchdog(Watchdog):
         w = state.wrench
         # Stuck: bit-identical samples (a live sensor's noise changes every sample).
         if m.stuck_cycles is not None:
-            if np.array_equal(w, self._last_raw):
+            if np.equal(w, self._last_raw, out=self._raw_equal).all():
                 self._same += 1
                 if self._same >= m.stuck_cycles:
                     self.fault(MonitorReason.FORCE_STUCK, cycle, state.t,  # type: ignore[arg-type]
@@ -255,8 +257,7 @@ class MonitoredWatchdog(Watchdog):
             self._held[:] = w
             self._have_held = True
             return
-        d = w[:3] - self._held[:3]
-        jump = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        jump = self._force_distance(w, self._held)
         if jump <= m.spike_threshold_n:
             if self._pending:  # the jump reverted: it was a spike
                 self._spike(state, cycle)
@@ -264,7 +265,7 @@ class MonitoredWatchdog(Watchdog):
             self._held[:] = w
             return
         # A jump: hold the previous wrench until it persists for confirm_cycles.
-        if self._pending and not self._near(w, self._candidate, m.spike_threshold_n):
+        if self._pending and not self._force_distance(w, self._candidate) <= m.spike_threshold_n:
             self._spike(state, cycle)  # a different jump: the previous one was a spike
             self._pending = 0
         if self._pending == 0:
@@ -280,9 +281,12 @@ class MonitoredWatchdog(Watchdog):
         w[:] = self._held  # the controller sees the last accepted wrench
 
     @staticmethod
-    def _near(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
-        d = a[:3] - b[:3]
-        return math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) <= tol
+    def _force_distance(a: np.ndarray, b: np.ndarray) -> float:
+        """``|a[:3] - b[:3]|``, the distance of two forces [N], without allocating an array."""
+        d0 = a[0] - b[0]
+        d1 = a[1] - b[1]
+        d2 = a[2] - b[2]
+        return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
     def _spike(self, state: RobotState, cycle: int) -> None:
         m = self.monitor
@@ -308,7 +312,8 @@ class MonitoredWatchdog(Watchdog):
         if n is not None and tau is not None and not self.faulted and tau.shape == (self.nv,):
             np.abs(tau, out=self._abs)
             self._abs -= self.saturation_limit
-            self._abs += self.saturation_limit * 1e-9
+            np.multiply(self.saturation_limit, 1e-9, out=self._sat_margin)
+            self._abs += self._sat_margin
             if float(self._abs.max()) >= 0.0:
                 self._sat += 1
                 if self._sat >= n and not self._sat_reported:
