@@ -217,18 +217,19 @@ def scenes(quick: bool) -> list[Scene]:
 
 
 def _law(name: str, robot: Any, task: str) -> tuple[Any, np.ndarray]:
-    """The law and the torque limit its demand is measured against."""
-    ctrl = make_controller(robot, task)
+    """The law and the torque limit its demand is measured against (the robot's own: the
+    default bound of :func:`make_controller`)."""
     if name == "ours_JT":
+        ctrl = make_controller(robot, task)
         return ctrl, ctrl.torque_limit
     if name == "ours_JT_jdamp":
         # The same controller with its opt-in joint damping −D v: at a singular pose the lost
         # task direction behaves like a null-space direction, which task-space damping misses.
-        return make_controller(robot, task, joint_damping=JOINT_DAMPING), ctrl.torque_limit
+        return make_controller(robot, task, joint_damping=JOINT_DAMPING), robot.torque_limit
     if name == "ours_JT_unclamped":
         # The same controller with its output bound lifted: shows the Jᵀ law's own demand.
-        return make_controller(robot, task, torque_limit=1e9 * np.ones(robot.nv)), ctrl.torque_limit
-    params = params_from_controller(ctrl)
+        return make_controller(robot, task, torque_limit=1e9 * np.ones(robot.nv)), robot.torque_limit
+    params = params_from_controller(make_controller(robot, task))
     lam = {"J_pinv": None, "dls_0.01": 0.01, "dls_0.2": 0.2}[name]
     return ResolvedAccelerationLaw(robot.model, params, damping=lam), params.tau_limit
 
