@@ -322,7 +322,7 @@ class Watchdog:
                 np.abs(tau, out=self._abs)
                 np.subtract(self._abs, self.torque_limit, out=self._excess)
                 if np.maximum.reduce(self._excess) > 0.0:
-                    j = int(np.argmax(self._abs - self.torque_limit))
+                    j = int(np.argmax(self._excess))
                     self.fault(FaultReason.TORQUE_LIMIT, cycle, state.t,
                                f"tau[{j}] = {tau[j]:.6g} N·m beyond its limit "
                                f"±{self.torque_limit[j]:.6g} N·m")
