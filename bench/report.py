@@ -66,6 +66,28 @@ def compare(path_a: str | Path, path_b: str | Path) -> str:
     return "\n".join(lines)
 
 
+def _bars(ax: Any, groups: int, series: dict[str, list[float] | None], width: float) -> None:
+    """Grouped bars: in each of ``groups`` groups, one bar per series, side by side about the group.
+
+    A series that is None keeps its slot in the groups empty (and has no legend entry).
+    """
+    n = len(series)
+    for j, (label, values) in enumerate(series.items()):
+        if values is not None:
+            ax.bar([i + width * (j - (n - 1) / 2) for i in range(groups)], values, width,
+                   label=label)
+
+
+def _save(fig: Any, path: Path, written: list[Path]) -> None:
+    """Lay out, write (110 dpi) and close ``fig``; append ``path`` to ``written``."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    written.append(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
     """Write one PNG per benchmark section present in ``report``.
 
@@ -92,19 +114,14 @@ def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         for ax, name in zip(axes[0], robots):
             impls = {k: v for k, v in lat["robots"][name]["implementations"].items() if "p50" in v}
             keys = list(impls)
-            x = range(len(keys))
-            for j, stat in enumerate(("p50", "p99", "p99_9")):
-                ax.bar([i + 0.27 * (j - 1) for i in x], [impls[k][stat] for k in keys], 0.27,
-                       label=stat.replace("_", "."))
-            ax.set_xticks(list(x), keys, rotation=20)
+            _bars(ax, len(keys), {stat.replace("_", "."): [impls[k][stat] for k in keys]
+                                  for stat in ("p50", "p99", "p99_9")}, 0.27)
+            ax.set_xticks(list(range(len(keys))), keys, rotation=20)
             ax.set_yscale("log")
             ax.set_ylabel("cycle time [µs]")
             ax.set_title(f"{name} (nv={lat['robots'][name]['nv']})")
             ax.legend(fontsize=8)
-        fig.tight_layout()
-        written.append(out / "latency.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        _save(fig, out / "latency.png", written)
 
     jit = report.get("jitter")
     if jit:
@@ -113,19 +130,14 @@ def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         for ax, key in zip(axes[0], periods):
             p = jit["periods"][key]
             stats = ("p50", "p99", "p99_9", "max")
-            for j, name in enumerate(("cyclictest", "ours")):
-                if "p50" in p[name]:
-                    ax.bar([i + 0.4 * (j - 0.5) for i in range(4)], [p[name][s] for s in stats],
-                           0.4, label=name)
+            _bars(ax, len(stats), {name: [p[name][s] for s in stats] if "p50" in p[name] else None
+                                   for name in ("cyclictest", "ours")}, 0.4)
             ax.set_xticks(range(4), [s.replace("_", ".") for s in stats])
             ax.set_yscale("log")
             ax.set_ylabel("wake-up latency [µs]")
             ax.set_title(f"{key}")
             ax.legend(fontsize=8)
-        fig.tight_layout()
-        written.append(out / "jitter.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        _save(fig, out / "jitter.png", written)
 
     sing = report.get("singularity")
     if sing:
@@ -145,10 +157,7 @@ def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
             ax.set_ylabel("max_j |τ_j| commanded [N·m]")
             ax.set_title(key, fontsize=9)
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        written.append(out / "singularity_tau_vs_sigma.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        _save(fig, out / "singularity_tau_vs_sigma.png", written)
 
     sc = report.get("scale")
     if sc:
@@ -164,8 +173,5 @@ def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         ax.set_xlabel("nv (joints)")
         ax.set_ylabel("p50 cycle time [µs]")
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        written.append(out / "scale.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        _save(fig, out / "scale.png", written)
     return written
