@@ -106,6 +106,8 @@ class _StateView:
     def __init__(self, nq: int, nv: int) -> None:
         self.buf = np.zeros(state_size(nq, nv))
         i = S_ARRAYS
+        # q, v and the wrench, contiguous as in RobotState.data: one copy reads all three.
+        self.qvw = self.buf[i:i + nq + nv + 6]
         self.q = self.buf[i:i + nq]
         i += nq
         self.v = self.buf[i:i + nv]
@@ -461,9 +463,7 @@ class ShmDriver(Driver):
             self.failed_reads += 1
             return False
         buf = self._in.buf
-        state.q[:] = self._in.q
-        state.v[:] = self._in.v
-        state.wrench[:] = self._in.wrench
+        state.data[:] = self._in.qvw  # q, v, wrench
         state.t = float(buf[S_T])
         state.seq = int(buf[S_SEQ])
         state.status = int(buf[S_STATUS])
