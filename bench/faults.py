@@ -227,12 +227,7 @@ def _lockstep(fault: str, duration_s: float = 4.5, seed: int = 0) -> Row:
         "payload_drop": (MonitorReason.FORCE_STEP, "rides_through"),
     }[fault]
     reason, declared = expected
-    recs = [(f.reason, f.cycle, f.detail) for f in wd.faults] + [
-        (e.reason, e.cycle, e.detail) for e in wd.events]
-    hits: list[tuple[int, Any, str]] = sorted(
-        (c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
-    detected = bool(hits)
-    ttd = (hits[0][0] - k_inj) * DT * 1e3 if detected else None
+    hits, ttd, reported = _detection(wd, reason, k_inj)
     finite = bool(np.all(np.isfinite(tau_log)))
     within = bool(np.all(np.abs(tau_log) <= robot.torque_limit * (1 + 1e-6)))
     exc_mm = float(np.max(np.linalg.norm(p[k_inj:] - p[k_inj], axis=1)) * 1e3)
@@ -269,10 +264,25 @@ def _lockstep(fault: str, duration_s: float = 4.5, seed: int = 0) -> Row:
         extra.update(overshoot_after_release_mm=overshoot, overshoot_allowed_mm=allowed, final_error_mm=final,
                      integral_term_bounded=bounded,
                      max_integral_term_n=float(np.max(np.abs(ki_int))))
-    first = hits[0] if hits else None
-    reported = f"{first[1].value}: {first[2]}" if first else "nothing"
-    return Row(fault, detected, ttd, bool(safe), declared, exc_mm, finite and within, reported,
+    return Row(fault, bool(hits), ttd, bool(safe), declared, exc_mm, finite and within, reported,
                extra)
+
+
+def _detection(wd: Any, reason: Any, k_inj: int) -> tuple[list[tuple[int, Any, str]], float | None, str]:
+    """What the watchdog detected of ``reason`` from the injection cycle ``k_inj`` on.
+
+    Returns:
+        The hits ``(cycle, reason, detail)`` among its faults and events, sorted by cycle; the
+        time from the injection to the first [ms] (None: not detected); what it reported
+        (``"reason: detail"`` of the first, or ``"nothing"``).
+    """
+    recs = [(f.reason, f.cycle, f.detail) for f in wd.faults] + [
+        (e.reason, e.cycle, e.detail) for e in wd.events]
+    hits: list[tuple[int, Any, str]] = sorted(
+        (c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
+    ttd = (hits[0][0] - k_inj) * DT * 1e3 if hits else None
+    reported = f"{hits[0][1].value}: {hits[0][2]}" if hits else "nothing"
+    return hits, ttd, reported
 
 
 def _safe_torque_held(ctrl: Any, wd: Any, tau_log: np.ndarray, k_f: int, p: np.ndarray) -> bool:
@@ -343,8 +353,6 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
         del result
     # Every torque the loop wrote went through the watchdog; check the written ones too.
     finite = bool(np.all(np.isfinite(taus)))
-    recs = [(f.reason, f.cycle, f.detail) for f in wd.faults] + [
-        (e.reason, e.cycle, e.detail) for e in wd.events]
     reason: MonitorReason | FaultReason
     if fault == "controller_stall":
         reason, declared = MonitorReason.STALL, "rides_through"
@@ -352,10 +360,7 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
         reason, declared = FaultReason.DRIVER_FAULT, "arm_safe"
     else:
         reason, declared = FaultReason.DRIVER_FAULT, "safe_mode"
-    hits: list[tuple[int, Any, str]] = sorted(
-        (c, r, d) for r, c, d in recs if r is reason and c >= k_inj)
-    detected = bool(hits)
-    ttd = (hits[0][0] - k_inj) * DT * 1e3 if detected else None
+    hits, ttd, reported = _detection(wd, reason, k_inj)
     if fault == "controller_stall":
         safe = not wd.faulted
     elif fault == "controller_stall_long":
@@ -365,10 +370,8 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
     pv = p[k_inj:]
     pv = pv[np.all(np.isfinite(pv), axis=1)]
     exc_mm = float(np.max(np.linalg.norm(pv - pv[0], axis=1)) * 1e3) if len(pv) else 0.0
-    first = hits[0] if hits else None
-    reported = f"{first[1].value}: {first[2]}" if first else "nothing"
     del DriverStatus, k_detect
-    return Row(fault, detected, ttd, bool(safe), declared, exc_mm, finite, reported,
+    return Row(fault, bool(hits), ttd, bool(safe), declared, exc_mm, finite, reported,
                {"faults": [f.as_dict() for f in wd.faults],
                 "events": [e.as_dict() for e in wd.events][:10]})
 
