@@ -236,7 +236,7 @@ def _lockstep(fault: str, duration_s: float = 4.5, seed: int = 0) -> Row:
                              "events": [e.as_dict() for e in wd.events][:10]}
     if declared == "safe_mode":
         k_f = min(f.cycle for f in wd.faults) if wd.faults else n
-        safe = wd.faulted and k_f < n - 1 and _safe_torque_held(ctrl, wd, tau_log, k_f, p)
+        safe = wd.faulted and k_f < n - 1 and _safe_torque_held(tau_log, k_f, p)
     elif declared == "spikes_rejected":
         # The controller never saw a spike, and the repeated spikes latched the safe mode.
         safe = (wd.spikes_rejected >= 3 and wd.faulted
@@ -285,7 +285,7 @@ def _detection(wd: Any, reason: Any, k_inj: int) -> tuple[list[tuple[int, Any, s
     return hits, ttd, reported
 
 
-def _safe_torque_held(ctrl: Any, wd: Any, tau_log: np.ndarray, k_f: int, p: np.ndarray) -> bool:
+def _safe_torque_held(tau_log: np.ndarray, k_f: int, p: np.ndarray) -> bool:
     """After the fault the written torque is the gravity + damping one: finite, within limits,
     and the endpoint comes to rest (it sinks only as far as the model's gravity error lets it)."""
     tail = tau_log[k_f + 1:]
@@ -300,7 +300,6 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
     from bench.run_cmd import make_arm
     from controller import load_robot
     from rt.clock import MonotonicClock
-    from rt.driver import DriverStatus
     from rt.loop import ControlLoop
     from rt.monitors import MonitorReason
     from rt.realtime import RealtimeConfig
@@ -321,7 +320,6 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
     p = np.full((n, 3), np.nan)
     taus = np.zeros((n, robot.nv))
     t_inj = [math.nan]
-    k_detect = [None]
     with ShmDriver(factory, robot.nq, robot.nv, cfg) as drv:
         loop = ControlLoop(drv, DT, watchdog=wd, clock=clock,
                            realtime=RealtimeConfig(freeze_gc=True), record_capacity=n)
@@ -348,9 +346,8 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
             k[0] = i + 1
             return tau
 
-        result = loop.run(logged, duration_s=duration_s, start_ns=lambda now: drv.aligned_start_ns(
+        loop.run(logged, duration_s=duration_s, start_ns=lambda now: drv.aligned_start_ns(
             now + loop.period_ns, DT, 0.5))
-        del result
     # Every torque the loop wrote went through the watchdog; check the written ones too.
     finite = bool(np.all(np.isfinite(taus)))
     reason: MonitorReason | FaultReason
@@ -370,7 +367,6 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
     pv = p[k_inj:]
     pv = pv[np.all(np.isfinite(pv), axis=1)]
     exc_mm = float(np.max(np.linalg.norm(pv - pv[0], axis=1)) * 1e3) if len(pv) else 0.0
-    del DriverStatus, k_detect
     return Row(fault, bool(hits), ttd, bool(safe), declared, exc_mm, finite, reported,
                {"faults": [f.as_dict() for f in wd.faults],
                 "events": [e.as_dict() for e in wd.events][:10]})
