@@ -160,8 +160,6 @@ class MonitoredWatchdog(Watchdog):
         self._sat = 0
         self._sat_reported = False
         self._last_check_ns = -1
-        self._glitch = False
-        self._q_before = np.zeros(nq)
 
     def __repr__(self) -> str:
         return f"Monitored{super().__repr__()}"
@@ -183,19 +181,12 @@ class MonitoredWatchdog(Watchdog):
 
     def check_state(self, state: RobotState, cycle: int) -> bool:
         """Run the monitors on ``state`` (possibly holding its wrench), then the watchdog."""
-        self._glitch = False
+        self._q_suspect = False  # set on an encoder glitch: the watchdog then keeps its last q
         self._check_stall(state, cycle)
         if _all_finite(state.data, self._finite_state):  # q, v and the wrench
             self._check_encoders(state, cycle)
             self._check_wrench(state, cycle)
-        self._q_before[:] = self._q_good
-        had_good = self._c.have_good_q
-        ok = super().check_state(state, cycle)
-        if self._glitch:  # the glitched q must not become the safe mode's q
-            self._q_good[:] = self._q_before
-            self._c.have_good_q = had_good
-            self._state_trusted = False
-        return ok
+        return super().check_state(state, cycle)
 
     def _check_stall(self, state: RobotState, cycle: int) -> None:
         m = self.monitor
@@ -221,12 +212,12 @@ class MonitoredWatchdog(Watchdog):
                 np.abs(dq, out=dq)
                 j = int(np.argmax(dq))
                 if dq[j] > m.encoder_jump_rad:
-                    self._glitch = True
+                    self._q_suspect = True
                     self.fault(MonitorReason.ENCODER_GLITCH, cycle, state.t,  # type: ignore[arg-type]
                                lambda: f"q[{j}] moved {state.q[j] - self._prev_q[j]:+.6g} rad in "
                                        f"{dt * 1e3:.3f} ms while v[{j}] = {state.v[j]:.6g} rad/s "
                                        f"(|Δq − vΔt| = {dq[j]:.6g} > {m.encoder_jump_rad:g} rad)")
-        if not self._glitch:
+        if not self._q_suspect:
             self._prev_q[:] = state.q
             self._prev_t = state.t
             self._have_prev = True

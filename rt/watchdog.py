@@ -196,6 +196,9 @@ class Watchdog:
         self._damp = np.zeros(self.nv)
         self._q_good = np.zeros(self.nq)
         self._state_trusted = False
+        # Set by a subclass's check before check_state when the sample's q is implausible (an
+        # encoder glitch): the sample then neither becomes the safe mode's q nor is trusted.
+        self._q_suspect = False
         self._c = _Counters()
         self._reasons: set[Enum] = set()  # the reasons in the fault history
         self.faulted = False
@@ -250,10 +253,11 @@ class Watchdog:
         c = self._c
         d = state.data
         finite = _all_finite(d, self._finite_state) and math.isfinite(state.t)
-        if finite:
+        usable = finite and not self._q_suspect
+        if usable:
             self._q_good[:] = state.q
             c.have_good_q = True
-        else:
+        elif not finite:
             self.fault(FaultReason.NONFINITE_STATE, cycle, state.t,
                        lambda: self._nonfinite_detail(state))
         if state.seq == c.last_seq:
@@ -270,8 +274,8 @@ class Watchdog:
         if state.status != DriverStatus.OK:
             self.fault(FaultReason.DRIVER_FAULT, cycle, state.t,
                        lambda: f"arm side reports {_status_name(state.status)}")
-        # Trusted for the safe mode's damping: finite and fresh.
-        self._state_trusted = finite and c.unchanged == 0
+        # Trusted for the safe mode's damping: finite, plausible and fresh.
+        self._state_trusted = usable and c.unchanged == 0
         return not self.faulted
 
     @staticmethod
