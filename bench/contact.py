@@ -95,6 +95,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from controller.analysis import inverse_mass_matrix
 from controller.errors import ConfigError, InvalidGainError
 
 __all__ = [
@@ -326,10 +327,7 @@ def effective_mass(
     if u.shape != (len(idx),) or not np.all(np.isfinite(u)) or float(np.linalg.norm(u)) == 0.0:
         raise ConfigError("axis", f"= {axis!r} must be a non-zero vector of {len(idx)} components")
     u = u / np.linalg.norm(u)
-    minv = pin.computeMinverse(model, data, q)
-    minv = np.triu(minv) + np.triu(minv, 1).T  # some Pinocchio versions fill the upper part only
-    J = pin.computeFrameJacobian(model, data, q, frame_id, pin.LOCAL_WORLD_ALIGNED)[idx]
-    lam_inv = J @ minv @ J.T
+    lam_inv = _lambda_inv(model, data, q, frame_id, idx)
     if kind == "mobility":
         mob = float(u @ lam_inv @ u)
         return math.inf if mob <= 0.0 else 1.0 / mob
@@ -339,6 +337,14 @@ def effective_mass(
             raise ConfigError("q", f"task-space inertia is singular here (cond(Λ⁻¹) = {cond:.3g})")
         return float(u @ np.linalg.solve(lam_inv, u))
     raise ConfigError("kind", f"= {kind!r} is not one of ('mobility', 'task')")
+
+
+def _lambda_inv(model: pin.Model, data: pin.Data, q: FloatArray, frame_id: int,
+                rows: Sequence[int]) -> FloatArray:
+    """Λ⁻¹ = J M⁻¹ Jᵀ: J the ``rows`` of the world-aligned frame Jacobian, M⁻¹ with armature."""
+    minv = inverse_mass_matrix(model, data, q)
+    J = pin.computeFrameJacobian(model, data, q, frame_id, pin.LOCAL_WORLD_ALIGNED)[list(rows)]
+    return J @ minv @ J.T
 
 
 @dataclass(frozen=True)
@@ -772,14 +778,6 @@ def _impedance() -> Any:
     return Experiment().impedance(0.4)  # paper §3.2, ζ 0.4
 
 
-def _lambda_inv(model: pin.Model, q: FloatArray, frame_id: int) -> FloatArray:
-    data = model.createData()
-    minv = pin.computeMinverse(model, data, q)
-    minv = np.triu(minv) + np.triu(minv, 1).T
-    J = pin.computeFrameJacobian(model, data, q, frame_id, pin.LOCAL_WORLD_ALIGNED)[[0, 2]]
-    return J @ minv @ J.T
-
-
 def contact_configuration(setup: ContactSim = ContactSim()) -> FloatArray:
     """q where the plant's J M⁻¹ Jᵀ is diagonal in (x, z), z its light principal direction.
 
@@ -793,7 +791,8 @@ def contact_configuration(setup: ContactSim = ContactSim()) -> FloatArray:
     plant.armature[:] = setup.armature
 
     def off(q1: float) -> float:
-        return float(_lambda_inv(plant, np.array([q1, setup.elbow]), robot.frame_id)[0, 1])
+        q = np.array([q1, setup.elbow])
+        return float(_lambda_inv(plant, plant.createData(), q, robot.frame_id, (0, 2))[0, 1])
 
     lo, hi = -1.5, -0.8
     if off(lo) * off(hi) > 0.0:

@@ -33,6 +33,13 @@ def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
     return np.triu(M) + np.triu(M, 1).T
 
 
+def inverse_mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
+    """M(q)⁻¹ from ``pin.computeMinverse`` (armature included), symmetric (some Pinocchio
+    versions fill the upper triangle only)."""
+    minv = pin.computeMinverse(model, data, q)
+    return np.triu(minv) + np.triu(minv, 1).T
+
+
 def task_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: np.ndarray) -> np.ndarray:
     """Λ = (J M⁻¹ Jᵀ)⁻¹ of the task rows — analysis only, never in the control law."""
     data = model.createData()
