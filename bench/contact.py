@@ -905,8 +905,20 @@ def growth_rate(y: Sequence[float] | FloatArray, dt: float, min_weight: float = 
     > 0: the response grows (unstable); < 0: every significant mode decays.
     Modes whose RMS contribution is below ``min_weight`` × the largest are fitting residue.
     """
-    modes = [m for m in identify_modes(y, dt) if m["weight"] >= min_weight]
+    modes = _significant_modes(y, dt, min_weight)
     return max(m["real"] for m in modes) if modes else -math.inf
+
+
+def _significant_modes(y: Sequence[float] | FloatArray, dt: float,
+                       min_weight: float = 1e-3) -> list[dict[str, float]]:
+    """The modes of ``y`` (:func:`identify_modes`) whose weight is at least ``min_weight``."""
+    return [m for m in identify_modes(y, dt) if m["weight"] >= min_weight]
+
+
+def _peak_to_peak(x: FloatArray, win: int) -> FloatArray:
+    """Peak-to-peak of ``x`` over consecutive whole windows of ``win`` samples (a last partial
+    window is left out)."""
+    return np.array([np.ptp(x[j:j + win]) for j in range(0, x.size - win + 1, win)])
 
 
 def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = ContactSim(),
@@ -965,11 +977,10 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
     w = fz[n_kick + 5:]
     out_of_range = np.flatnonzero(np.abs(w - F) >= 0.5 * F)
     rec = w if out_of_range.size == 0 else w[: max(40, int(out_of_range[0]))]
-    modes = [m for m in identify_modes(rec, dt) if m["weight"] >= 1e-3]
+    modes = _significant_modes(rec, dt)
     lead = max(modes, key=lambda m: m["real"]) if modes else None
     sigma = lead["real"] if lead is not None else -math.inf
-    win = int(round(0.05 / dt))
-    env = np.array([np.ptp(w[j:j + win]) for j in range(0, w.size - win + 1, win)])
+    env = _peak_to_peak(w, int(round(0.05 / dt)))  # per 50 ms
     return {
         "stiffness": float(stiffness), "gain_scale": float(gain_scale), "growth_rate": sigma,
         "frequency_hz": None if lead is None else lead["imag"] / (2.0 * math.pi),
@@ -1121,7 +1132,7 @@ def schedule_comparison(
         last = f[-int(round(1.0 / dt)):]
         win = int(round(0.05 / dt))
         tail = f[int(round(2.0 / dt)):]
-        env = np.array([np.ptp(tail[j:j + win]) for j in range(0, tail.size - win + 1, win)])
+        env = _peak_to_peak(tail, win)
         growth = float(np.polyfit(np.arange(env.size) * win * dt, np.log(env + 1e-9), 1)[0])
         dtau = np.abs(np.diff(taus, axis=0)).max(axis=1)
         rising = np.flatnonzero(np.diff(s) > 0.0)
