@@ -1254,10 +1254,6 @@ def analyse(
     }
 
 
-def _json_float(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
-
-
 def plot(result: dict[str, Any], out_dir: Path) -> list[Path]:
     """Write ``contact_root_locus.png`` and ``contact_critical_gain.png`` into ``out_dir``."""
     import matplotlib
@@ -1378,7 +1374,7 @@ def run(args: argparse.Namespace) -> int:
         _run_sim(args, result)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1, default=_json_float))
+        args.json.write_text(json.dumps(result, indent=1))
         print(f"wrote {args.json}")
     if args.plot is not None:
         for p in plot(result, args.plot):
