@@ -990,7 +990,8 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
 
 
 def simulated_boundary(stiffness: float, setup: ContactSim = ContactSim(), bracket: float = 0.2,
-                       refinements: int = 1) -> dict[str, Any]:
+                       refinements: int = 1, q0: FloatArray | None = None,
+                       axis: ContactAxis | None = None) -> dict[str, Any]:
     """Predicted s* against the simulation: runs at (1 ± bracket) s*, then the simulated boundary.
 
     The real part σ(s) of the branch that crosses is smooth in s, so the boundary σ = 0 is found
@@ -1000,6 +1001,8 @@ def simulated_boundary(stiffness: float, setup: ContactSim = ContactSim(), brack
     end of its stability. Each run
     is also compared with the linear model at the same scale: ``sigma_linear`` is the largest
     real part of the sampled model's poles, the figure the simulation's σ estimates.
+    ``q0`` and ``axis``: :func:`contact_configuration` and its :func:`matched_axis`, when the
+    caller already has them (default: worked out from ``setup``).
 
     Returns:
         ``{"stiffness", "predicted", "below": run at (1−bracket) s*, "above": run at
@@ -1007,8 +1010,8 @@ def simulated_boundary(stiffness: float, setup: ContactSim = ContactSim(), brack
         (None when the bracket does not hold), "ratio": simulated / predicted, "runs": every run
         as (s, σ_sim, σ_linear)}``.
     """
-    q0 = contact_configuration(setup)
-    axis = matched_axis(setup, q0)
+    q0 = contact_configuration(setup) if q0 is None else q0
+    axis = matched_axis(setup, q0) if axis is None else axis
     env = Environment.with_damping_ratio(stiffness, setup.env_damping_ratio, axis.mass)
     s_pred = critical_gain_scale(stiffness, axis, damping_ratio=setup.env_damping_ratio)
     runs: list[dict[str, float]] = []
@@ -1058,6 +1061,8 @@ def schedule_comparison(
     setup: ContactSim = ContactSim(),
     duration_s: float = 4.0,
     force_noise: float = 0.05,
+    q0: FloatArray | None = None,
+    axis: ContactAxis | None = None,
 ) -> dict[str, Any]:
     """Approach a wall and press with the commanded force: fixed high gains vs the schedule.
 
@@ -1067,6 +1072,8 @@ def schedule_comparison(
     :class:`~controller.schedule.GainSchedule` with ``free_scale = high_scale``,
     ``transient_scale = 1`` and ``contact_scale`` (default: half the predicted s*(k_e)).
     The plant is the matched one plus a noisy (σ = ``force_noise``), quantised force sensor.
+    ``q0`` and ``axis``: :func:`contact_configuration` and its :func:`matched_axis`, when the
+    caller already has them (default: worked out from ``setup``).
 
     Returns:
         Per case: mean and peak-to-peak force over the last second, its error against F, the
@@ -1083,8 +1090,8 @@ def schedule_comparison(
     from rt.sim import SimulatedArm
 
     robot = load_robot(setup.robot)
-    q0 = contact_configuration(setup)
-    axis = matched_axis(setup, q0)
+    q0 = contact_configuration(setup) if q0 is None else q0
+    axis = matched_axis(setup, q0) if axis is None else axis
     s_star = critical_gain_scale(stiffness, axis, damping_ratio=setup.env_damping_ratio)
     c_scale = 0.5 * s_star if contact_scale is None else contact_scale
     imp = _impedance()
@@ -1394,7 +1401,7 @@ def _run_sim(args: argparse.Namespace, result: dict[str, Any]) -> None:
           f"{'σ sim|lin at 0.8 s*':>19}  {'σ sim|lin at 1.2 s*':>19}  {'f [Hz]':>6}")
     rows = []
     for k in args.sim_stiffness:
-        b = simulated_boundary(k, setup, refinements=args.sim_refinements)
+        b = simulated_boundary(k, setup, refinements=args.sim_refinements, q0=q0, axis=axis)
         rows.append(b)
         sim = "—" if b["simulated"] is None else f"{b['simulated']:.3g}"
         ratio = "—" if b["ratio"] is None else f"{b['ratio']:.3f}"
@@ -1404,7 +1411,8 @@ def _run_sim(args: argparse.Namespace, result: dict[str, Any]) -> None:
               f"{lo['growth_rate']:9.3g}|{lo['sigma_linear']:<9.3g}  "
               f"{hi['growth_rate']:9.3g}|{hi['sigma_linear']:<9.3g}  {f_hz:>6}")
     result["simulation"] = {"setup": asdict(setup), "q": q0.tolist(), "boundary": rows}
-    sc = schedule_comparison(args.sim_stiffness[-1], high_scale=args.high_scale, setup=setup)
+    sc = schedule_comparison(args.sim_stiffness[-1], high_scale=args.high_scale, setup=setup,
+                             q0=q0, axis=axis)
     result["scheduling"] = sc
     print(f"\nrigid wall k_e = {sc['stiffness']:.3g} N/m, commanded force {sc['commanded_force']} N, "
           f"fixed s = {sc['high_scale']:g} vs scheduled (free {sc['high_scale']:g}, transient 1, "
