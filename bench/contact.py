@@ -595,7 +595,11 @@ def root_locus(
     Consecutive pole sets are paired by nearest neighbour so that column j follows one branch of
     the locus. Sampled-model poles are mapped to λ = log(z)/T (z = 0 poles dropped).
     """
-    ss = state_space(axis, env)
+    return _root_locus(state_space(axis, env), gain_scales)
+
+
+def _root_locus(ss: StateSpace, gain_scales: Sequence[float] | FloatArray) -> ComplexArray:
+    """:func:`root_locus` of an assembled closed loop."""
     scales = np.asarray(gain_scales, dtype=np.float64)
     rows: list[ComplexArray] = []
     prev: ComplexArray | None = None
@@ -629,7 +633,11 @@ def loop_zeros(axis: ContactAxis, env: Environment) -> ComplexArray:
     (rank-one determinant identity); the continuous λ is normalised by the actuator bandwidth to
     keep the polynomial coefficients well scaled.
     """
-    ss = state_space(axis, env)
+    return _loop_zeros(state_space(axis, env), axis)
+
+
+def _loop_zeros(ss: StateSpace, axis: ContactAxis) -> ComplexArray:
+    """:func:`loop_zeros` of the assembled closed loop ``ss`` of ``axis``."""
     w0 = 2.0 * math.pi * axis.actuator_bandwidth_hz if ss.dt is None else 1.0
     a0 = ss.a0 / w0
     bc = np.outer(ss.b, ss.c) / w0
@@ -1237,8 +1245,9 @@ def analyse(
     loci = []
     for k in locus_stiffnesses:
         env = Environment.with_damping_ratio(k, damping_ratio, axis.mass)
-        poles = root_locus(axis, env, gain_scales)
-        zeros = loop_zeros(axis, env)
+        ss = state_space(axis, env)  # one assembly for the locus, the zeros and the state names
+        poles = _root_locus(ss, gain_scales)
+        zeros = _loop_zeros(ss, axis)
         loci.append({
             "stiffness": float(k),
             "damping": env.damping,
@@ -1248,7 +1257,7 @@ def analyse(
             "poles_imag": poles.imag.tolist(),
             "zeros_real": zeros.real.tolist(),
             "zeros_imag": zeros.imag.tolist(),
-            "states": list(state_space(axis, env).states),
+            "states": list(ss.states),
         })
     return {
         "axis": asdict(axis),
