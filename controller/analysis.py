@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from controller.allocation import compute_minverse
 from controller.robots import Robot
 from controller.task import TaskSpace
 
@@ -36,8 +37,7 @@ def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
 def inverse_mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
     """M(q)⁻¹ from ``pin.computeMinverse`` (armature included), symmetric (some Pinocchio
     versions fill the upper triangle only)."""
-    minv = pin.computeMinverse(model, data, q)
-    return np.triu(minv) + np.triu(minv, 1).T
+    return compute_minverse(model, data, q, np.empty((model.nv, model.nv)))
 
 
 def task_inertia(model: pin.Model, q: np.ndarray, frame_id: int, rows: np.ndarray) -> np.ndarray:
