@@ -114,8 +114,7 @@ def params_from_controller(ctrl: Any, dt: float = DEFAULT_DT) -> LawParams:
         The parameters.
     """
     kp, kv, ki = (np.asarray(g, dtype=float).copy() for g in ctrl.compensator.for_mode(ctrl.mode))
-    limit = np.broadcast_to(np.asarray(ctrl.compensator.integral_limit, dtype=float), ki.shape)
-    clamp = np.where(ki > 0.0, limit / np.where(ki > 0.0, ki, 1.0), np.inf)
+    clamp = ctrl.compensator.integral_bound(ctrl.mode)
     imp = ctrl.impedance
     return LawParams(
         rows=np.asarray(ctrl.task.rows, dtype=int),
