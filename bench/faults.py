@@ -43,7 +43,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -319,7 +318,6 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
     k_inj = int(round(T_INJECT / DT))
     p = np.full((n, 3), np.nan)
     taus = np.zeros((n, robot.nv))
-    t_inj = [math.nan]
     with ShmDriver(factory, robot.nq, robot.nv, cfg) as drv:
         loop = ControlLoop(drv, DT, watchdog=wd, clock=clock,
                            realtime=RealtimeConfig(freeze_gc=True), record_capacity=n)
@@ -330,7 +328,6 @@ def _process_scenario(fault: str, duration_s: float = 2.0) -> Row:
         def cb(s: Any, period: float) -> Any:
             i = k[0]
             if i == k_inj:
-                t_inj[0] = time.monotonic()
                 if stall_periods:
                     time.sleep(stall_periods * DT)
                 elif fault == "simulator_killed":
