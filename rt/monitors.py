@@ -149,6 +149,7 @@ class MonitoredWatchdog(Watchdog):
         self._prev_t = math.nan
         self._have_prev = False
         self._dq = np.zeros(nq)
+        self._v_dt = np.zeros(nq)  # v Δt (nq == nv where the encoder check runs)
         self._held = np.zeros(6)  # the last accepted wrench
         self._candidate = np.zeros(6)
         self._pending = 0  # cycles a jump has persisted
@@ -207,14 +208,17 @@ class MonitoredWatchdog(Watchdog):
             dt = state.t - self._prev_t
             if math.isfinite(dt) and dt >= 0.0:
                 dq = self._dq
-                np.subtract(state.q, self._prev_q, out=dq)
-                dq -= dt * state.v
+                with np.errstate(over="ignore", invalid="ignore"):  # huge q: inf is a glitch
+                    np.subtract(state.q, self._prev_q, out=dq)
+                    np.multiply(state.v, dt, out=self._v_dt)
+                    dq -= self._v_dt
                 np.abs(dq, out=dq)
                 j = int(np.argmax(dq))
                 if dq[j] > m.encoder_jump_rad:
                     self._q_suspect = True
+                    moved = float(state.q[j]) - float(self._prev_q[j])  # Python: inf, no warning
                     self.fault(MonitorReason.ENCODER_GLITCH, cycle, state.t,  # type: ignore[arg-type]
-                               lambda: f"q[{j}] moved {state.q[j] - self._prev_q[j]:+.6g} rad in "
+                               lambda: f"q[{j}] moved {moved:+.6g} rad in "
                                        f"{dt * 1e3:.3f} ms while v[{j}] = {state.v[j]:.6g} rad/s "
                                        f"(|Δq − vΔt| = {dq[j]:.6g} > {m.encoder_jump_rad:g} rad)")
         if not self._q_suspect:
@@ -236,7 +240,7 @@ class MonitoredWatchdog(Watchdog):
             else:
                 self._same = 0
                 self._last_raw[:] = w
-        f_norm = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        f_norm = math.hypot(w[0], w[1], w[2])  # no overflow warning for huge finite values
         if m.force_range_n is not None and f_norm > m.force_range_n:
             self.fault(MonitorReason.FORCE_RANGE, cycle, state.t,  # type: ignore[arg-type]
                        lambda: f"|f| = {f_norm:.6g} N beyond the sensor range "
@@ -273,11 +277,12 @@ class MonitoredWatchdog(Watchdog):
 
     @staticmethod
     def _force_distance(a: np.ndarray, b: np.ndarray) -> float:
-        """``|a[:3] - b[:3]|``, the distance of two forces [N], without allocating an array."""
-        d0 = a[0] - b[0]
-        d1 = a[1] - b[1]
-        d2 = a[2] - b[2]
-        return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        """``|a[:3] - b[:3]|``, the distance of two forces [N], without allocating an array.
+
+        In Python floats, which overflow to inf without numpy's RuntimeWarning.
+        """
+        return math.hypot(float(a[0]) - float(b[0]), float(a[1]) - float(b[1]),
+                          float(a[2]) - float(b[2]))
 
     def _spike(self, state: RobotState, cycle: int) -> None:
         m = self.monitor

@@ -11,7 +11,7 @@ from rt.clock import FakeClock
 from rt.driver import DriverStatus, RobotState
 from rt.errors import RtConfigError
 from rt.loop import ControlLoop
-from rt.monitors import MonitoredWatchdog
+from rt.monitors import MonitoredWatchdog, MonitorReason
 from rt.realtime import RealtimeConfig
 from rt.testing import FakeDriver
 from rt.watchdog import FaultReason, SafeMode, Watchdog, WatchdogConfig
@@ -205,6 +205,22 @@ def test_monitored_watchdog_takes_huge_finite_q_without_an_overflow_warning():
         assert wd.check_state(s, k)
     assert not wd.faults
     np.testing.assert_array_equal(wd._q_good, [1e308, 1e308])
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_monitors_flag_huge_finite_jumps_without_an_overflow_warning():
+    # q jumping between ±1e308 and a wrench of 1e308 N: the differences overflow to inf.
+    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=LIMIT, damping=DAMPING),
+                           gravity=gravity)
+    s = RobotState(2, 2)
+    for k in range(4):
+        s.seq = k + 1
+        s.t = k * 1e-3
+        s.q[:] = 1e308 * (-1) ** k
+        s.wrench[:3] = -1e308 * (-1) ** k
+        wd.check_state(s, k)
+    reasons = {e.reason for e in wd.faults} | {e.reason for e in wd.events}
+    assert MonitorReason.ENCODER_GLITCH in reasons, reasons
 
 
 def test_invalid_config_names_the_value():
