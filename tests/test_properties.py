@@ -202,7 +202,6 @@ def test_torque_finite_and_within_limit_and_integral_bounded(name, data):
     if data.draw(st.booleans(), label="offset target"):
         ctrl.set_target(ctrl.x_d + data.draw(vectors(task.n_position, 0.5), label="dx_d"))
     n_cycles = data.draw(st.integers(1, 12), label="cycles")
-    stale_integral = False  # see test_integral_term_bounded_after_switching_to_pid_while_saturated
     for k in range(n_cycles):
         q = data.draw(configurations(name), label=f"q{k}")
         v = data.draw(vectors(r.nv, 10.0), label=f"v{k}")  # [rad/s]
@@ -210,13 +209,10 @@ def test_torque_finite_and_within_limit_and_integral_bounded(name, data):
         m = data.draw(vectors(3, 50.0), label=f"m{k}")  # [N·m]
         dt = data.draw(st.sampled_from([0.0, 1e-4, 1e-3, 2e-3, 0.05, 0.5]), label=f"dt{k}")
         if k == 3 and mode != "pid":
-            stale_integral = ctrl.saturated  # known gap: the PD-mode integral is carried over
             ctrl.set_mode("pid")  # a bumpless switch in the middle
         tau = ctrl.update(q, v, np.concatenate([f, m]), dt)
         assert_torque_ok(ctrl, tau)
-        stale_integral = stale_integral and ctrl.saturated
-        if not stale_integral:
-            assert_integral_bounded(ctrl)
+        assert_integral_bounded(ctrl)
 
 
 @pytest.mark.parametrize("name", ["artra2", "ur5", "panda"])
