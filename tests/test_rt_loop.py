@@ -256,13 +256,85 @@ def test_invalid_parameters_name_the_value():
     assert OverrunPolicy("catch_up") is OverrunPolicy.CATCH_UP
 
 
-def test_busy_wait_tail_spins_to_the_deadline_on_a_fake_clock():
-    # A MonotonicClock can't be faked, so check the spin logic with a clock read cost instead:
-    # the recorded wake-up is never before the deadline.
-    clock = FakeClock(0, read_cost_ns=1_000)
-    loop = make_loop(clock)
+class _FakeOsTime:
+    """Stands in for the ``time`` module inside :mod:`rt.clock`: a monotonic clock that moves
+    ``read_cost_ns`` per read, and sleeps (``time.sleep`` and a ``clock_nanosleep`` lookalike)
+    that wake ``wake_ns`` after the time asked for. With a wake-up error smaller than the
+    busy-wait tail, only the spin can bring the return time onto the deadline."""
+
+    def __init__(self, start_ns: int, read_cost_ns: int, wake_ns: int) -> None:
+        self.t_ns, self.read_cost_ns, self.wake_ns = start_ns, read_cost_ns, wake_ns
+        self.sleep_targets: list[int] = []
+        self.reads = 0
+
+    def monotonic_ns(self) -> int:
+        t = self.t_ns
+        self.t_ns += self.read_cost_ns
+        self.reads += 1
+        return t
+
+    def sleep(self, seconds: float) -> None:
+        target = self.t_ns + round(seconds * 1e9)
+        self.sleep_targets.append(target)
+        self.t_ns = max(self.t_ns, target + self.wake_ns)
+
+    def clock_nanosleep(self, clock_id, flags, ts_ptr, remain) -> int:
+        assert flags == 1  # TIMER_ABSTIME
+        ts = ts_ptr.contents
+        target = ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+        self.sleep_targets.append(target)
+        self.t_ns = max(self.t_ns, target + self.wake_ns)
+        return 0
+
+
+BUSY_NS = 50_000  # [ns] the busy-wait tail
+READ_NS = 300  # [ns] cost of one clock read
+
+
+def _monotonic_clock_on_fake_time(monkeypatch, backend: str, wake_ns: int):
+    import rt.clock
+
+    fake = _FakeOsTime(7_000_000_123, READ_NS, wake_ns)
+    monkeypatch.setattr(rt.clock, "time", fake)
+    clock = MonotonicClock(busy_wait_s=BUSY_NS / 1e9, use_clock_nanosleep=backend == "nanosleep")
+    if backend == "nanosleep":
+        clock._fn = fake.clock_nanosleep
+    return clock, fake
+
+
+@pytest.mark.parametrize("backend", ["nanosleep", "time.sleep"])
+@pytest.mark.parametrize("wake_ns", [-20_000, 0, 5_000, 30_000])  # early, exact, late [ns]
+def test_busy_wait_tail_spins_from_an_inexact_wake_up_onto_the_deadline(monkeypatch, backend,
+                                                                        wake_ns):
+    """The OS sleep is asked for deadline − tail and wakes ``wake_ns`` off it (inside the tail);
+    the spin then returns within one clock read after the deadline, never before it. Without
+    the spin it would return 20 to 70 µs early."""
+    clock, fake = _monotonic_clock_on_fake_time(monkeypatch, backend, wake_ns)
+    for k in range(1, 6):
+        deadline = 7_000_000_000 + k * 1_000_000
+        reads = fake.reads
+        clock.sleep_until_ns(deadline)
+        reads = fake.reads - reads
+        # the OS is asked for deadline − tail (time.sleep: computed one clock read earlier)
+        assert 0 <= fake.sleep_targets[-1] - (deadline - BUSY_NS) <= READ_NS
+        woke = clock.now_ns()  # what a loop reads as its wake-up, one read after the spin's last
+        assert deadline <= woke <= deadline + 2 * READ_NS
+        spins = (deadline - (deadline - BUSY_NS + wake_ns)) // READ_NS
+        assert reads >= spins  # it did spin: 60 to 230 clock reads
+
+
+def test_busy_wait_puts_every_recorded_wake_up_of_the_loop_on_its_deadline(monkeypatch):
+    """Through the loop: the OS sleep wakes 30 µs before the deadline (20 µs after the start of
+    the 50 µs tail); the recorded wake latency is nevertheless within two clock reads after the
+    deadline (the spin's last read, then the loop's), never before it, every cycle."""
+    clock, _ = _monotonic_clock_on_fake_time(monkeypatch, "nanosleep", 20_000)
+    loop = ControlLoop(FakeDriver(keep=False), PERIOD_NS / 1e9, clock=clock, realtime=NO_RT,
+                       record_capacity=100)
     loop.run(lambda s, p: np.zeros(2), max_cycles=50)
-    assert np.all(loop.recorder.arrays()["wake_latency_ns"] >= 0)
+    lat = loop.recorder.arrays()["wake_latency_ns"]
+    assert len(lat) == 50 and np.all(lat >= 0)
+    # (cycle 0's deadline is the start time itself, already a few reads in the past)
+    assert np.all(lat[1:] <= 2 * READ_NS), lat
 
 
 def test_real_clock_loop_runs_and_records_without_timing_assertions():
