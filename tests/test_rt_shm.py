@@ -34,6 +34,9 @@ def _writer(name: str, n: int, count: int, started) -> None:
 
 
 def test_reader_never_sees_a_torn_sample_from_a_writer_process_in_a_tight_loop():
+    """Stress, not evidence: whether an unprotected copy tears here depends on the scheduler
+    (it may never tear on a loaded 2-core machine). That the seqlock is what keeps the samples
+    whole is shown deterministically by the forced-interleaving tests below."""
     block = SharedBlock(region_nbytes(N))
     reg = SeqlockRegion(block.buf, 0, N)
     ctx = mp.get_context("spawn")
@@ -61,6 +64,134 @@ def test_reader_never_sees_a_torn_sample_from_a_writer_process_in_a_tight_loop()
     assert good > 100
     assert reg.read(out) >= 0 and out[0] == count
     print(f"consistent reads {good}, retries {reg.retries}, unprotected torn copies {torn_raw}")
+    del reg, payload
+    block.close()
+
+
+class _InterleavedCopy(np.ndarray):
+    """A destination array whose copy-in (``out[:] = src``) runs ``between()`` half-way: the
+    first half of the copy, then ``between()`` (a writer publishing new samples), then the
+    second half — a reader preempted in the middle of its copy, forced deterministically.
+
+    ``between`` runs on the first ``times`` copies only (None: every copy)."""
+
+    def __new__(cls, n, between, times=None):
+        obj = np.zeros(n).view(cls)
+        obj.between, obj.times, obj.copies = between, times, 0
+        return obj
+
+    def __array_finalize__(self, obj):
+        self.between = getattr(obj, "between", None)
+        self.times = getattr(obj, "times", None)
+        self.copies = getattr(obj, "copies", 0)
+
+    def __setitem__(self, key, value):
+        base = self.view(np.ndarray)
+        if self.between is None or (self.times is not None and self.copies >= self.times):
+            base[key] = value
+            self.copies += 1
+            return
+        assert key == slice(None)
+        half = len(base) // 2
+        base[:half] = value[:half]
+        self.between()
+        base[half:] = value[half:]
+        self.copies += 1
+
+
+def _torn(a: np.ndarray) -> bool:
+    return bool(a.min() != a.max())
+
+
+def test_forced_interleaving_tears_an_unprotected_copy_and_the_seqlock_retries():
+    """One writer and one reader on the same buffer, the writer publishing a whole sample in the
+    middle of the reader's copy: the unprotected copy is torn (half sample 1, half sample 2),
+    the seqlock notices the version change, retries and hands out sample 2 whole."""
+    n = 64
+    block = SharedBlock(region_nbytes(n))
+    writers = [SeqlockRegion(block.buf, 0, n)]  # a list: emptied before the block is closed
+    reader = SeqlockRegion(block.buf, 0, n)
+    payload = np.ndarray((n,), dtype=np.float64, buffer=block.buf, offset=8)
+    k = [1]
+    writers[0].write(np.full(n, 1.0))
+
+    def publish_next():
+        k[0] += 1
+        writers[0].write(np.full(n, float(k[0])))
+
+    raw = _InterleavedCopy(n, publish_next, times=1)
+    raw[:] = payload  # the unprotected copy under the interleaving
+    assert _torn(raw) and raw[0] == 1.0 and raw[-1] == 2.0  # the evidence of power
+
+    out = _InterleavedCopy(n, publish_next, times=1)
+    version = reader.read(out)
+    assert not _torn(out) and out[0] == 3.0  # sample 2 of this read, whole
+    assert version == 6 and reader.retries == 1 and out.copies == 2
+
+    # A writer that publishes during every copy: no consistent copy within max_tries -> -1.
+    reader = SeqlockRegion(block.buf, 0, n, max_tries=7)
+    out = _InterleavedCopy(n, publish_next)
+    assert reader.read(out) == -1
+    assert reader.failed_reads == 1 and reader.retries == 7 and out.copies == 7
+    assert _torn(out)  # what -1 protects the caller from
+    writers.clear()
+    del reader, payload, out
+    block.close()
+
+
+def _stepped_writer(name: str, n: int, rounds: int, go, done) -> None:
+    """Publish one sample (all values k) each time ``go`` is set, then set ``done``."""
+    block = SharedBlock(name=name)
+    reg = SeqlockRegion(block.buf, 0, n)
+    vals = np.zeros(n)
+    for k in range(2, rounds + 2):
+        if not go.wait(60):
+            break
+        go.clear()
+        vals[:] = k
+        reg.write(vals)
+        done.set()
+    del reg
+    block.close()
+
+
+def test_forced_interleaving_with_a_writer_process_tears_the_raw_copy_never_the_seqlock():
+    """Across processes, with the interleaving forced by a handshake (the reader stops half-way
+    through its copy until the writer process has published a sample): every unprotected copy
+    is torn, and no seqlock read hands out a torn sample. Deterministic: no reliance on the
+    scheduler to preempt the reader at the right moment."""
+    n, rounds = 512, 10
+    block = SharedBlock(region_nbytes(n))
+    reg = SeqlockRegion(block.buf, 0, n)
+    reg.write(np.full(n, 1.0))
+    payload = np.ndarray((n,), dtype=np.float64, buffer=block.buf, offset=8)
+    ctx = mp.get_context("spawn")
+    go, done = ctx.Event(), ctx.Event()
+    proc = ctx.Process(target=_stepped_writer, args=(block.name, n, 2 * rounds, go, done))
+    proc.start()
+
+    def writer_publishes():
+        done.clear()
+        go.set()
+        assert done.wait(60), "writer process did not publish"
+
+    torn_raw = 0
+    try:
+        for r in range(rounds):
+            raw = _InterleavedCopy(n, writer_publishes, times=1)
+            raw[:] = payload
+            torn_raw += _torn(raw)
+            out = _InterleavedCopy(n, writer_publishes, times=1)
+            retries = reg.retries
+            assert reg.read(out) >= 0
+            assert not _torn(out), "torn sample handed out"
+            assert out[0] == 2 * r + 3 and reg.retries == retries + 1
+    finally:
+        go.set()
+        proc.join(30)
+        if proc.is_alive():
+            proc.kill()
+    assert torn_raw == rounds
     del reg, payload
     block.close()
 
