@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.args import UsageError, input_file, int_range, output_dir, output_file, positive_float
+
 BENCHMARKS = ("latency", "jitter", "singularity", "scale")
 
 
@@ -102,6 +104,13 @@ def main(args: argparse.Namespace) -> int:
     from bench import report as rep
 
     if args.compare:
+        for path in args.compare:  # a file that is not a report is the user's, not a bug
+            try:
+                doc = json.loads(Path(path).read_text())
+            except (OSError, ValueError) as exc:
+                raise UsageError(f"--compare: {path} is not a JSON report: {exc}") from None
+            if not isinstance(doc, dict):
+                raise UsageError(f"--compare: {path} is not a JSON report (not an object)")
         print(rep.compare(*args.compare))
         return 0
     result = run_benchmarks(args.which, args.quick, args.priority, args.duration)
@@ -131,16 +140,17 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("which", nargs="?", default="all", choices=(*BENCHMARKS, "all"),
                    help="benchmark to run (default: all)")
-    p.add_argument("--json", metavar="PATH", help="write the report (one section per benchmark)")
-    p.add_argument("--plot", metavar="DIR", help="write PNG figures into DIR")
+    p.add_argument("--json", metavar="PATH", type=output_file(),
+                   help="write the report (one section per benchmark)")
+    p.add_argument("--plot", metavar="DIR", type=output_dir(), help="write PNG figures into DIR")
     p.add_argument("--quick", action="store_true",
                    help="short mode for CI (all: under about a minute; the C++ floor is only "
                         "timed if already built)")
-    p.add_argument("--compare", nargs=2, metavar=("A.json", "B.json"),
+    p.add_argument("--compare", nargs=2, metavar=("A.json", "B.json"), type=input_file(),
                    help="set two reports side by side instead of running")
-    p.add_argument("--priority", type=int, default=None,
-                   help="SCHED_FIFO priority for the jitter benchmark (default 80)")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--priority", type=int_range(1, 99), default=None,
+                   help="SCHED_FIFO priority for the jitter benchmark, 1 to 99 (default 80)")
+    p.add_argument("--duration", type=positive_float(3600.0, unit="s"), default=None,
                    help="jitter: seconds per period and tool (default 10, quick 2)")
     p.set_defaults(func=main)
     return p

@@ -95,6 +95,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from bench.args import int_range, nonnegative_float, output_dir, output_file, positive_float
 from controller.analysis import inverse_mass_matrix
 from controller.errors import ConfigError, InvalidGainError
 
@@ -1484,58 +1485,76 @@ def plot_sim(result: dict[str, Any], out_dir: Path) -> Path:
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``contact`` on an ``argparse`` sub-parsers object; sets ``func=run``."""
+    """Register ``contact`` on an ``argparse`` sub-parsers object; sets ``func=run``.
+
+    Every number is checked at parse time (:mod:`bench.args`): finite, and within bounds that
+    are physical limits or far beyond them (a typo, not a design, e.g. 1e9 Hz), so that a bad
+    value is one line of error and exit code 2, not a traceback.
+    """
+    from controller.robots import robot_names
+
+    hz = positive_float(1e5, unit="Hz")
+    ratio = nonnegative_float(100.0)
+    stiffness = positive_float(1e10, unit="N/m")
+    scale = positive_float(1e6)
     p = subparsers.add_parser(
         "contact",
         help="contact-stability analysis: root locus and critical compensator gain vs k_e",
         description=(__doc__ or "").split("\n\n")[0],
     )
     src = p.add_argument_group("arm")
-    src.add_argument("--robot", default="artra2", help="arm short name (default: artra2)")
+    src.add_argument("--robot", default="artra2", choices=robot_names(), metavar="NAME",
+                     help=f"arm short name (default: artra2): {', '.join(robot_names())}")
     src.add_argument("--axis", choices=("x", "y", "z"), default="z", help="world axis in contact")
-    src.add_argument("--armature", type=float, default=0.04,
+    src.add_argument("--armature", type=nonnegative_float(1e3, unit="kg·m²"), default=0.04,
                      help="plant reflected rotor inertia per joint [kg·m²] (default 0.04)")
-    src.add_argument("--effective-mass", type=float, default=None,
+    src.add_argument("--effective-mass", type=positive_float(1e4, unit="kg"), default=None,
                      help="plant effective mass [kg]; overrides --robot")
-    src.add_argument("--model-mass", type=float, default=None,
+    src.add_argument("--model-mass", type=positive_float(1e4, unit="kg"), default=None,
                      help="controller's effective mass m̂ [kg] (default: from the nominal model)")
     law = p.add_argument_group("law (SPEC §3; defaults: the paper's vertical axis)")
-    law.add_argument("--inertia", type=float, default=2.0, help="M_o [kg]")
-    law.add_argument("--frequency", type=float, default=1.0, help="target frequency [Hz]")
-    law.add_argument("--damping-ratio", type=float, default=0.4, help="target damping ratio")
-    law.add_argument("--comp-frequency", type=float, default=2.0, help="error dynamics [Hz]")
-    law.add_argument("--comp-damping-ratio", type=float, default=0.7)
+    law.add_argument("--inertia", type=positive_float(1e4, unit="kg"), default=2.0, help="M_o [kg]")
+    law.add_argument("--frequency", type=positive_float(1e3, unit="Hz"), default=1.0,
+                     help="target frequency [Hz]")
+    law.add_argument("--damping-ratio", type=ratio, default=0.4, help="target damping ratio")
+    law.add_argument("--comp-frequency", type=positive_float(1e3, unit="Hz"), default=2.0,
+                     help="error dynamics [Hz]")
+    law.add_argument("--comp-damping-ratio", type=positive_float(100.0), default=0.7)
     law.add_argument("--mode", choices=("pd", "pid"), default="pd", help="Fig. 7 is PD")
     dyn = p.add_argument_group("loop dynamics")
-    dyn.add_argument("--actuator-hz", type=float, default=ACTUATOR_BANDWIDTH_HZ)
-    dyn.add_argument("--sensor-hz", type=float, default=SENSOR_BANDWIDTH_HZ,
-                     help="force-sensor bandwidth [Hz] (default: ideal)")
-    dyn.add_argument("--accel-filter-hz", type=float, default=ACCEL_FILTER_HZ, help="<= 0: ideal")
-    dyn.add_argument("--delay", type=float, default=0.0,
+    dyn.add_argument("--actuator-hz", type=hz, default=ACTUATOR_BANDWIDTH_HZ)
+    dyn.add_argument("--sensor-hz", type=nonnegative_float(1e5, unit="Hz"),
+                     default=SENSOR_BANDWIDTH_HZ,
+                     help="force-sensor bandwidth [Hz] (default: ideal); 0: ideal")
+    dyn.add_argument("--accel-filter-hz", type=nonnegative_float(1e5, unit="Hz"),
+                     default=ACCEL_FILTER_HZ, help="0: ideal")
+    dyn.add_argument("--delay", type=nonnegative_float(1.0, unit="s"), default=0.0,
                      help="extra delay [s] (continuous model only, Padé)")
-    dyn.add_argument("--sample-period", type=float, default=SAMPLE_PERIOD_S,
-                     help="control period [s] (default 1e-3); <= 0: continuous-time model")
+    dyn.add_argument("--sample-period", type=nonnegative_float(1.0, unit="s"),
+                     default=SAMPLE_PERIOD_S,
+                     help="control period [s] (default 1e-3); 0: continuous-time model")
     env = p.add_argument_group("environment and sweep")
-    env.add_argument("--env-damping-ratio", type=float, default=ENV_DAMPING_RATIO)
-    env.add_argument("--k-min", type=float, default=1e3, help="[N/m]")
-    env.add_argument("--k-max", type=float, default=1e5, help="[N/m]")
-    env.add_argument("--points", type=int, default=21)
-    env.add_argument("--locus-stiffness", type=float, nargs="+", default=[1e3, 1e4, 1e5])
-    env.add_argument("--s-min", type=float, default=1e-2)
-    env.add_argument("--s-max", type=float, default=300.0)
-    env.add_argument("--locus-points", type=int, default=300)
+    env.add_argument("--env-damping-ratio", type=ratio, default=ENV_DAMPING_RATIO)
+    env.add_argument("--k-min", type=stiffness, default=1e3, help="[N/m]")
+    env.add_argument("--k-max", type=stiffness, default=1e5, help="[N/m]")
+    env.add_argument("--points", type=int_range(1, 10_000), default=21)
+    env.add_argument("--locus-stiffness", type=stiffness, nargs="+", default=[1e3, 1e4, 1e5])
+    env.add_argument("--s-min", type=scale, default=1e-2)
+    env.add_argument("--s-max", type=scale, default=300.0)
+    env.add_argument("--locus-points", type=int_range(1, 100_000), default=300)
     sim = p.add_argument_group("nonlinear check (simulated arm against a wall)")
     sim.add_argument("--sim", action="store_true",
                      help="also simulate: boundary vs prediction, scheduling, QP vs clip")
-    sim.add_argument("--sim-stiffness", type=float, nargs="+", default=[1e3, 3e3, 1e4, 3e4, 1e5],
+    sim.add_argument("--sim-stiffness", type=stiffness, nargs="+",
+                     default=[1e3, 3e3, 1e4, 3e4, 1e5],
                      help="[N/m]; the last one is the rigid wall of the scheduling comparison")
-    sim.add_argument("--sim-refinements", type=int, default=1,
+    sim.add_argument("--sim-refinements", type=int_range(0, 20), default=1,
                      help="runs refining the simulated boundary after the ±20 %% bracket")
-    sim.add_argument("--high-scale", type=float, default=30.0,
+    sim.add_argument("--high-scale", type=scale, default=30.0,
                      help="fixed high gain scale of the scheduling comparison")
     out = p.add_argument_group("output")
-    out.add_argument("--json", type=Path, default=None, metavar="PATH")
-    out.add_argument("--plot", type=Path, default=None, metavar="DIR")
+    out.add_argument("--json", type=output_file(), default=None, metavar="PATH")
+    out.add_argument("--plot", type=output_dir(), default=None, metavar="DIR")
     p.set_defaults(func=run)
     return p
 
