@@ -17,12 +17,13 @@ import dataclasses
 import json
 import math
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bench.args import FIGURE_SUFFIXES, bounded_float, int_range, nonnegative_float, output_file
+from bench.pool import PoolInterrupted, run_pool
 from controller import CompensatorGains, ImpedanceController, TargetImpedance, TaskSpace, load_robot
 from rt.sim import PlantConfig, SimulatedArm
 
@@ -193,12 +194,13 @@ def _run(args: tuple[str, float, Experiment]) -> dict:
 
 
 def run_all(exp: Experiment = Experiment(), jobs: int | None = None) -> list[dict]:
-    """Every (mode, ζ) case, on a local process pool."""
+    """Every (mode, ζ) case, on a local process pool (``jobs=1``: in this process).
+
+    Raises:
+        bench.pool.PoolInterrupted: Ctrl-C; the workers are terminated, the finished cases kept.
+    """
     cases = [(m, z, exp) for z in ZETAS for m in MODES]
-    if jobs == 1:
-        return [_run(c) for c in cases]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(_run, cases))
+    return run_pool(_run, cases, workers=jobs)
 
 
 def format_table(results: list[dict]) -> str:
@@ -252,7 +254,14 @@ def to_json(results: list[dict]) -> dict:
 def main(args: argparse.Namespace) -> int:
     exp = Experiment(duration=args.duration, seed=args.seed,
                      plant_friction_scale=args.friction_scale)
-    results = run_all(exp, jobs=args.jobs)
+    try:
+        results = run_all(exp, jobs=args.jobs)
+    except PoolInterrupted as stop:
+        print(f"Interrupted: {len(stop.done)} of {stop.total} cases finished, {stop.cancelled} "
+              "cancelled (no figure or JSON written)")
+        if stop.done:
+            print(format_table([stop.done[i] for i in sorted(stop.done)]))
+        return 130
     print("Paper's experiment (Fig. 6): 0.5 kg load step at t = 1 s, errors against the ideal "
           "target-impedance response")
     print(format_table(results))
@@ -271,12 +280,19 @@ def main(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    # The load goes on at t_load and the steady-state error is the mean over the last
+    # steady_window: a shorter run measures neither.
+    shortest = Experiment.t_load + Experiment.steady_window
     p = subparsers.add_parser("demo", help="the paper's experiment (Fig. 6) on the simulated arm")
-    p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
-    p.add_argument("--plot", metavar="PATH", default="out/fig6.png", help="where the figure goes")
-    p.add_argument("--duration", type=float, default=Experiment.duration, help="[s]")
-    p.add_argument("--seed", type=int, default=Experiment.seed)
-    p.add_argument("--friction-scale", type=float, default=Experiment.plant_friction_scale,
+    p.add_argument("--json", metavar="PATH", type=output_file(), help="write the figures as JSON")
+    p.add_argument("--plot", metavar="PATH", default="out/fig6.png",
+                   type=output_file(FIGURE_SUFFIXES), help="where the figure goes")
+    p.add_argument("--duration", type=bounded_float(shortest, 600.0, unit="s"),
+                   default=Experiment.duration, help=f"[s] ({shortest:g} to 600)")
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=Experiment.seed)
+    p.add_argument("--friction-scale", type=nonnegative_float(10.0),
+                   default=Experiment.plant_friction_scale,
                    help="plant Coulomb friction as a fraction of the URDF's (3.4%% of rated)")
-    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--jobs", type=int_range(1, 256), default=None,
+                   help="worker processes (default: all cores)")
     p.set_defaults(func=main)

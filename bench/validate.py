@@ -40,13 +40,14 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from bench.args import UsageError, input_file, int_range, output_file, scheduler_address
+from bench.pool import PoolInterrupted, run_pool
 from controller import (
     CompensatorGains,
     ImpedanceController,
@@ -877,23 +878,19 @@ def _progress(done: int, total: int, label: str, start: float, stream: Any) -> N
 
 def run_local(jobs: Sequence[ArmJob], workers: int | None = None, progress: bool = True
               ) -> list[dict[str, Any]]:
-    """Every job on a local process pool (``workers=1``: in this process)."""
+    """Every job on a local process pool (``workers=1``: in this process).
+
+    Raises:
+        bench.pool.PoolInterrupted: Ctrl-C: the workers are terminated; it carries the records
+            that were complete.
+    """
     start = time.perf_counter()
-    results: dict[int, dict[str, Any]] = {}
-    if workers == 1 or len(jobs) == 1:
-        for i, job in enumerate(jobs):
-            results[i] = _safe_validate(job)
-            if progress:
-                _progress(i + 1, len(jobs), job.label, start, sys.stderr)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_safe_validate, job): i for i, job in enumerate(jobs)}
-            for fut in as_completed(futures):
-                i = futures[fut]
-                results[i] = fut.result()
-                if progress:
-                    _progress(len(results), len(jobs), jobs[i].label, start, sys.stderr)
-    return [results[i] for i in range(len(jobs))]
+
+    def report(i: int, record: dict[str, Any], n_done: int) -> None:
+        if progress:
+            _progress(n_done, len(jobs), jobs[i].label, start, sys.stderr)
+
+    return run_pool(_safe_validate, jobs, workers, on_done=report)
 
 
 def run_dask(jobs: Sequence[ArmJob], scheduler: Any, progress: bool = True) -> list[dict[str, Any]]:
@@ -918,19 +915,29 @@ def run_dask(jobs: Sequence[ArmJob], scheduler: Any, progress: bool = True) -> l
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     start = time.perf_counter()
+    futures: list[Any] = []
+    results: dict[int, dict[str, Any]] = {}
     try:
         futures = client.map(_safe_validate, list(jobs), pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        results: dict[int, dict[str, Any]] = {}
         for fut in dask_completed(futures):
             i = index[fut.key]
             results[i] = fut.result()
             if progress:
                 _progress(len(results), len(jobs), jobs[i].label, start, sys.stderr)
         return [results[i] for i in range(len(jobs))]
+    except KeyboardInterrupt:
+        # Keep what finished, cancel the rest on the cluster (tasks already running in a
+        # worker's thread finish there: Dask cannot interrupt them).
+        for i, fut in enumerate(futures):
+            if i not in results and fut.status == "finished":
+                results[i] = fut.result()
+        if futures:
+            client.cancel(futures)
+        raise PoolInterrupted(results, len(jobs)) from None
     finally:
         if own:
-            client.close()
+            client.close(timeout=5)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -974,14 +981,20 @@ def to_json(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def jobs_from_args(args: argparse.Namespace) -> list[ArmJob]:
-    """The sweep asked for on the command line."""
+    """The sweep asked for on the command line.
+
+    Raises:
+        bench.args.UsageError: ``--urdf`` without ``--frame``, or ``--frame`` without ``--urdf``.
+    """
     variants = args.plant_variant or ["nominal"]
+    if args.frame and not args.urdf:
+        raise UsageError("--frame is the control frame of --urdf PATH, which is missing")
     if args.all:
         return all_jobs(seed=args.seed)
     if args.urdf:
         if not args.frame:
-            raise SystemExit("impedance validate: --urdf needs --frame FRAME")
-        return [ArmJob(urdf=args.urdf, frame=args.frame, variant=v, seed=args.seed)
+            raise UsageError("--urdf needs --frame FRAME")
+        return [ArmJob(urdf=str(args.urdf), frame=args.frame, variant=v, seed=args.seed)
                 for v in variants]
     names = args.robot or ["artra2"]
     return [ArmJob(robot=n, variant=v, seed=args.seed) for n in names for v in variants]
@@ -989,10 +1002,24 @@ def jobs_from_args(args: argparse.Namespace) -> list[ArmJob]:
 
 def main(args: argparse.Namespace) -> int:
     jobs = jobs_from_args(args)
-    if args.scheduler:
-        results = run_dask(jobs, args.scheduler, progress=not args.quiet)
-    else:
-        results = run_local(jobs, workers=args.jobs, progress=not args.quiet)
+    for job in {j.urdf: j for j in jobs if j.urdf}.values():
+        job.load()  # a bad URDF or frame is the user's: refused here (exit 2), not per worker
+    try:
+        if args.scheduler:
+            results = run_dask(jobs, args.scheduler, progress=not args.quiet)
+        else:
+            results = run_local(jobs, workers=args.jobs, progress=not args.quiet)
+    except PoolInterrupted as stop:
+        results = [stop.done[i] for i in sorted(stop.done)]
+        if not args.quiet:
+            sys.stderr.write("\n")
+        print(f"Interrupted: {len(results)} of {len(jobs)} arms finished, {stop.cancelled} "
+              "cancelled" + (" (no JSON written)" if args.json else ""))
+        if results:
+            print(format_table(results))
+            for f in (f for r in results for f in r["failures"]):
+                print(f"FAIL {f}")
+        return 130
     print(f"Validation battery (hold, force step, slow trajectory, singular approach) x "
           f"(conventional, PD, PID); plant != model; control {1e3 * CONTROL_DT:g} ms, "
           f"physics {1e3 * PHYSICS_DT:g} ms")
@@ -1016,18 +1043,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "validate", help="validate the law against arms built differently from its model",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    p.add_argument("--robot", action="append", metavar="NAME",
+    p.add_argument("--robot", action="append", metavar="NAME", choices=robot_names(),
                    help=f"arm by short name (repeatable): {', '.join(robot_names())}")
-    p.add_argument("--urdf", metavar="PATH", help="any arm's URDF (with --frame)")
+    p.add_argument("--urdf", metavar="PATH", type=input_file(), help="any arm's URDF (with --frame)")
     p.add_argument("--frame", metavar="FRAME", help="control frame of --urdf")
     p.add_argument("--plant-variant", action="append", metavar="NAME", choices=list(VARIANTS),
                    help=f"plant variant (repeatable): {', '.join(VARIANTS)}")
     p.add_argument("--all", action="store_true",
                    help="every arm plus every variant of the paper's arm (artra3, artra2)")
-    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+    p.add_argument("--json", metavar="PATH", type=output_file(), help="write the results as JSON")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", type=scheduler_address(),
                    help="run on a Dask distributed cluster instead of the local process pool")
-    p.add_argument("--jobs", type=int, default=None, help="local worker processes (default: cores)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int_range(1, 256), default=None,
+                   help="local worker processes (default: cores)")
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
