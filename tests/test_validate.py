@@ -300,7 +300,8 @@ def test_jobs_for_all_cover_every_arm_and_every_paper_arm_variant():
 
 
 def test_sweep_runs_on_a_local_dask_cluster(tiny_battery):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # in the test extra: this test runs, it never skips
+
     jobs = [val.ArmJob(robot="double_pendulum"), val.ArmJob(robot="no_such_arm")]
     # Threads, not processes: the workers see the shortened battery of this test.
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
