@@ -90,13 +90,22 @@ def allocations_per_cycle(step: Callable[[int], Any], n_samples: int, cycles: in
         n_samples: Length of the input sequence.
         cycles: Cycles measured (after as many warm-up cycles).
 
+    Two windows of ``cycles`` cycles each, under tracing from the first: what the first window
+    retains and the second does not grow by is paid once (a cache or a lazily built object,
+    e.g. the first call through a binding after tracing starts), not per cycle.
+
     Returns:
-        ``net_bytes_per_cycle`` (memory retained per cycle; 0 for a leak-free cycle),
-        ``peak_transient_bytes`` (largest excursion above the starting level: temporaries) and
-        ``blocks_per_cycle`` (allocations still alive per cycle, from the snapshot difference).
+        ``one_time_bytes`` (retained once, whatever the number of cycles),
+        ``retained_bytes_per_cycle`` (growth per cycle over the second window: 0 for a leak-free
+        cycle, > 0 for a leak), ``peak_transient_bytes`` (largest excursion above the starting
+        level: temporaries) and ``blocks_per_cycle`` (allocations still alive per cycle over
+        both windows, from the snapshot difference).
     """
     for k in range(cycles):
         step(k % n_samples)
+    # The readings go into an array made beforehand: a Python int kept from one reading to the
+    # next would itself count as 32 retained bytes.
+    marks = np.zeros(4, dtype=np.int64)  # traced bytes at start, after window 1, 2; peak
     was_tracing = tracemalloc.is_tracing()
     if not was_tracing:
         tracemalloc.start()
@@ -104,21 +113,27 @@ def allocations_per_cycle(step: Callable[[int], Any], n_samples: int, cycles: in
         gc.collect()
         snap0 = tracemalloc.take_snapshot()
         tracemalloc.reset_peak()
-        base, _ = tracemalloc.get_traced_memory()
+        marks[0] = tracemalloc.get_traced_memory()[0]
         for k in range(cycles):
             step(k % n_samples)
-        cur, peak = tracemalloc.get_traced_memory()
+        marks[1] = tracemalloc.get_traced_memory()[0]
+        for k in range(cycles):
+            step(k % n_samples)
+        marks[2:] = tracemalloc.get_traced_memory()
         snap1 = tracemalloc.take_snapshot()
     finally:
         if not was_tracing:
             tracemalloc.stop()
     diff = snap1.compare_to(snap0, "lineno")
     blocks = sum(max(0, d.count_diff) for d in diff if "tracemalloc" not in str(d.traceback))
+    base, mid, cur, peak = (int(m) for m in marks)
+    per_cycle = (cur - mid) / cycles
     return {
-        "cycles": cycles,
-        "net_bytes_per_cycle": (cur - base) / cycles,
+        "cycles": 2 * cycles,
+        "one_time_bytes": float(max(0.0, (mid - base) - per_cycle * cycles)),
+        "retained_bytes_per_cycle": per_cycle,
         "peak_transient_bytes": float(max(0, peak - base)),
-        "blocks_per_cycle": blocks / cycles,
+        "blocks_per_cycle": blocks / (2 * cycles),
     }
 
 
@@ -284,7 +299,8 @@ def format_report(section: dict[str, Any]) -> str:
         lines.append(f"    torque agreement with ours, max |Δτ| [N·m]: {ag}")
         for key, a in r["allocations"].items():
             lines.append(
-                f"    alloc {key:<13} net {a['net_bytes_per_cycle']:8.1f} B/cycle, "
+                f"    alloc {key:<13} retained {a['retained_bytes_per_cycle']:6.1f} B/cycle "
+                f"+ {a['one_time_bytes']:5.0f} B once, "
                 f"peak transient {a['peak_transient_bytes']:8.0f} B, "
                 f"{a['blocks_per_cycle']:.2f} live blocks/cycle"
             )
