@@ -3,6 +3,9 @@
 Every arm of ``load_robot`` (2 to 9 DOF), with a 3-D position task and, for arms with six or more
 joints, a 6-D pose task (2-DOF arms: the 2-D ``xz`` task). Ours and the C++ floor are timed in
 the same run (interleaved per configuration); the table shows how the cost grows with nv.
+The lines fitted to it are per task kind (position: 2-D/3-D, pose: 6-D), since the pose rows
+exist only from six joints on and a single line over both would read the task's size as a cost
+per joint.
 """
 
 from __future__ import annotations
@@ -67,20 +70,43 @@ def run(quick: bool = False) -> dict[str, Any]:
                 row["ratio_ours_to_cpp_p50"] = row["ours"]["p50"] / row["cpp_floor"]["p50"]
             rows.append(row)
     rows.sort(key=lambda r: (r["nv"], r["task_dim"], r["robot"]))
-    fit = _fit(rows)
     return {"config": {"cycles": cycles, "warmup": warmup, "quick": quick}, "rows": rows,
-            "fit_p50_us_vs_nv": fit}
+            "fit_p50_us_vs_nv_per_task_kind": _fit(rows)}
+
+
+def task_kind(row: dict[str, Any]) -> str:
+    """``"pose"`` (6-D task) or ``"position"`` (2-D / 3-D): the fits are per kind."""
+    return "pose" if row["task_dim"] == 6 else "position"
 
 
 def _fit(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Least-squares line p50 = a + b·nv, per implementation (over every row)."""
+    """Least-squares line p50 = a + b·nv per implementation and per task kind.
+
+    One line over every row would mix the two kinds: the pose rows (6-D task, only on arms with
+    six or more joints) cost more because the task is larger, and a single fit turns that step
+    into a slope over nv. Within a kind the line says how the cost grows with the joints alone;
+    ``mean_p50_us`` per kind (and its ratio, pose over position) how it grows with the task.
+    """
     out: dict[str, Any] = {}
     for key in ("ours", "cpp_floor"):
-        pts = [(r["nv"], r[key]["p50"]) for r in rows if "p50" in r.get(key, {})]
-        if len(pts) >= 2:
+        per_kind: dict[str, Any] = {}
+        for kind in ("position", "pose"):
+            pts = [(r["nv"], r[key]["p50"]) for r in rows
+                   if task_kind(r) == kind and "p50" in r.get(key, {})]
+            if not pts:
+                continue
             x, y = np.array(pts, dtype=float).T
-            b, a = np.polyfit(x, y, 1)
-            out[key] = {"intercept_us": float(a), "slope_us_per_joint": float(b)}
+            fit: dict[str, Any] = {"rows": len(pts), "nv": [int(x.min()), int(x.max())],
+                                   "mean_p50_us": float(y.mean())}
+            if len(set(x)) >= 2:
+                b, a = np.polyfit(x, y, 1)
+                fit.update(intercept_us=float(a), slope_us_per_joint=float(b))
+            per_kind[kind] = fit
+        if "position" in per_kind and "pose" in per_kind:
+            per_kind["pose_over_position_mean"] = (per_kind["pose"]["mean_p50_us"]
+                                                   / per_kind["position"]["mean_p50_us"])
+        if per_kind:
+            out[key] = per_kind
     return out
 
 
@@ -95,9 +121,20 @@ def format_report(section: dict[str, Any]) -> str:
                 if "p50" in c else "  C++ skipped")
         lines.append(f"  {r['robot']:<16}{r['nv']:>3} {r['task']:>5} {r['ours']['p50']:9.2f}"
                      f" {r['ours']['p99']:8.2f} {ctxt}")
-    for key, f in section["fit_p50_us_vs_nv"].items():
-        lines.append(f"  fit {key}: p50 ≈ {f['intercept_us']:.2f} µs + "
-                     f"{f['slope_us_per_joint']:.3f} µs × nv")
+    for key, per_kind in section["fit_p50_us_vs_nv_per_task_kind"].items():
+        for kind in ("position", "pose"):
+            f = per_kind.get(kind)
+            if f is None:
+                continue
+            line = (f"  fit {key}, {kind} tasks (nv {f['nv'][0]}–{f['nv'][1]}, {f['rows']} rows): "
+                    f"mean p50 {f['mean_p50_us']:.2f} µs")
+            if "slope_us_per_joint" in f:
+                line += (f"; p50 ≈ {f['intercept_us']:.2f} µs + "
+                         f"{f['slope_us_per_joint']:.3f} µs × nv")
+            lines.append(line)
+        if "pose_over_position_mean" in per_kind:
+            lines.append(f"  {key}: pose / position tasks, mean p50: "
+                         f"{per_kind['pose_over_position_mean']:.2f}x")
     if any("skipped" in r["cpp_floor"] for r in section["rows"]):
         lines.append("  C++ floor skipped: " + section["rows"][0]["cpp_floor"].get("skipped", ""))
     return "\n".join(lines)
