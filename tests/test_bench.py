@@ -2,6 +2,11 @@
 
 Plus the behaviour the benchmarks rely on: every implementation computes the same torques, the
 cyclictest parser and the JSON comparison.
+
+Every baseline that pip installs (MuJoCo: the ``test`` extra) must produce real statistics; a
+``{"skipped": ...}`` entry is accepted only for what pip cannot install and the machine lacks:
+the C++ floor without g++ (:func:`bench.cpp_floor.availability`) and ``cyclictest`` without
+``rt-tests``, and then the reason must say so.
 """
 
 from __future__ import annotations
@@ -9,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -32,9 +38,26 @@ def _finite(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _check_stats(st: dict[str, Any], where: str) -> None:
+def _missing_tool(key: str) -> str | None:
+    """Why the machine cannot run ``key`` (a tool outside pip), or None when it can."""
+    if key == "cpp_floor":
+        from bench import cpp_floor
+
+        missing = cpp_floor.availability()
+        return None if missing is None else missing.reason
+    if key == "cyclictest":
+        from bench.jitter import INSTALL_HINT
+
+        return None if shutil.which("cyclictest") else INSTALL_HINT
+    return None  # everything else is ours or pip-installed: it must run
+
+
+def _check_stats(st: dict[str, Any], where: str, key: str = "") -> None:
+    """Real statistics; a skip only where the tool ``key`` needs is missing, with its reason."""
     if "skipped" in st:
-        assert isinstance(st["skipped"], str) and st["skipped"], where
+        missing = _missing_tool(key)
+        assert missing is not None, f"{where} skipped although it can run here: {st['skipped']}"
+        assert st["skipped"] == missing, where
         return
     for key in STATS:
         assert _finite(st[key]), f"{where}.{key} = {st.get(key)!r}"
@@ -44,6 +67,11 @@ def _check_stats(st: dict[str, Any], where: str) -> None:
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    from bench import cpp_floor
+
+    # --quick times the C++ floor only if it is built: build it first (cached; about a minute
+    # the first time) so that its figures are real wherever g++ is there.
+    cpp_floor.ensure_built(allow_build=True)
     out = tmp_path_factory.mktemp("bench")
     path = out / "out.json"
     proc = subprocess.run(
@@ -72,15 +100,19 @@ def test_latency_section_structure_and_finiteness(quick_report: dict[str, Any]) 
     assert set(lat["robots"]) >= {"artra3", "ur5", "panda"}
     for name, r in lat["robots"].items():
         impls = r["implementations"]
-        assert set(impls) >= {"ours", "naive_python", "mujoco", "cpp_floor"}
-        assert "skipped" not in impls["ours"]
+        assert set(impls) >= {"ours", "naive_python", "mujoco", "cpp_floor", "python_pin_calls"}
         for key, st in impls.items():
-            _check_stats(st, f"latency.{name}.{key}")
+            _check_stats(st, f"latency.{name}.{key}", key)
+        timed = {k for k, st in impls.items() if k != "ours" and "skipped" not in st}
+        assert set(r["ratio_to_ours"]) == timed and "mujoco" in timed
         for key, ratio in r["ratio_to_ours"].items():
             assert all(_finite(v) and v > 0 for v in ratio.values()), (name, key)
         for alloc in r["allocations"].values():
-            assert _finite(alloc["net_bytes_per_cycle"]) and _finite(alloc["peak_transient_bytes"])
-        # Every implementation computes the same law: same torques as ours.
+            for field in ("one_time_bytes", "retained_bytes_per_cycle", "peak_transient_bytes"):
+                assert _finite(alloc[field]), (name, field)
+        assert r["allocations"]["ours"]["retained_bytes_per_cycle"] == 0  # leak-free cycle
+        # Every implementation computes the same law: same torques as ours (MuJoCo included).
+        assert {"naive_python", "mujoco"} <= set(r["agreement_max_abs_tau_Nm"])
         for key, diff in r["agreement_max_abs_tau_Nm"].items():
             assert _finite(diff) and diff < (1e-5 if key == "mujoco" else 1e-8), (name, key, diff)
 
@@ -89,11 +121,10 @@ def test_jitter_section_compares_with_cyclictest(quick_report: dict[str, Any]) -
     jit = quick_report["jitter"]
     assert set(jit["periods"]) == {"1000Hz", "4000Hz"}
     for key, p in jit["periods"].items():
-        _check_stats(p["cyclictest"], f"jitter.{key}.cyclictest")
+        _check_stats(p["cyclictest"], f"jitter.{key}.cyclictest", "cyclictest")
         _check_stats(p["ours"], f"jitter.{key}.ours")
-        if "skipped" not in p["ours"]:
-            assert p["ours"]["missed_deadlines"] >= 0
-        if "skipped" not in p["ours"] and "skipped" not in p["cyclictest"]:
+        assert p["ours"]["missed_deadlines"] >= 0
+        if "skipped" not in p["cyclictest"]:
             assert p["ratio_ours_to_cyclictest"] is not None
 
 
@@ -122,7 +153,13 @@ def test_scale_section_covers_every_arm(quick_report: dict[str, Any]) -> None:
     assert {r["task_dim"] for r in rows} >= {3, 6}
     for r in rows:
         _check_stats(r["ours"], f"scale.{r['robot']}.{r['task']}")
-        _check_stats(r["cpp_floor"], f"scale.{r['robot']}.{r['task']}.cpp")
+        _check_stats(r["cpp_floor"], f"scale.{r['robot']}.{r['task']}.cpp", "cpp_floor")
+    # One line per task kind, never one over both (the pose rows start at six joints).
+    fit = quick_report["scale"]["fit_p50_us_vs_nv_per_task_kind"]["ours"]
+    assert fit["position"]["nv"] == [2, 9] and fit["pose"]["nv"] == [6, 9]
+    for kind in ("position", "pose"):
+        assert _finite(fit[kind]["slope_us_per_joint"]) and _finite(fit[kind]["mean_p50_us"])
+    assert fit["position"]["rows"] + fit["pose"]["rows"] == len(rows)
 
 
 def test_compare_sets_two_reports_side_by_side(tmp_path: Path) -> None:
@@ -156,14 +193,13 @@ def test_python_baselines_match_the_controller_torques() -> None:
     from bench.common import make_controller, make_inputs, params_from_controller
     from controller import load_robot
 
+    assert mujoco_available() is None  # MuJoCo is in the test extra: the baseline is required
     for name in ("artra3", "kinova"):  # kinova: continuous joints (nq = 9, nv = 6), pose task
         robot = load_robot(name)
         ctrl = make_controller(robot)
         params = params_from_controller(ctrl)
         inputs = make_inputs(robot.model, robot.q_home, n=300)
-        laws = [ctrl, NaivePinocchioLaw(robot.model, params)]
-        if mujoco_available() is None:
-            laws.append(MujocoLaw(robot.model, params))
+        laws = [ctrl, NaivePinocchioLaw(robot.model, params), MujocoLaw(robot.model, params)]
         taus = []
         for law in laws:
             law.reset(inputs.q[0], inputs.v[0])
@@ -173,8 +209,7 @@ def test_python_baselines_match_the_controller_torques() -> None:
                 for k in range(len(inputs))
             ]))
         np.testing.assert_allclose(taus[1], taus[0], atol=1e-9)
-        if len(taus) > 2:
-            np.testing.assert_allclose(taus[2], taus[0], atol=1e-5)
+        np.testing.assert_allclose(taus[2], taus[0], atol=1e-5)
 
 
 def test_cpp_floor_matches_the_controller_torques() -> None:
