@@ -18,12 +18,13 @@ import numpy as np
 import pinocchio as pin
 
 from controller.errors import ConfigError, FrameNotFoundError, RobotNotFoundError, UrdfError
+from controller.urdf_check import MAX_EFFORT, MAX_URDF_BYTES, check_urdf_tree
 
 #: Directory of the project's own URDFs (``urdf/`` beside the packages).
 URDF_DIR = Path(__file__).resolve().parent.parent / "urdf"
 
-#: Largest URDF accepted [bytes]; a robot description is kilobytes, not gigabytes.
-MAX_URDF_BYTES = 16 * 1024 * 1024
+#: Largest torque limit accepted, from a URDF's effort or given [N·m] (``urdf_check.MAX_EFFORT``).
+MAX_TORQUE_LIMIT = MAX_EFFORT
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -37,7 +38,8 @@ class Robot:
         frame_id: Its Pinocchio frame id.
         sensor_frame: Name of the wrist force-sensor frame (the control frame if none is given).
         sensor_frame_id: Its Pinocchio frame id.
-        torque_limit: Actuator torque limit per joint [N·m], shape ``(nv,)``.
+        torque_limit: Actuator torque limit per joint [N·m], shape ``(nv,)``, read-only
+            (:meth:`with_torque_limit` makes an arm with another one).
         q_home: A non-singular start configuration, shape ``(nq,)``.
         urdf_path: Where the model came from.
     """
@@ -74,7 +76,8 @@ class Robot:
         """The same arm with another actuator torque limit (per joint or one for all) [N·m].
 
         Raises:
-            ConfigError: a limit that is not positive and finite on every joint, naming them.
+            ConfigError: a limit that is not finite, positive and at most
+                :data:`MAX_TORQUE_LIMIT` on every joint, naming them.
         """
         return dataclasses.replace(
             self, torque_limit=_torque_limit(self.urdf_path, self.model, limit))
@@ -230,6 +233,7 @@ def load_robot(
 
 
 def _check_urdf_text(path: Path) -> None:
+    """Refuse a file Pinocchio's parser must not see (:mod:`controller.urdf_check`)."""
     if not path.exists():
         raise UrdfError(path, "file not found")
     if not path.is_file():
@@ -248,6 +252,7 @@ def _check_urdf_text(path: Path) -> None:
         raise UrdfError(path, "DOCTYPE/ENTITY declarations are not allowed in a URDF")
     if "<robot" not in text:
         raise UrdfError(path, "no <robot> element: not a URDF")
+    check_urdf_tree(path, text)
 
 
 def _check_inertias(path: Path, model: pin.Model) -> None:
@@ -300,6 +305,10 @@ def load_urdf(
         q_home: Home configuration after locking, ``(nq,)``; defaults to the neutral one.
         torque_limit: Per-joint torque limit [N·m]; required where the URDF gives no effort.
         name: Name to report (defaults to the file stem).
+
+    The file is checked before Pinocchio parses it (:mod:`controller.urdf_check`: one tree, no
+    cycle, caps on size, links and attributes, finite numbers in range, a non-zero axis per
+    moving joint, positive semi-definite inertias) and the model after.
 
     Raises:
         UrdfError: missing, hostile, malformed or physically invalid file.
@@ -400,4 +409,17 @@ def _torque_limit(
             f"joints {bad} have no positive, finite effort limit; give torque_limit=[N·m] "
             "(a controller never outputs an unbounded torque)",
         )
+    huge = {
+        model.names[j]: float(limit[k])
+        for j in range(1, model.njoints)
+        for k in range(model.idx_vs[j], model.idx_vs[j] + model.nvs[j])
+        if limit[k] > MAX_TORQUE_LIMIT
+    }
+    if huge:
+        raise ConfigError(
+            path,
+            f"torque_limit of joints {huge} [N·m] is implausible; valid: finite, > 0 and "
+            f"<= {MAX_TORQUE_LIMIT:g} N·m",
+        )
+    limit.flags.writeable = False
     return limit

@@ -45,7 +45,7 @@ def _inertia_non_pd(text: str) -> str:
 #: (case, transform of the URDF text, error class, text the message must contain)
 URDF_CASES = [
     ("truncated", lambda t: t[: t.index("<robot") + (len(t) - t.index("<robot")) // 2],
-     UrdfError, "Pinocchio cannot parse"),
+     UrdfError, "not well-formed XML"),
     ("not xml", lambda t: "robot: {name: x}", UrdfError, "no <robot>"),
     ("no robot element", lambda t: "<?xml version='1.0'?><model/>", UrdfError, "no <robot>"),
     ("entity expansion", lambda t: t.replace(
