@@ -304,3 +304,21 @@ def test_ctrl_c_stops_validate_all_within_seconds_with_the_finished_rows():
         assert any(line.startswith(label + " ") for line in out.splitlines()), (label, out)
     time.sleep(0.2)
     assert not [p.pid for p in workers if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+
+
+def test_ctrl_c_during_a_dask_sweep_cancels_the_rest_and_keeps_what_finished(monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    from bench import validate as val
+
+    def interrupt(done, total, label, start, stream):
+        raise KeyboardInterrupt  # Ctrl-C as the first result arrives
+
+    monkeypatch.setattr(val, "_progress", interrupt)
+    jobs = [val.ArmJob(robot="no_such_arm", seed=s) for s in range(4)]  # each fails at once
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        with pytest.raises(PoolInterrupted) as stop:
+            val.run_dask(jobs, client, progress=True)
+    assert stop.value.total == 4 and 1 <= len(stop.value.done) <= 4
+    assert all(not r["passed"] for r in stop.value.done.values())
