@@ -119,11 +119,13 @@ class _Callback:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the experiment of ``args``; return the report (the ``--json`` content)."""
     from bench.paper import load_step_response
+    from controller.stop import JointStop
     from rt.clock import MonotonicClock
     from rt.loop import ControlLoop
+    from rt.monitors import MonitorConfig, MonitoredWatchdog
     from rt.realtime import RealtimeConfig
     from rt.shm_driver import ArmServerConfig, ShmDriver
-    from rt.watchdog import Watchdog, WatchdogConfig
+    from rt.watchdog import WatchdogConfig
 
     period = 1.0 / args.rate
     if args.rt:
@@ -144,10 +146,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                  torque_limit=tuple(float(x) for x in robot.torque_limit),
                                  payload_events=events, realtime=server_rt)
     factory = functools.partial(make_arm, args.robot, args.mass_scale, args.seed)
-    wd = Watchdog(nq, nv, WatchdogConfig(
+    clock = MonotonicClock(busy_wait_s=args.busy_wait_us * 1e-6)
+    # The watchdog with the sensor plausibility monitors (force range and rate of change,
+    # encoder jumps, a stuck sensor) and the declared stop.
+    wd = MonitoredWatchdog(nq, nv, WatchdogConfig(
         torque_limit=robot.torque_limit, stale_cycles=args.stale_cycles,
-        max_consecutive_misses=args.max_misses, safe_mode=args.safe_mode,
-        damping=args.safe_damping), gravity=ctrl.gravity_torque)
+        max_consecutive_misses=args.max_misses, stop_category=args.stop_category),
+        stop=JointStop(robot), monitor=MonitorConfig(period_s=period), clock=clock)
     loop_rt = RealtimeConfig(fifo_priority=args.fifo,
                              cpus=(args.cpu,) if args.cpu is not None else None,
                              lock_memory=args.mlockall, freeze_gc=True,
@@ -155,8 +160,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     n = max(1, round(args.duration / period))
     out = sys.stderr
     with ShmDriver(factory, nq, nv, server_cfg) as drv:
-        loop = ControlLoop(drv, period, watchdog=wd,
-                           clock=MonotonicClock(busy_wait_s=args.busy_wait_us * 1e-6),
+        loop = ControlLoop(drv, period, watchdog=wd, clock=clock,
                            overrun_policy=args.overrun, realtime=loop_rt, record_capacity=n)
         st = loop.read_once()
         if not loop.state_ok:
@@ -197,7 +201,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 after) else 0.0
             tail = t >= t[-1] - 1.0
             response["steady_state_error_mm"] = 1e3 * float(abs(np.mean(err[tail])))
-            stable = stable and response["peak_error_mm"] < 10e3 * abs(float(ideal[-1]))
+            # Stable means following the target impedance: a peak error beyond half the ideal
+            # step (31 mm of 62 mm on artra2) is not that, whatever else the run did.
+            response["peak_error_allowed_mm"] = 0.5e3 * abs(float(ideal[-1]))
+            stable = stable and response["peak_error_mm"] <= response["peak_error_allowed_mm"]
         tail_v = np.abs(np.diff(z[-101:])) * args.rate if z.size > 101 else np.array([0.0])
         response["final_speed_mm_s"] = 1e3 * float(np.max(tail_v))
     report: dict[str, Any] = {
@@ -322,10 +329,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="watchdog: cycles a sample may repeat before a fault")
     p.add_argument("--max-misses", type=int, default=10,
                    help="watchdog: consecutive deadline misses before a fault (0: off)")
-    p.add_argument("--safe-mode", default="gravity_damping",
-                   choices=("gravity_damping", "zero_torque"), help="watchdog safe mode")
-    p.add_argument("--safe-damping", type=float, default=5.0,
-                   help="joint damping of the safe mode [N·m·s/rad]")
+    p.add_argument("--stop-category", type=int, default=1, choices=(0, 1, 2),
+                   help="the stop after a fault (IEC 60204-1): 0 brakes at once, 1 controlled "
+                        "stop then brakes, 2 controlled stop and hold with power")
     p.add_argument("--json", metavar="PATH", help="write the report as JSON")
     p.add_argument("--npz", metavar="PATH", help="write the raw timing records (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")

@@ -13,6 +13,6 @@ Modules (imported explicitly; this package imports nothing on its own):
   :class:`rt.driver.LockstepDriver`.
 - :mod:`rt.shm` / :mod:`rt.shm_driver` — the seqlock shared-memory channel and
   :class:`rt.shm_driver.ShmDriver`, the simulated arm in its own process.
-- :mod:`rt.watchdog` — fault detection and the declared safe mode.
+- :mod:`rt.watchdog` — fault detection and the declared stop (IEC 60204-1 categories).
 - :mod:`rt.sim` — the simulated geared arm; :mod:`rt.testing` — test doubles.
 """

@@ -31,6 +31,7 @@ class DriverStatus(IntEnum):
     COMMAND_TIMEOUT = 1  # too many consecutive cycles without a new command: arm in safe state
     PEER_DEAD = 2  # the other process is gone
     ARM_ERROR = 4  # the simulated arm raised (e.g. a non-finite torque reached it)
+    COMMAND_MISMATCH = 8  # the arm applied a command this controller did not send
 
 
 class RobotState:
@@ -44,9 +45,10 @@ class RobotState:
         t: The arm's timestamp of the sample [s].
         seq: The sample's sequence number (+1 per new sample).
         status: The arm side's :class:`DriverStatus` code.
+        brake_engaged: True while the arm's holding brakes hold (as the arm reports it).
     """
 
-    __slots__ = ("data", "q", "seq", "status", "t", "v", "wrench")
+    __slots__ = ("brake_engaged", "data", "q", "seq", "status", "t", "v", "wrench")
 
     def __init__(self, nq: int, nv: int) -> None:
         # One buffer, so that a single check covers q, v and the wrench; fill the views in place.
@@ -57,6 +59,7 @@ class RobotState:
         self.t = 0.0
         self.seq = -1
         self.status = int(DriverStatus.OK)
+        self.brake_engaged = False
 
     def __repr__(self) -> str:
         return (f"RobotState(t={self.t:.6f} s, seq={self.seq}, "
@@ -71,6 +74,7 @@ class RobotState:
         self.t = other.t
         self.seq = other.seq
         self.status = other.status
+        self.brake_engaged = other.brake_engaged
 
 
 class Driver(abc.ABC):
@@ -79,10 +83,12 @@ class Driver(abc.ABC):
     Attributes:
         nq: Size of q.
         nv: Size of v and of the torque command.
+        has_brakes: True if the arm has holding brakes :meth:`set_brake` can engage.
     """
 
     nq: int
     nv: int
+    has_brakes: bool = False
 
     def start(self) -> None:
         """Open the link (spawn processes, map memory). Idempotent."""
@@ -101,6 +107,16 @@ class Driver(abc.ABC):
     @abc.abstractmethod
     def write(self, tau: np.ndarray) -> None:
         """Send joint torques ``tau`` (nv,) [N·m]; allocate nothing."""
+
+    def set_brake(self, engage: bool) -> None:
+        """Request the holding brakes (True) or their release (False); the arm reports the
+        brakes' state in :attr:`RobotState.brake_engaged`. Not called in every cycle, only when
+        the request changes.
+
+        Raises:
+            DriverError: If the arm has no brakes (:attr:`has_brakes` is False).
+        """
+        raise DriverError(f"{type(self).__name__}: this arm has no brakes")
 
     def close(self) -> None:
         """Close the link. Idempotent."""
@@ -129,11 +145,16 @@ class ArmLike(Protocol):
         ...
 
 
+def arm_has_brakes(arm: object) -> bool:
+    """True if a simulated arm has holding brakes (``set_brake`` and ``brake_engaged``)."""
+    return callable(getattr(arm, "set_brake", None)) and hasattr(arm, "brake_engaged")
+
+
 class LockstepDriver(Driver):
     """The simulated arm in this process, stepped by one control period per command.
 
     ``read`` returns the arm's current sample; ``write`` holds the torque for ``step_s`` of
-    simulated time. Real time plays no part: with a :class:`rt.clock.FakeClock` a whole run is
+    simulated time; ``set_brake`` engages the arm's brakes where it has them. Real time plays no part: with a :class:`rt.clock.FakeClock` a whole run is
     deterministic.
 
     Args:
@@ -156,6 +177,7 @@ class LockstepDriver(Driver):
         self.nv = int(nv)
         self.step_s = float(step_s)
         self._tau = np.zeros(self.nv)
+        self.has_brakes = arm_has_brakes(arm)
 
     def __repr__(self) -> str:
         return f"LockstepDriver(nq={self.nq}, nv={self.nv}, step={self.step_s * 1e3:g} ms)"
@@ -169,7 +191,14 @@ class LockstepDriver(Driver):
         state.t = float(r.t)
         state.seq = int(r.seq)
         state.status = int(DriverStatus.OK)
+        state.brake_engaged = bool(self.has_brakes and self.arm.brake_engaged)  # type: ignore[attr-defined]
         return True
+
+    def set_brake(self, engage: bool) -> None:
+        """Engage or release the simulated arm's brakes."""
+        if not self.has_brakes:
+            super().set_brake(engage)
+        self.arm.set_brake(engage)  # type: ignore[attr-defined]
 
     def write(self, tau: np.ndarray) -> None:
         """Step the arm by ``step_s`` holding ``tau``.

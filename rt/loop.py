@@ -16,7 +16,8 @@ happens next:
   the loop is on time again. The cycle count then matches the elapsed time exactly.
 
 Cycle. ``sleep until deadline -> read state -> watchdog check -> callback(state, period) ->
-watchdog filter -> write torque -> record timing``. The callback receives the state and the
+watchdog filter -> write torque (and the stop's brake request, when it changes) -> record
+timing``. The callback receives the state and the
 *measured* period (the time between this cycle's wake-up and the previous one's [s], 0 on the
 first cycle, as libfranka's ``Duration``) and returns a :class:`Torques` (which can say
 ``motion_finished``) or a bare torque array. The loop itself does no control maths.
@@ -147,7 +148,7 @@ class LoopResult:
         cycles: Cycles run.
         stop_reason: ``"motion_finished"``, ``"max_cycles"``, ``"stopped"`` or ``"fault"`` (the
             safe torque was held for ``fault_hold_cycles`` after a fault). A run that went on to
-            its end in the safe mode says ``"max_cycles"`` and lists its faults.
+            its end in the stop says ``"max_cycles"`` and lists its faults.
         faults: Fault records (first first).
         timing: ``TimingRecorder.summary()``.
         realtime: What the real-time settings achieved.
@@ -175,7 +176,7 @@ class ControlLoop:
         recorder: Timing records (default: preallocated for ``record_capacity`` cycles).
         record_capacity: Cycles kept by the default recorder.
         fault_hold_cycles: After a fault, cycles of safe torque written before :meth:`run`
-            returns; None keeps running in the safe mode until the end of the run.
+            returns; None keeps running the stop until the end of the run.
         raise_on_fault: Raise :class:`rt.errors.LoopAbortedError` (carrying the fault records and
             the timing summary) when a run ends on a fault, instead of returning.
 
@@ -215,6 +216,9 @@ class ControlLoop:
         self.state_ok = False
         self._zero = np.zeros(driver.nv)
         self._stop = False
+        self._brake_sent = False
+        if watchdog is not None:
+            watchdog.brakes_available = bool(driver.has_brakes)
 
     def __repr__(self) -> str:
         return (f"ControlLoop(period={self.period_s * 1e3:g} ms, "
@@ -260,6 +264,9 @@ class ControlLoop:
             out = wd.filter_torque(tau, self.state, self.cycle)
         else:
             out = tau if tau is not None else self._zero
+        if wd is not None and wd.brake_request != self._brake_sent:
+            self.driver.set_brake(wd.brake_request)  # before the write: it goes with it
+            self._brake_sent = wd.brake_request
         self.driver.write(out)
         self.cycle += 1
         return out

@@ -20,9 +20,10 @@ too many spikes              ``max_spikes`` spikes within ``spike_window_s``    
 force step                   a jump that persists ``confirm_cycles``: accepted as      event
                              real (a payload dropped, a contact made), one record
 stuck force sensor           the wrench bit-for-bit identical for ``stuck_cycles``     latch
-                             (a live sensor's noise changes it every sample)
+                             new samples (a live sensor's noise changes it every
+                             sample; a repeated seq is staleness, not a stuck sensor)
 encoder glitch               ``|Δq − v Δt| > encoder_jump_rad`` on any joint in one    latch
-                             sample; the glitched q never becomes the safe mode's q
+                             sample; the glitched q never becomes the stop's q
 actuator saturation          a torque at its limit for ``saturation_cycles`` in a row  event
                              (control continues: the controller's anti-windup holds
                              its integral)
@@ -30,8 +31,8 @@ controller stall             ``check_state`` calls more than ``stall_factor`` pe
                              apart on the loop's clock
 ==========================  =======================================================  ========
 
-"latch" faults the watchdog (its declared safe mode from then on: gravity compensation with
-damping, or zero torque); "hold" and "event" are recorded in :attr:`MonitoredWatchdog.events`
+"latch" faults the watchdog (its declared stop from then on: a controlled stop, a hold and the
+brakes, :mod:`rt.watchdog`); "hold" and "event" are recorded in :attr:`MonitoredWatchdog.events`
 and control goes on. A long stall is also caught where it matters, on the arm side: the arm
 server brakes after ``max_missed_commands`` and reports ``COMMAND_TIMEOUT``, which the watchdog
 latches as a driver fault.
@@ -50,7 +51,7 @@ import numpy as np
 from rt.clock import NS_PER_S, Clock
 from rt.driver import RobotState
 from rt.errors import RtConfigError
-from rt.watchdog import FaultRecord, GravityFn, Watchdog, WatchdogConfig, _all_finite
+from rt.watchdog import FaultRecord, StopLaw, Watchdog, WatchdogConfig, _all_finite
 
 
 class MonitorReason(str, Enum):
@@ -123,8 +124,8 @@ class MonitoredWatchdog(Watchdog):
     Args:
         nq: Size of q.
         nv: Size of v and of the torque.
-        config: The watchdog's limits and safe mode.
-        gravity: ``gravity(q, out)`` for the gravity safe mode.
+        config: The watchdog's limits and stop category.
+        stop: The controlled stop (``controller.stop.JointStop(robot)``).
         monitor: The monitors' thresholds.
         clock: The loop's clock (for the stall check); None disables the stall check.
 
@@ -136,9 +137,9 @@ class MonitoredWatchdog(Watchdog):
     """
 
     def __init__(self, nq: int, nv: int, config: WatchdogConfig,
-                 gravity: GravityFn | None = None, monitor: MonitorConfig | None = None,
+                 stop: StopLaw | None = None, monitor: MonitorConfig | None = None,
                  clock: Clock | None = None) -> None:
-        super().__init__(nq, nv, config, gravity)
+        super().__init__(nq, nv, config, stop)
         self.monitor = monitor if monitor is not None else MonitorConfig()
         self.clock = clock
         self.events: list[MonitorEvent] = []
@@ -157,6 +158,7 @@ class MonitoredWatchdog(Watchdog):
         self._last_raw = np.zeros(6)
         self._raw_equal = np.zeros(6, dtype=np.bool_)
         self._same = 0
+        self._stuck_seq = -1
         self._spike_times: list[float] = []
         self._sat = 0
         self._sat_reported = False
@@ -229,8 +231,10 @@ class MonitoredWatchdog(Watchdog):
     def _check_wrench(self, state: RobotState, cycle: int) -> None:
         m = self.monitor
         w = state.wrench
-        # Stuck: bit-identical samples (a live sensor's noise changes every sample).
-        if m.stuck_cycles is not None:
+        # Stuck: bit-identical new samples (a live sensor's noise changes every sample); a
+        # sample read again (the same seq, a stale link) is the staleness check's business.
+        if m.stuck_cycles is not None and state.seq != self._stuck_seq:
+            self._stuck_seq = state.seq
             if np.equal(w, self._last_raw, out=self._raw_equal).all():
                 self._same += 1
                 if self._same >= m.stuck_cycles:

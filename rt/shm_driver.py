@@ -11,9 +11,22 @@ Late commands. The arm server keeps applying the last torque when no new command
 its cycle (a missed command), and after ``max_missed_commands`` consecutive missed commands it
 faults: it reports ``DriverStatus.COMMAND_TIMEOUT`` in every sample and puts the arm in its safe
 state (libfranka stops the robot after 20 ms without commands at 1 kHz: the default here is 20
-cycles). The safe state is ``"brake"`` (a stiff spring-damper holding the position at the fault,
-standing in for holding brakes) or ``"zero_torque"``. A command with the ``RECOVER`` flag clears
-the fault.
+cycles). The safe state is ``"brake"`` (the arm's holding brakes and zero torque; on an arm
+without brakes, a stiff spring-damper holding the position at the fault) or ``"zero_torque"``. A
+command with the ``RECOVER`` flag clears the fault.
+
+Brakes. Every command carries the controller's brake request (``BRAKE`` flag, a level: the
+watchdog's stop sets it, :meth:`ShmDriver.set_brake`); the server engages or releases the arm's
+brakes accordingly and reports whether they hold in every sample.
+
+Echo. Every sample carries the sequence number of the command the server applied and the torque
+it applied. :meth:`ShmDriver.read` checks both against the commands it wrote (a ring of the last
+:data:`ECHO_DEPTH`): a command it never wrote, or a torque that differs bit for bit from the one
+it wrote under that number, means something else wrote into the command block (another process
+of the same user can map it) and is reported as ``DriverStatus.COMMAND_MISMATCH``, which the
+watchdog latches. (This catches injected commands; it cannot authenticate the samples: a process
+that can write the block can forge a sample too, which the watchdog's plausibility monitors
+check.)
 
 The server does not step the arm until the first command arrives, so that simulated time 0 is the
 start of control. From then on simulated time follows wall time: a server cycle that comes late
@@ -22,10 +35,10 @@ while its driver is late. It exits when told to (``SHUTDOWN`` flag), or when its
 
 Shared block layout (all little-endian, 8-byte aligned)::
 
-    [0, 64)      int64 header: magic, nq, nv, ready, server pid, server t0 [ns], -, -
+    [0, 64)      int64 header: magic, nq, nv, ready, server pid, server t0 [ns], brakes, -
     [64, 320)    UTF-8 error text written by the server if it fails to start
     [320, ...)   state seqlock region: t, seq, status, last command seq applied,
-                 server deadline misses, consecutive missed commands,
+                 server deadline misses, consecutive missed commands, brakes engaged,
                  q (nq), v (nv), wrench (6), torque applied (nv), endpoint position (3)
     [...]        command seqlock region: command seq, flags, tau (nv)
 """
@@ -44,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from rt.clock import NS_PER_S, MonotonicClock
-from rt.driver import Driver, DriverStatus, RobotState
+from rt.driver import Driver, DriverStatus, RobotState, arm_has_brakes
 from rt.errors import DriverError, RtConfigError
 from rt.loop import PeriodicSchedule
 from rt.realtime import RealtimeConfig, RealtimeSession
@@ -55,17 +68,19 @@ ERROR_OFFSET = 64
 ERROR_BYTES = 256
 STATE_OFFSET = ERROR_OFFSET + ERROR_BYTES  # 320, a cache-line multiple
 
-H_MAGIC, H_NQ, H_NV, H_READY, H_PID, H_T0 = range(6)
+H_MAGIC, H_NQ, H_NV, H_READY, H_PID, H_T0, H_BRAKES = range(7)
 READY_NO, READY_YES, READY_FAILED = 0, 1, -1
 
 # State payload indices (before the arrays).
-S_T, S_SEQ, S_STATUS, S_CMD_SEQ, S_MISSES, S_MISSED_CMDS = range(6)
-S_ARRAYS = 6
+S_T, S_SEQ, S_STATUS, S_CMD_SEQ, S_MISSES, S_MISSED_CMDS, S_BRAKE = range(7)
+S_ARRAYS = 7
 # Command payload.
 C_SEQ, C_FLAGS = 0, 1
 C_ARRAYS = 2
 FLAG_SHUTDOWN = 1
 FLAG_RECOVER = 2
+FLAG_BRAKE = 4
+ECHO_DEPTH = 64  # commands remembered for the echo check
 MAX_CATCH_UP = 20  # at most this many periods of simulated time in one server cycle
 
 
@@ -127,10 +142,10 @@ class ArmServerConfig:
         period_s: The server's cycle [s] (the simulated time stepped per cycle).
         max_missed_commands: Consecutive cycles without a new command before the arm faults to
             its safe state (20 at 1 kHz is libfranka's 20 ms).
-        safe_state: ``"brake"`` (hold the position at the fault with a stiff spring-damper) or
-            ``"zero_torque"``.
-        brake_stiffness: Brake stiffness [N·m/rad].
-        brake_damping: Brake damping [N·m·s/rad].
+        safe_state: ``"brake"`` (the arm's brakes and zero torque; an arm without brakes is
+            held at the fault position by a stiff spring-damper) or ``"zero_torque"``.
+        brake_stiffness: Stiffness of the spring-damper hold of an arm without brakes [N·m/rad].
+        brake_damping: Its damping [N·m·s/rad].
         torque_limit: Brake torques are clipped to ± this [N·m] (None: no clipping).
         payload_events: ``(t [s], mass [kg])`` pairs: at simulated time t the payload becomes
             ``mass`` (0 detaches it), through ``arm.attach_payload`` / ``arm.detach_payload``.
@@ -226,6 +241,8 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
         np.asarray(cfg.torque_limit, dtype=float), (nv,)).copy()
     neg_limit = None if limit is None else -limit
     has_endpoint = hasattr(arm, "endpoint_position")
+    has_brakes = arm_has_brakes(arm)
+    lay.header[H_BRAKES] = int(has_brakes)
     events = list(cfg.payload_events)
 
     def sample(status: int, last_cmd: float, misses: int, missed: int) -> None:
@@ -236,6 +253,7 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
         out.buf[S_CMD_SEQ] = last_cmd
         out.buf[S_MISSES] = misses
         out.buf[S_MISSED_CMDS] = missed
+        out.buf[S_BRAKE] = float(has_brakes and arm.brake_engaged)
         out.q[:] = r.q
         out.v[:] = r.v
         out.wrench[:] = r.wrench
@@ -275,6 +293,8 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
                         faulted = False
                         status = int(DriverStatus.OK)
                     tau_hold[:] = cmd[C_ARRAYS:]
+                    if has_brakes and not faulted:
+                        arm.set_brake(bool(flags & FLAG_BRAKE))
             if fresh:
                 missed = 0
                 started = True
@@ -284,9 +304,13 @@ def _serve(arm: Any, lay: _Layout, cfg: ArmServerConfig, parent: int) -> None:
                 faulted = True
                 status = int(DriverStatus.COMMAND_TIMEOUT)
                 q_brake[:] = out.q
+                if has_brakes and cfg.safe_state == "brake":
+                    arm.set_brake(True)
             if started and status != DriverStatus.ARM_ERROR:
                 if faulted:
-                    if cfg.safe_state == "brake":
+                    if cfg.safe_state == "brake" and has_brakes:
+                        tau_apply[:] = 0.0
+                    elif cfg.safe_state == "brake":
                         np.subtract(out.q, q_brake, out=tau_apply)
                         tau_apply *= -cfg.brake_stiffness
                         np.multiply(out.v, cfg.brake_damping, out=tmp)
@@ -346,6 +370,9 @@ class ShmDriver(Driver):
         missed_commands: The server's current count of consecutive missed commands.
         last_command_applied: Sequence number of the last command the server took.
         failed_reads: Reads that found no consistent sample (the previous one was kept).
+        has_brakes: Whether the server's arm has holding brakes (known after :meth:`start`).
+        mismatch: The first echo mismatch seen (a command this driver did not write was
+            applied), or ''; from then on every sample reports ``COMMAND_MISMATCH``.
     """
 
     def __init__(self, factory: ArmFactory, nq: int, nv: int,
@@ -371,6 +398,11 @@ class ShmDriver(Driver):
         self.failed_reads = 0
         self._reads = 0
         self._dead = False
+        self.has_brakes = False
+        self._brake_flag = 0
+        self._sent = np.zeros((ECHO_DEPTH, self.nv))  # the last commands written, by seq
+        self._differs = np.zeros(self.nv, dtype=np.bool_)
+        self.mismatch = ""
 
     def __repr__(self) -> str:
         pid = self.process.pid if self.process is not None else None
@@ -425,6 +457,7 @@ class ShmDriver(Driver):
                 break
             time.sleep(0.005)
         ready = int(lay.header[H_READY])
+        self.has_brakes = bool(lay.header[H_BRAKES])
         del lay
         if ready != READY_YES:
             if ready == READY_NO and self.process.is_alive():
@@ -467,10 +500,31 @@ class ShmDriver(Driver):
         state.t = float(buf[S_T])
         state.seq = int(buf[S_SEQ])
         state.status = int(buf[S_STATUS])
+        state.brake_engaged = bool(buf[S_BRAKE])
         self.server_misses = int(buf[S_MISSES])
         self.missed_commands = int(buf[S_MISSED_CMDS])
         self.last_command_applied = int(buf[S_CMD_SEQ])
+        if state.status == DriverStatus.OK and not self.mismatch:
+            self._check_echo()
+        if self.mismatch:
+            state.status = int(DriverStatus.COMMAND_MISMATCH)
         return True
+
+    def _check_echo(self) -> None:
+        """Compare the command the server says it applied with the one written under its
+        number; record the first mismatch."""
+        seq = self.last_command_applied
+        if seq <= 0:
+            return
+        if seq > self._cmd_seq:
+            self.mismatch = (f"the arm applied command {seq}, but this driver has written "
+                             f"only {self._cmd_seq}: another writer on the command block")
+        elif seq > self._cmd_seq - ECHO_DEPTH and np.not_equal(
+                self.tau_applied, self._sent[seq % ECHO_DEPTH], out=self._differs).any():
+            j = int(np.argmax(self._differs))
+            self.mismatch = (f"the arm applied tau[{j}] = {self.tau_applied[j]:.6g} N·m under "
+                             f"command {seq}, which said {self._sent[seq % ECHO_DEPTH, j]:.6g}: "
+                             f"another writer on the command block")
 
     def write(self, tau: np.ndarray, flags: int = 0) -> None:
         """Publish a torque command (nv,) [N·m] with the next command sequence number."""
@@ -478,11 +532,18 @@ class ShmDriver(Driver):
         if lay is None:
             raise DriverError("ShmDriver.write before start()")
         self._cmd_seq += 1
+        self._sent[self._cmd_seq % ECHO_DEPTH] = tau
         payload = lay.command.begin_write()
         payload[C_SEQ] = self._cmd_seq
-        payload[C_FLAGS] = flags
+        payload[C_FLAGS] = flags | self._brake_flag
         payload[C_ARRAYS:] = tau
         lay.command.end_write()
+
+    def set_brake(self, engage: bool) -> None:
+        """Carry the brake request (``BRAKE`` flag) in every command from the next one on."""
+        if not self.has_brakes:
+            super().set_brake(engage)
+        self._brake_flag = FLAG_BRAKE if engage else 0
 
     def recover(self, tau: np.ndarray) -> None:
         """Write ``tau`` with the ``RECOVER`` flag: clears a command-timeout fault on the server."""

@@ -12,7 +12,10 @@ and the controller's model lacks (SPEC §4):
 * torque linearity error (within 3 % of rated torque) and saturation at the rated torque;
 * quantised encoders, noisy velocity, a noisy/quantised six-axis wrist force sensor;
 * a payload that can be attached or dropped during a run, an environment (contact) force and an
-  unsensed disturbance force at the endpoint.
+  unsensed disturbance force at the endpoint;
+* holding brakes on every joint (:meth:`SimulatedArm.set_brake`): after ``brake_engage_s`` a
+  friction brake of ``brake_torque_fraction`` × the rated torque per joint, stick-slip like the
+  joint friction, so that an engaged brake holds the arm still and slows a moving one.
 
 The force sensor measures the wrench that the payload and the environment apply **on the arm**,
 in the sensor's own frame, about the sensor origin (a tared sensor: the tool flange beyond it is
@@ -60,6 +63,10 @@ class PlantConfig:
         force_filter_hz: Bandwidth of the force sensor (first-order low-pass of the wrench,
             integrated at ``physics_dt``: a sensor's own dynamics or its driver's filter) [Hz];
             ``None`` (default): the sensor reads the true wrench.
+        brake_torque_fraction: Holding torque of each joint's brake, fraction of its rated
+            torque (a harmonic-drive arm's brake holds about its rated torque or more).
+        brake_engage_s: Delay from a brake request to the brake holding [s] (spring-applied
+            brakes take 10–50 ms).
     """
 
     physics_dt: float = 1e-4
@@ -76,6 +83,8 @@ class PlantConfig:
     force_noise: float = 0.05
     force_resolution: float = 0.02
     force_filter_hz: float | None = None
+    brake_torque_fraction: float = 1.5
+    brake_engage_s: float = 0.02  # [s]
 
     def __post_init__(self) -> None:
         for name in ("physics_dt", "mass_scale"):
@@ -83,7 +92,8 @@ class PlantConfig:
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError("PlantConfig", f"{name} = {value!r} must be finite and > 0")
         for name in ("friction_scale", "viscous_scale", "stick_velocity", "linearity_error",
-                     "encoder_resolution", "velocity_noise", "force_noise", "force_resolution"):
+                     "encoder_resolution", "velocity_noise", "force_noise", "force_resolution",
+                     "brake_torque_fraction", "brake_engage_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError("PlantConfig", f"{name} = {value!r} must be finite and >= 0")
@@ -175,6 +185,9 @@ class SimulatedArm:
         self._reading = SensorReading(self.q.copy(), self.v.copy(), np.zeros(6))
         self._tau_ext = np.zeros(nv)
         self._wrench_filtered = np.zeros(6)  # sensor state when force_filter_hz is set
+        self.brake_torque = cfg.brake_torque_fraction * self.torque_limit  # [N·m]
+        self.brake_requested = False
+        self._brake_timer = 0.0  # [s] since the request
 
     # ------------------------------------------------------------------------------------------
     def reset(self, q0: np.ndarray | None = None, v0: np.ndarray | None = None) -> None:
@@ -191,6 +204,21 @@ class SimulatedArm:
         # release under gravity compensation.
         self.tau_actuator = pin.computeGeneralizedGravity(self.model, self.data, self.q).copy()
         self._wrench_filtered[:] = self.true_wrench()
+        self.brake_requested = False
+        self._brake_timer = 0.0
+
+    def set_brake(self, engage: bool) -> None:
+        """Request the holding brakes (engaged ``brake_engage_s`` later) or release them (at
+        once)."""
+        engage = bool(engage)
+        if engage and not self.brake_requested:
+            self._brake_timer = 0.0
+        self.brake_requested = engage
+
+    @property
+    def brake_engaged(self) -> bool:
+        """True while the brakes hold (requested, and the engagement delay has passed)."""
+        return self.brake_requested and self._brake_timer >= self.config.brake_engage_s
 
     def attach_payload(self, mass_kg: float, offset: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         """Rigidly attach a point mass at ``offset`` [m] from the tool frame (tool axes)."""
@@ -261,6 +289,12 @@ class SimulatedArm:
         q, v = self.q, self.v
         tau_drive = self.tau_actuator + self._external_torque() - self.viscous * v
         coulomb = self.coulomb
+        static = coulomb * self.config.stiction_ratio
+        if self.brake_requested:
+            self._brake_timer += h
+            if self.brake_engaged:  # a friction brake on every joint, on top of the gears'
+                coulomb = coulomb + self.brake_torque
+                static = static + self.brake_torque
         if coulomb.any():
             stick = np.abs(v) < self.config.stick_velocity
             tau_f = np.where(stick, 0.0, -coulomb * np.sign(v))
@@ -270,13 +304,16 @@ class SimulatedArm:
                 a_free = pin.aba(model, data, q, v, tau_drive + tau_f)
                 a_target = np.where(stick, -v / h, a_free)
                 needed = pin.rnea(model, data, q, v, a_target) - (tau_drive + tau_f)
-                static = coulomb * self.config.stiction_ratio
                 held = np.abs(needed) <= static
                 tau_f = np.where(stick & held, needed, tau_f)
                 tau_f = np.where(stick & ~held, coulomb * np.sign(needed), tau_f)
             tau_drive = tau_drive + tau_f
         self.a = pin.aba(model, data, q, v, tau_drive).copy()
-        self.v = v + h * self.a
+        v_new = v + h * self.a
+        if self.brake_requested and self.brake_engaged:
+            # A brake's friction stops a joint within the step rather than reversing it.
+            v_new[v * v_new < 0.0] = 0.0
+        self.v = v_new
         self.q = pin.integrate(model, q, self.v * h)
         self.t += h
 

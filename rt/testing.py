@@ -11,12 +11,20 @@ from rt.driver import Driver, RobotState
 class FakeDriver(Driver):
     """A driver whose samples are scripted: seq advances on every read unless frozen.
 
+    Args:
+        nq, nv: Sizes.
+        keep: Keep every torque written.
+        brakes: The arm has brakes; they report engaged ``brake_delay`` reads after a request.
+        brake_delay: Reads from a brake request to the brakes reporting engaged.
+
     Attributes:
         written: Every torque written, in order (copies), when ``keep`` is True.
         last: The last torque written.
+        brake_requests: Every brake request, in order.
     """
 
-    def __init__(self, nq: int = 2, nv: int = 2, keep: bool = True) -> None:
+    def __init__(self, nq: int = 2, nv: int = 2, keep: bool = True, brakes: bool = False,
+                 brake_delay: int = 3) -> None:
         self.nq = nq
         self.nv = nv
         self.seq = 0
@@ -30,6 +38,16 @@ class FakeDriver(Driver):
         self.written: list[np.ndarray] = []
         self.last = np.zeros(nv)
         self.writes = 0
+        self.has_brakes = brakes
+        self.brake_delay = brake_delay
+        self.brake_requests: list[bool] = []
+        self._brake_reads = -1  # reads since the brake request (-1: released)
+
+    def set_brake(self, engage: bool) -> None:
+        if not self.has_brakes:
+            super().set_brake(engage)
+        self.brake_requests.append(bool(engage))
+        self._brake_reads = 0 if engage else -1
 
     def read(self, state: RobotState) -> bool:
         if not self.freeze_seq:
@@ -41,6 +59,9 @@ class FakeDriver(Driver):
         state.t = self.t
         state.seq = self.seq
         state.status = self.status
+        if self._brake_reads >= 0:
+            self._brake_reads += 1
+        state.brake_engaged = self._brake_reads > self.brake_delay
         return True
 
     def write(self, tau: np.ndarray) -> None:

@@ -1,4 +1,4 @@
-"""The watchdog: detect what must not reach the arm and put the loop into a declared safe mode.
+"""The watchdog: detect what must not reach the arm and stop the arm the declared way.
 
 It watches, every cycle:
 
@@ -9,17 +9,25 @@ It watches, every cycle:
 - the controller itself: an exception raised by the callback.
 
 The first fault latches the watchdog: from then on the controller's output is ignored and the
-safe torque is written instead, until :meth:`Watchdog.reset`. The safe mode is declared in the
-configuration:
+declared stop (IEC 60204-1 stop categories, :mod:`controller.stop`) is written instead, until
+:meth:`Watchdog.reset`:
 
-- ``SafeMode.GRAVITY_DAMPING``: ``tau = g(q) - D v``, gravity compensation from the controller's
-  model (``ImpedanceController.gravity_torque``) plus joint damping ``D`` [N·m·s/rad]. Where the
-  current sample cannot be trusted (non-finite, or stale), the last finite q is used and the
-  damping term is dropped (damping a stale velocity is not damping);
-- ``SafeMode.ZERO_TORQUE``: ``tau = 0``.
+- **category 1** (default): a controlled stop (:class:`controller.stop.JointStop`: decelerate to
+  rest within a bounded time and torque, then hold the stopped configuration with a joint PID
+  about it plus the model's gravity, its integral bounded), then, once the arm has been at rest
+  for ``rest_time_s``, the brakes are requested and, when the arm reports them engaged, the
+  torque is removed. An arm without brakes is held with power on (category 2), as the stop's
+  report says;
+- **category 2**: the controlled stop and the hold, power kept;
+- **category 0**: brakes at once and zero torque. Used whatever the configured category for the
+  faults after which nothing can be computed from the arm's state (``uncontrolled_reasons``:
+  non-finite or stale state, a callback error, an arm-side fault). An arm without brakes gets
+  the hold about the last trusted configuration instead (falling is not a stop).
 
-The safe torque is clipped to the torque limits, and if it is not finite (a broken gravity model)
-zero torque is written: no NaN ever leaves :meth:`Watchdog.filter_torque`.
+Where the current sample cannot be trusted (non-finite, stale, an encoder glitch) the hold writes
+the model's gravity at the stop reference plus its frozen integral, with no feedback on values
+that are not there. The written torque is clipped to the torque limits, and if it is not finite
+(a broken model) zero torque is written: no NaN ever leaves :meth:`Watchdog.filter_torque`.
 
 Every fault is recorded once, with its reason, cycle, time and a detail naming the value at fault.
 The hot path allocates nothing until a fault is recorded.
@@ -31,22 +39,55 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from controller.errors import InvalidValueError
+from controller.stop import StopCategory, stop_category
 from rt.driver import DriverStatus, RobotState
 from rt.errors import RtConfigError
 
-GravityFn = Callable[[np.ndarray, np.ndarray], Any]
-"""``gravity(q, out)`` writes the gravity torque g(q) [N·m] into ``out`` (nv,)."""
+
+class StopLaw(Protocol):
+    """The controlled stop the watchdog runs (:class:`controller.stop.JointStop`)."""
+
+    @property
+    def stopped(self) -> bool:
+        """True once the stop's reference is at rest."""
+        ...
+
+    def start(self, q: np.ndarray, v: np.ndarray, tau_static: np.ndarray | None = None) -> None:
+        """Begin the stop at (q, v); ``tau_static``: the static torque carried before."""
+        ...
+
+    def torque(self, q: np.ndarray, v: np.ndarray, dt: float, out: np.ndarray) -> np.ndarray:
+        """The stop torque at a trusted sample, advancing by ``dt``."""
+        ...
+
+    def hold_torque(self, dt: float, out: np.ndarray) -> np.ndarray:
+        """The stop torque without a trusted sample, advancing by ``dt``."""
+        ...
 
 
-class SafeMode(str, Enum):
-    """What the watchdog writes once it has faulted."""
+class StopPhase(str, Enum):
+    """Where the stop sequence is."""
 
-    GRAVITY_DAMPING = "gravity_damping"
-    ZERO_TORQUE = "zero_torque"
+    RUNNING = "running"  # no fault: the controller's torque is written
+    STOPPING = "stopping"  # the controlled stop's deceleration
+    HOLDING = "holding"  # at the stopped configuration, power on
+    BRAKING = "braking"  # brakes requested, still holding with power
+    BRAKED = "braked"  # brakes engaged, torque removed
+
+
+#: Time constant of the static-load estimate (the low-pass of the written torque that starts the
+#: stop's integral bumpless) [s]: long against the controller's noise and transients, short
+#: against a payload change.
+STATIC_LOAD_TIME_S = 0.2
+
+#: The faults after which the arm's state cannot be used for a controlled stop: category 0.
+UNCONTROLLED_REASONS = frozenset({"nonfinite_state", "stale_state", "callback_error",
+                                  "driver_fault"})
 
 
 class FaultReason(str, Enum):
@@ -118,7 +159,7 @@ def _status_name(status: int) -> str:
 
 @dataclass(frozen=True)
 class WatchdogConfig:
-    """Limits and the declared safe mode.
+    """Limits and the declared stop.
 
     Attributes:
         torque_limit: Per-joint torque limit [N·m] (scalar or (nv,)); the controller's torque
@@ -127,15 +168,23 @@ class WatchdogConfig:
             (1: it must advance every cycle, as with a lock-step driver; a free-running arm at
             the loop's rate repeats a sample now and then).
         max_consecutive_misses: Deadline misses in a row before a fault (0 disables the check).
-        safe_mode: What to write after a fault.
-        damping: Joint damping D of the safe mode [N·m·s/rad] (scalar or (nv,)).
+        stop_category: The stop after a fault (IEC 60204-1): 0, 1 (default) or 2.
+        uncontrolled_reasons: Fault reasons (values) that take category 0 whatever
+            ``stop_category`` says.
+        rest_velocity: Joint speed under which the arm counts as at rest [rad/s].
+        rest_time_s: Time at rest before category 1 requests the brakes [s].
+        brake_timeout_s: Time the brakes may take to report engaged before the stop keeps
+            holding with power and records that they did not [s].
     """
 
     torque_limit: float | np.ndarray | list[float]
     stale_cycles: int = 10
     max_consecutive_misses: int = 5
-    safe_mode: SafeMode = SafeMode.GRAVITY_DAMPING
-    damping: float | np.ndarray | list[float] = 2.0  # [N·m·s/rad]
+    stop_category: StopCategory | int = StopCategory.CONTROLLED_THEN_BRAKE
+    uncontrolled_reasons: frozenset[str] = UNCONTROLLED_REASONS
+    rest_velocity: float = 0.01  # [rad/s]
+    rest_time_s: float = 0.1  # [s]
+    brake_timeout_s: float = 0.5  # [s]
 
     def __post_init__(self) -> None:
         if not isinstance(self.stale_cycles, int) or self.stale_cycles < 1:
@@ -144,10 +193,15 @@ class WatchdogConfig:
             raise RtConfigError("max_consecutive_misses", self.max_consecutive_misses,
                                 "an integer >= 0 (0 disables the check)")
         try:
-            object.__setattr__(self, "safe_mode", SafeMode(self.safe_mode))
-        except ValueError:
-            raise RtConfigError("safe_mode", self.safe_mode,
-                                f"one of {[m.value for m in SafeMode]}") from None
+            object.__setattr__(self, "stop_category", stop_category(self.stop_category))
+        except InvalidValueError as exc:
+            raise RtConfigError("stop_category", self.stop_category, exc.valid) from None
+        object.__setattr__(self, "uncontrolled_reasons", frozenset(
+            getattr(r, "value", r) for r in self.uncontrolled_reasons))
+        for name in ("rest_velocity", "rest_time_s", "brake_timeout_s"):
+            val = getattr(self, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise RtConfigError(name, val, "a positive finite value")
 
 
 @dataclass
@@ -160,55 +214,77 @@ class _Counters:
 
 
 class Watchdog:
-    """Checks states, torques and timing; latches into the safe mode on the first fault.
+    """Checks states, torques and timing; latches into the declared stop on the first fault.
 
     Args:
         nq: Size of q.
         nv: Size of v and of the torque.
-        config: Limits and safe mode.
-        gravity: ``gravity(q, out)`` writing g(q) [N·m] into ``out``; required for
-            ``SafeMode.GRAVITY_DAMPING``.
+        config: Limits and the stop category.
+        stop: The controlled stop (``controller.stop.JointStop(robot)``); required for stop
+            categories 1 and 2, and used by category 0 on an arm without brakes.
+
+    Attributes:
+        brakes_available: Whether the arm has brakes (set by :class:`rt.loop.ControlLoop` from
+            its driver's ``has_brakes``).
+        brake_request: The brake request of the stop (the loop sends it to the driver).
+        phase: Where the stop sequence is (:class:`StopPhase`).
+        category: The stop category in force since the latch (None while running).
+        stop_events: ``(t [s], what)`` of the stop sequence, first first.
 
     Raises:
-        RtConfigError: On invalid limits or a gravity safe mode without a gravity function.
+        RtConfigError: On invalid limits, or a controlled stop category without a stop law.
     """
 
     def __init__(self, nq: int, nv: int, config: WatchdogConfig,
-                 gravity: GravityFn | None = None) -> None:
+                 stop: StopLaw | None = None) -> None:
         self.nq = int(nq)
         self.nv = int(nv)
         self.config = config
         self.torque_limit = _positive_vector("torque_limit", config.torque_limit, self.nv,
                                              allow_zero=False)
+        self.torque_limit.flags.writeable = False
         self._neg_limit = -self.torque_limit
-        self.damping = _positive_vector("damping", config.damping, self.nv, allow_zero=True)
-        if config.safe_mode is SafeMode.GRAVITY_DAMPING and gravity is None:
-            raise RtConfigError("gravity", None, "a gravity(q, out) function for safe mode "
-                                "'gravity_damping' (or choose safe_mode='zero_torque')")
-        self.gravity = gravity
+        if config.stop_category is not StopCategory.UNCONTROLLED and stop is None:
+            raise RtConfigError("stop", None, "a controlled stop (stop=controller.stop."
+                                f"JointStop(robot)) for stop category {int(config.stop_category)}"
+                                " (or choose stop_category=0: brakes, zero torque)")
+        self.stop = stop
+        self.brakes_available = False
+        self.brake_request = False
+        self.phase = StopPhase.RUNNING
+        self.category: StopCategory | None = None
+        self.stop_events: list[tuple[float, str]] = []
+        self._t_prev = math.nan
+        self._t_phase = 0.0  # [s] arm time at which the phase began
+        self._rest_since = math.nan
+        self._brakes_failed = False
+        self._power_hold_noted = False
         self._tau = np.zeros(self.nv)
+        self._tau_static = np.zeros(self.nv)  # low-pass of the written torque: the static load
+        self._have_static = False
+        self._t_static = math.nan  # arm time of the last update of the estimate [s]
         self._tau_ro = self._tau.view()
         self._tau_ro.flags.writeable = False
         self._abs = np.zeros(self.nv)
         self._excess = np.zeros(self.nv)
         self._finite_tau = np.zeros(self.nv, dtype=np.bool_)
         self._finite_state = np.zeros(self.nq + self.nv + 6, dtype=np.bool_)
-        self._damp = np.zeros(self.nv)
         self._q_good = np.zeros(self.nq)
+        self._v_good = np.zeros(self.nv)
         self._state_trusted = False
         # Set by a subclass's check before check_state when the sample's q is implausible (an
-        # encoder glitch): the sample then neither becomes the safe mode's q nor is trusted.
+        # encoder glitch): the sample then neither becomes the stop's q nor is trusted.
         self._q_suspect = False
         self._c = _Counters()
         self._reasons: set[Enum] = set()  # the reasons in the fault history
         self.faulted = False
 
     def __repr__(self) -> str:
-        return (f"Watchdog(safe_mode={self.config.safe_mode.value}, "
+        return (f"Watchdog(stop_category={int(self.config.stop_category)}, "
                 f"torque_limit={np.array2string(self.torque_limit, precision=3)} N·m, "
                 f"stale_cycles={self.config.stale_cycles}, "
                 f"max_consecutive_misses={self.config.max_consecutive_misses}, "
-                f"faulted={self.faulted})")
+                f"faulted={self.faulted}, phase={self.phase.value})")
 
     @property
     def faults(self) -> list[FaultRecord]:
@@ -217,19 +293,26 @@ class Watchdog:
 
     @property
     def first_fault(self) -> FaultRecord | None:
-        """The fault that latched the safe mode, or None."""
+        """The fault that latched the stop, or None."""
         return self._c.faults[0] if self._c.faults else None
 
     def reset(self) -> None:
-        """Clear the latch and the counters (the fault history is kept)."""
+        """Clear the latch, the counters and the stop; release the brake request (the fault
+        history is kept)."""
         faults = self._c.faults
         self._c = _Counters(faults=faults)
         self._state_trusted = False
         self.faulted = False
+        self.phase = StopPhase.RUNNING
+        self.category = None
+        self.brake_request = False
+        self._brakes_failed = self._power_hold_noted = False
+        self._t_prev = math.nan
+        self._have_static = False
 
     def fault(self, reason: FaultReason, cycle: int, t: float,
               detail: str | Callable[[], str]) -> None:
-        """Record a fault and latch the safe mode (only the first of each reason while latched
+        """Record a fault and latch the stop (only the first of each reason while latched
         is recorded, so that a persistent condition does not grow the list every cycle).
 
         ``detail`` is the record's text, or a function returning it: the function is called only
@@ -256,6 +339,7 @@ class Watchdog:
         usable = finite and not self._q_suspect
         if usable:
             self._q_good[:] = state.q
+            self._v_good[:] = state.v
             c.have_good_q = True
         elif not finite:
             self.fault(FaultReason.NONFINITE_STATE, cycle, state.t,
@@ -274,7 +358,7 @@ class Watchdog:
         if state.status != DriverStatus.OK:
             self.fault(FaultReason.DRIVER_FAULT, cycle, state.t,
                        lambda: f"arm side reports {_status_name(state.status)}")
-        # Trusted for the safe mode's damping: finite, plausible and fresh.
+        # Trusted for the stop's feedback: finite, plausible and fresh.
         self._state_trusted = usable and c.unchanged == 0
         return not self.faulted
 
@@ -306,7 +390,7 @@ class Watchdog:
 
         Args:
             tau: The controller's torque (nv,) [N·m], or None when the controller was not run.
-            state: The cycle's sample (for the safe mode).
+            state: The cycle's sample (for the stop).
             cycle: The loop cycle (for fault records).
 
         Returns:
@@ -332,26 +416,124 @@ class Watchdog:
                                f"±{self.torque_limit[j]:.6g} N·m")
                 else:
                     self._tau[:] = tau
+                    self._low_pass(tau, state.t)
                     return self._tau_ro
         self.safe_torque(state)
         return self._tau_ro
 
+    def _low_pass(self, tau: np.ndarray, t: float) -> None:
+        """The static load estimate: the written torque through a first-order low-pass of
+        time constant :data:`STATIC_LOAD_TIME_S` on the arm's clock (no allocation)."""
+        dt = t - self._t_static
+        self._t_static = t
+        if not self._have_static:
+            self._tau_static[:] = tau
+            self._have_static = True
+            return
+        if not dt > 0.0:  # a repeated sample (or the first): no time has passed
+            return
+        np.subtract(tau, self._tau_static, out=self._abs)
+        self._abs *= dt / (STATIC_LOAD_TIME_S + dt)
+        self._tau_static += self._abs
+
     def safe_torque(self, state: RobotState) -> np.ndarray:
-        """Compute the declared safe torque into the output buffer and return a read-only view."""
+        """Advance the declared stop by one cycle; its torque into the output buffer (a
+        read-only view is returned) and the brake request into :attr:`brake_request`."""
         out = self._tau
-        if self.config.safe_mode is SafeMode.ZERO_TORQUE or not self._c.have_good_q:
+        t = state.t
+        dt = t - self._t_prev if math.isfinite(t) and math.isfinite(self._t_prev) else 0.0
+        dt = min(max(dt, 0.0), 0.05)  # a stale or reordered sample does not advance the stop
+        if math.isfinite(t):
+            self._t_prev = t
+        if self.phase is StopPhase.RUNNING:
+            self._begin_stop(t)
+        if self.category is StopCategory.UNCONTROLLED and self.brakes_available:
+            self.brake_request = True
             out[:] = 0.0
+            if self.phase is not StopPhase.BRAKED and state.brake_engaged:
+                self._enter(StopPhase.BRAKED, t, "brakes engaged")
             return self._tau_ro
-        assert self.gravity is not None
-        try:
-            self.gravity(self._q_good, out)
-        except Exception:  # noqa: BLE001 - the safe path must not raise
-            out[:] = 0.0
+        if self.stop is None or not self._c.have_good_q:
+            out[:] = 0.0  # category 0 on an arm without brakes and no stop law: nothing else
             return self._tau_ro
+        if self.phase is StopPhase.BRAKING and state.brake_engaged:
+            self._enter(StopPhase.BRAKED, t, "brakes engaged: torque removed")
+        if self.phase is StopPhase.BRAKED:
+            if state.brake_engaged:
+                out[:] = 0.0
+                return self._tau_ro
+            # The brakes let go (or never held): hold with power again, from where the arm is.
+            self.brake_request = False
+            self._restart_hold(t, "brakes released: holding with power")
         if self._state_trusted:
-            np.multiply(self.damping, state.v, out=self._damp)
-            out -= self._damp
+            self.stop.torque(state.q, state.v, dt, out)
+        else:
+            self.stop.hold_torque(dt, out)
         np.clip(out, self._neg_limit, self.torque_limit, out=out)
         if not np.isfinite(out, out=self._finite_tau).all():
-            out[:] = 0.0
+            out[:] = 0.0  # a broken model: never a NaN
+        self._sequence(state, t)
         return self._tau_ro
+
+    def _begin_stop(self, t: float) -> None:
+        """At the latch: choose the category from the first fault, start the stop law."""
+        first = self.first_fault
+        reason = first.reason.value if first is not None else ""
+        cat = StopCategory(self.config.stop_category)
+        if reason in self.config.uncontrolled_reasons:
+            cat = StopCategory.UNCONTROLLED
+        self.category = cat
+        self._rest_since = math.nan
+        if cat is StopCategory.UNCONTROLLED and self.brakes_available:
+            self._enter(StopPhase.BRAKING, t, f"category 0 ({reason}): brakes, zero torque")
+            return
+        if self.stop is None or not self._c.have_good_q:
+            self._enter(StopPhase.BRAKING, t, "no brakes and no stop law: zero torque")
+            return
+        note = "" if cat is not StopCategory.UNCONTROLLED else (
+            f"category 0 ({reason}) without brakes: controlled stop and hold instead; ")
+        # The last trusted sample: the state the stop starts from, moving or not.
+        self.stop.start(self._q_good, self._v_good, self._tau_static if self._have_static else None)  # _tau: the torque written last cycle
+        self._enter(StopPhase.STOPPING, t, f"{note}category {int(cat)}: controlled stop")
+
+    def _restart_hold(self, t: float, what: str) -> None:
+        assert self.stop is not None
+        self.stop.start(self._q_good, np.zeros(self.nv))
+        self._rest_since = math.nan
+        self._enter(StopPhase.HOLDING, t, what)
+
+    def _enter(self, phase: StopPhase, t: float, what: str) -> None:
+        self.phase = phase
+        self._t_phase = t
+        self.stop_events.append((float(t), what))
+
+    def _sequence(self, state: RobotState, t: float) -> None:
+        """The controlled stop's phases: stopping -> holding -> (category 1) braking -> braked."""
+        assert self.stop is not None
+        if self.phase is StopPhase.STOPPING and self.stop.stopped:
+            self._enter(StopPhase.HOLDING, t, "at the stop configuration: holding")
+        if self.category is not StopCategory.CONTROLLED_THEN_BRAKE:
+            return
+        if not self.brakes_available or self._brakes_failed:
+            if self.phase is StopPhase.HOLDING and not self._power_hold_noted:
+                self._power_hold_noted = True
+                why = "brakes failed" if self._brakes_failed else "no brakes"
+                self.stop_events.append((float(t), f"{why}: holding with power (category 2)"))
+            return
+        if self.phase is StopPhase.HOLDING:
+            at_rest = self._state_trusted and float(np.max(np.abs(state.v))) < \
+                self.config.rest_velocity
+            if not at_rest:
+                self._rest_since = math.nan
+            elif not math.isfinite(self._rest_since):
+                self._rest_since = t
+            elif t - self._rest_since >= self.config.rest_time_s:
+                self.brake_request = True
+                self._enter(StopPhase.BRAKING, t, "at rest: brakes requested")
+        elif self.phase is StopPhase.BRAKING:
+            if t - self._t_phase > self.config.brake_timeout_s:
+                self.brake_request = False
+                self._brakes_failed = True
+                self._power_hold_noted = True
+                self._restart_hold(t, f"brakes not engaged within "
+                                      f"{self.config.brake_timeout_s:g} s: holding with power")

@@ -16,8 +16,8 @@ from rt.watchdog import WatchdogConfig
 
 
 def _wd(**kw):
-    return MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=10.0, stale_cycles=3),
-                             gravity=lambda q, out: out.fill(1.0), monitor=MonitorConfig(**kw))
+    return MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=10.0, stale_cycles=3,
+                                                  stop_category=0), monitor=MonitorConfig(**kw))
 
 
 def _state(k, q=(0.0, 0.0), f=(0.0, 0.0, -5.0), noise=True):
@@ -31,14 +31,68 @@ def _state(k, q=(0.0, 0.0), f=(0.0, 0.0, -5.0), noise=True):
     return s
 
 
+AFTER_S = 6.0  # [s] after the injection (the command: 10 s; the last-5-s window starts 1 s in)
+
+
+def _assert_stop_held(row):
+    d = row.as_dict()
+    assert d["holding"] is True, d
+    assert d["excursion_after_detection_mm"] <= faults.MAX_EXCURSION_MM, d
+    assert d["drift_last_5s_mm"] <= faults.MAX_DRIFT_MM, d
+    assert d["max_joint_drift_rad"] <= faults.MAX_JOINT_DRIFT_RAD, d
+
+
 @pytest.mark.parametrize("fault", ["force_spike", "force_stuck", "sensor_dropout",
                                    "encoder_glitch", "payload_drop"])
 def test_lockstep_fault_is_detected_and_ends_in_its_declared_safe_behaviour(fault):
-    row = faults.run_fault(fault)
+    row = faults.run_fault(fault, after_s=AFTER_S)
     assert row.detected, row.reported
     assert row.safe_state_reached, row.as_dict()
     assert row.torques_finite
     assert row.time_to_detect_ms is not None and row.time_to_detect_ms <= 60.0
+    if row.declared != "rides_through":
+        _assert_stop_held(row)
+        # Category 0 for a state that cannot be used (the stale dropout), 1 otherwise.
+        assert row.stop["stop_category"] == (0 if fault == "sensor_dropout" else 1)
+
+
+@pytest.mark.parametrize("robot", ["ur5", "panda"])
+def test_stop_holds_any_arm_after_a_fault(robot):
+    row = faults.run_fault("encoder_glitch", faults.Arm(robot), after_s=AFTER_S)
+    assert row.detected and row.safe_state_reached, row.as_dict()
+    _assert_stop_held(row)
+    assert any("brakes engaged" in e for e in row.stop["stop_events"]), row.stop
+
+
+@pytest.mark.parametrize("category", [0, 2])
+def test_declared_stop_category_is_the_one_used(category):
+    row = faults.run_fault("force_stuck", faults.Arm("artra2", category), after_s=AFTER_S)
+    assert row.safe_state_reached and row.stop["stop_category"] == category, row.as_dict()
+    _assert_stop_held(row)
+
+
+def test_gravity_and_damping_would_not_have_held_the_arm():
+    """The evidence that the stop test has power: the old safe mode (model gravity plus joint
+    damping, no hold) lets the arm sink past every bound in the same scenario."""
+    import numpy as np
+
+    from controller.stop import JointStop
+
+    class GravityDamping(JointStop):
+        def torque(self, q, v, dt, out):
+            out[:] = np.asarray(__import__("pinocchio").computeGeneralizedGravity(
+                self.model, self.data, q)) - 20.0 * v
+            return self._finish(out)
+
+    class SaggingArm(faults.Arm):
+        def watchdog(self, robot, ctrl, stale_cycles, clock):
+            wd = super().watchdog(robot, ctrl, stale_cycles, clock)
+            wd.stop = GravityDamping(robot)
+            return wd
+
+    row = faults.run_fault("force_stuck", SaggingArm("artra2", 2), after_s=AFTER_S)
+    assert row.detected and not row.safe_state_reached
+    assert row.stop["excursion_after_detection_mm"] > 3 * faults.MAX_EXCURSION_MM, row.stop
 
 
 def test_saturating_actuator_does_not_wind_up_the_integral():
@@ -48,14 +102,19 @@ def test_saturating_actuator_does_not_wind_up_the_integral():
     assert row.extra["overshoot_after_release_mm"] < row.extra["overshoot_allowed_mm"]
 
 
-@pytest.mark.parametrize("fault", ["controller_stall", "simulator_killed"])
+@pytest.mark.parametrize("fault", ["controller_stall", "controller_stall_long",
+                                   "simulator_killed"])
 def test_process_fault_is_detected_and_safe(fault):
-    row = faults.run_fault(fault)
-    if _host_stalled_the_arm(row):
+    row = faults.run_fault(fault, after_s=AFTER_S)
+    for _ in range(2):
+        if not _host_stalled_the_arm(row):
+            break
         # A loaded host stalled the arm server long enough to be latched as stale data before
-        # the injected fault: correct behaviour, but not this scenario. Run it once more.
-        row = faults.run_fault(fault)
+        # the injected fault: correct behaviour, but not this scenario. Run it again.
+        row = faults.run_fault(fault, after_s=AFTER_S)
     assert row.detected and row.safe_state_reached and row.torques_finite, row.as_dict()
+    if fault == "controller_stall_long":
+        _assert_stop_held(row)
 
 
 def _host_stalled_the_arm(row) -> bool:
@@ -96,7 +155,7 @@ def test_live_sensor_is_not_called_stuck_and_a_frozen_one_is():
     assert wd.faulted and wd.first_fault.reason is MonitorReason.FORCE_STUCK
 
 
-def test_glitched_encoder_value_never_becomes_the_safe_modes_q():
+def test_glitched_encoder_value_never_becomes_the_stops_q():
     wd = _wd()
     for k in range(5):
         wd.check_state(_state(k, q=(0.1, 0.2)), k)

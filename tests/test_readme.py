@@ -16,6 +16,6 @@ def test_readme_examples_run():
     result = namespace["result"]
     assert result.cycles == 200
     # The example runs on the wall clock: on a loaded machine five late cycles in a row put the
-    # arm in the safe mode, as the watchdog declares. That is timing, not a failure of the code;
+    # arm in the declared stop, as the watchdog declares. That is timing, not a failure of the code;
     # any other fault is.
     assert [f for f in result.faults if f.reason is not FaultReason.DEADLINE_MISSES] == []

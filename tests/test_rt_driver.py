@@ -7,6 +7,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from controller.stop import JointStop
 from rt.clock import FakeClock, MonotonicClock
 from rt.driver import LockstepDriver, RobotState
 from rt.errors import DriverError, RtConfigError
@@ -41,7 +42,7 @@ def lockstep_run(robot, n=1500, load_at=500):
     arm.reset()
     drv = LockstepDriver(arm, robot.model.nq, robot.model.nv, DT)
     wd = Watchdog(drv.nq, drv.nv, WatchdogConfig(torque_limit=robot.torque_limit, stale_cycles=1),
-                  gravity=ctrl.gravity_torque)
+                  stop=JointStop(robot))
     loop = ControlLoop(drv, DT, watchdog=wd, clock=FakeClock(), realtime=NO_RT,
                        record_capacity=n)
     st = loop.read_once()
@@ -86,7 +87,7 @@ def test_lockstep_driver_rejects_wrong_shapes_and_bad_step():
 
 def test_loop_hot_path_does_not_grow_memory_with_cycles():
     driver = FakeDriver(keep=False)
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=10.0, safe_mode="zero_torque"))
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=10.0, stop_category=0))
     clock = FakeClock()
     loop = ControlLoop(driver, DT, watchdog=wd, clock=clock, realtime=NO_RT,
                        record_capacity=200_000)

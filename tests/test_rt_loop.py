@@ -13,7 +13,7 @@ from rt.loop import ControlLoop, OverrunPolicy, PeriodicSchedule, Torques
 from rt.realtime import RealtimeConfig
 from rt.testing import FakeDriver, JitterClock
 from rt.timing import TimingRecorder
-from rt.watchdog import FaultReason, SafeMode, Watchdog, WatchdogConfig
+from rt.watchdog import FaultReason, Watchdog, WatchdogConfig
 
 PERIOD_NS = 1_000_000  # [ns] 1 kHz
 NO_RT = RealtimeConfig(freeze_gc=False)
@@ -188,7 +188,7 @@ def test_stop_from_callback_and_duration_limit():
 
 def test_callback_exception_becomes_fault_and_safe_torque():
     driver = FakeDriver()
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=10.0, safe_mode=SafeMode.ZERO_TORQUE))
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=10.0, stop_category=0))
     loop = make_loop(FakeClock(), driver=driver, watchdog=wd, fault_hold_cycles=3)
     calls = [0]
 
@@ -208,7 +208,7 @@ def test_callback_exception_becomes_fault_and_safe_torque():
 
 def test_raise_on_fault_carries_faults_and_timing():
     driver = FakeDriver()
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=1.0, safe_mode="zero_torque"))
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=1.0, stop_category=0))
     loop = make_loop(FakeClock(), driver=driver, watchdog=wd, raise_on_fault=True,
                      fault_hold_cycles=0)
     with pytest.raises(LoopAbortedError) as ei:
@@ -219,7 +219,7 @@ def test_raise_on_fault_carries_faults_and_timing():
 
 def test_repeated_deadline_misses_fault():
     clock = FakeClock()
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=10.0, safe_mode="zero_torque",
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=10.0, stop_category=0,
                                        max_consecutive_misses=3))
     loop = make_loop(clock, watchdog=wd)
 

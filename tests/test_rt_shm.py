@@ -16,7 +16,7 @@ from rt.realtime import RealtimeConfig
 from rt.shm import SeqlockRegion, SharedBlock, region_nbytes
 from rt.shm_driver import ArmServerConfig, ShmDriver
 from rt.testing import make_joint_arm
-from rt.watchdog import FaultReason, SafeMode, Watchdog, WatchdogConfig
+from rt.watchdog import FaultReason, Watchdog, WatchdogConfig
 
 N = 2048  # values per sample: large, so that a copy takes long enough to be torn
 
@@ -270,12 +270,12 @@ def test_stalled_controller_faults_arm_to_brake_after_max_missed_commands(driver
     assert wait_for(lambda: driver.read(st) and st.status == DriverStatus.OK, 5)
 
 
-def test_killed_server_is_detected_and_watchdog_goes_to_safe_mode():
+def test_killed_server_is_detected_and_watchdog_stops_the_arm():
     drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3))
     # Staleness limit far beyond preemption noise: the kill is what must be detected.
     wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
                                        max_consecutive_misses=0,
-                                       safe_mode=SafeMode.ZERO_TORQUE))
+                                       stop_category=0))
     with drv:
         loop = ControlLoop(drv, 1e-3, watchdog=wd, clock=MonotonicClock(),
                            realtime=RealtimeConfig(freeze_gc=False), record_capacity=5000,
@@ -306,7 +306,7 @@ def test_loop_against_server_runs_without_faults_and_never_sends_nan():
     # Tolerant of a loaded machine (the other core may stall the server for tens of ms):
     # staleness and misses have tests of their own; this one is about the data path.
     wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
-                                       max_consecutive_misses=0), gravity=arm.gravity)
+                                       max_consecutive_misses=0, stop_category=0))
     g = np.zeros(2)
     tau = np.zeros(2)
     with drv:
@@ -359,7 +359,7 @@ def test_nan_sample_from_the_arm_process_gives_safe_torque_and_the_arm_never_see
                     ArmServerConfig(period_s=1e-3, max_missed_commands=1000))
     arm = make_joint_arm()
     wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
-                                       max_consecutive_misses=0), gravity=arm.gravity)
+                                       max_consecutive_misses=0, stop_category=0))
     applied = []
     with drv:
         loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=False))
@@ -376,7 +376,7 @@ def test_nan_sample_from_the_arm_process_gives_safe_torque_and_the_arm_never_see
     assert res.faults and res.faults[0].reason is FaultReason.NONFINITE_STATE
     assert "q[0]" in res.faults[0].detail
     assert np.all(np.isfinite(np.array(applied)))
-    # After the fault the arm receives the safe torque: gravity at the last finite q.
+    # After the fault the arm receives the stop's torque (category 0, no brakes: zero).
     assert np.all(np.abs(applied[-1]) <= 50.0)
 
 
@@ -388,7 +388,7 @@ def test_stalled_arm_process_is_detected_as_stale_samples():
     arm = make_joint_arm()
     # 100 cycles: well beyond what preemption on a noisy machine gives, so the stop is the cause.
     wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=100,
-                                       max_consecutive_misses=0), gravity=arm.gravity)
+                                       max_consecutive_misses=0, stop_category=0))
     with drv:
         loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=False),
                            fault_hold_cycles=10)

@@ -1,4 +1,4 @@
-"""Fault injection: every fault gives the declared safe torque, a record, and never a NaN."""
+"""Fault injection: every fault gives the declared stop, a record, and never a NaN."""
 
 from __future__ import annotations
 
@@ -14,20 +14,43 @@ from rt.loop import ControlLoop
 from rt.monitors import MonitoredWatchdog, MonitorReason
 from rt.realtime import RealtimeConfig
 from rt.testing import FakeDriver
-from rt.watchdog import FaultReason, SafeMode, Watchdog, WatchdogConfig
+from rt.watchdog import FaultReason, StopPhase, Watchdog, WatchdogConfig
 
 G = np.array([3.0, -1.5])  # [N·m] a fake gravity torque
 LIMIT = np.array([20.0, 10.0])  # [N·m]
 DAMPING = 0.5  # [N·m·s/rad]
 
 
-def gravity(q, out):
-    out[:] = G + 0.0 * q  # NaN in q would show up here: the watchdog must not pass NaN q
+class FakeStop:
+    """A stop law with a visible torque: G − D v at a trusted sample, G without one."""
+
+    def __init__(self, gravity=G):
+        self.gravity = np.asarray(gravity, dtype=float)
+        self.starts = []
+        self.elapsed = 0.0
+
+    @property
+    def stopped(self):
+        return self.elapsed >= 0.005  # reference at rest 5 ms after the latch
+
+    def start(self, q, v, tau_static=None):
+        self.starts.append((np.array(q), np.array(v)))
+        self.elapsed = 0.0
+
+    def torque(self, q, v, dt, out):
+        self.elapsed += dt
+        out[:] = self.gravity - DAMPING * v
+        return out
+
+    def hold_torque(self, dt, out):
+        self.elapsed += dt
+        out[:] = self.gravity
+        return out
 
 
-def make(mode=SafeMode.GRAVITY_DAMPING, **kw):
-    cfg = WatchdogConfig(torque_limit=LIMIT, safe_mode=mode, damping=DAMPING, **kw)
-    return Watchdog(2, 2, cfg, gravity=gravity)
+def make(category=1, stop=None, **kw):
+    cfg = WatchdogConfig(torque_limit=LIMIT, stop_category=category, **kw)
+    return Watchdog(2, 2, cfg, stop=FakeStop() if stop is None else stop)
 
 
 def run_with(driver, wd, cb, cycles=20, **kw):
@@ -43,7 +66,7 @@ def const_cb(value):
 
 @pytest.mark.parametrize("field", ["q", "v", "wrench"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-def test_nonfinite_input_gives_gravity_torque_from_last_good_q_and_a_record(field, bad):
+def test_nonfinite_input_without_brakes_holds_at_the_last_trusted_sample_and_records(field, bad):
     driver = FakeDriver()
     driver.v[:] = [1.0, -2.0]
     wd = make()
@@ -62,8 +85,11 @@ def test_nonfinite_input_gives_gravity_torque_from_last_good_q_and_a_record(fiel
     written = np.array(driver.written)
     assert np.all(np.isfinite(written))
     np.testing.assert_array_equal(written[:4], np.ones((4, 2)))
-    # Untrusted sample: gravity at the last finite q, no damping of an untrusted velocity.
+    # Category 0 (nothing can be computed from the state) on an arm without brakes: the hold
+    # about the last trusted sample, with no feedback on the untrusted one.
     np.testing.assert_allclose(written[4:], np.tile(G, (16, 1)))
+    assert wd.category == 0 and wd.phase is StopPhase.HOLDING
+    np.testing.assert_array_equal(wd.stop.starts[0][1], [1.0, -2.0])  # v of the last good sample
 
 
 def test_stale_sequence_number_faults_after_the_declared_number_of_cycles():
@@ -85,7 +111,7 @@ def test_stale_sequence_number_faults_after_the_declared_number_of_cycles():
     np.testing.assert_allclose(written[7:], np.tile(G, (13, 1)))  # stale: no damping
 
 
-def test_over_limit_torque_faults_and_safe_mode_is_gravity_plus_damping():
+def test_over_limit_torque_faults_into_the_controlled_stop():
     driver = FakeDriver()
     driver.v[:] = [2.0, -4.0]
     wd = make()
@@ -100,11 +126,12 @@ def test_over_limit_torque_faults_and_safe_mode_is_gravity_plus_damping():
     written = np.array(driver.written)
     assert np.all(np.abs(written) <= LIMIT)
     np.testing.assert_allclose(written[2:], np.tile(G - DAMPING * driver.v, (18, 1)))
+    assert wd.category == 1 and len(wd.stop.starts) == 1
 
 
-def test_nonfinite_torque_never_reaches_the_driver_zero_torque_mode():
+def test_nonfinite_torque_never_reaches_the_driver_category_0_without_a_stop_law():
     driver = FakeDriver()
-    wd = make(mode=SafeMode.ZERO_TORQUE)
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=LIMIT, stop_category=0))
     res = run_with(driver, wd, lambda s, p: np.array([np.nan, 1.0]) if s.seq > 2 else np.ones(2))
     assert res.faults[0].reason is FaultReason.NONFINITE_TORQUE
     assert "tau[0]" in res.faults[0].detail
@@ -127,11 +154,8 @@ def test_arm_side_fault_is_a_fault():
     assert "COMMAND_TIMEOUT" in res.faults[0].detail
 
 
-def test_broken_gravity_model_falls_back_to_zero_never_nan():
-    def bad_gravity(q, out):
-        out[:] = np.nan
-
-    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=LIMIT), gravity=bad_gravity)
+def test_broken_stop_model_falls_back_to_zero_never_nan():
+    wd = make(stop=FakeStop(gravity=[np.nan, 1.0]))
     s = RobotState(2, 2)
     s.seq = 1
     wd.check_state(s, 0)
@@ -180,9 +204,9 @@ def test_a_repeat_while_latched_is_not_recorded_and_its_lazy_detail_never_built(
 @given(q=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=2, max_size=2),
        v=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=2, max_size=2),
        tau=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=2, max_size=2),
-       mode=st.sampled_from(list(SafeMode)))
-def test_output_is_always_finite_and_within_limits(q, v, tau, mode):
-    wd = make(mode=mode)
+       category=st.sampled_from([0, 1, 2]))
+def test_output_is_always_finite_and_within_limits(q, v, tau, category):
+    wd = make(category=category)
     s = RobotState(2, 2)
     s.seq = 1
     s.q[:] = q
@@ -195,8 +219,7 @@ def test_output_is_always_finite_and_within_limits(q, v, tau, mode):
 @pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_monitored_watchdog_takes_huge_finite_q_without_an_overflow_warning():
     # A sum of q overflows (with a RuntimeWarning); the all-finite check must not.
-    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=LIMIT, damping=DAMPING),
-                           gravity=gravity)
+    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=LIMIT), stop=FakeStop())
     s = RobotState(2, 2)
     s.q[:] = [1e308, 1e308]
     for k in range(3):
@@ -210,8 +233,7 @@ def test_monitored_watchdog_takes_huge_finite_q_without_an_overflow_warning():
 @pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_monitors_flag_huge_finite_jumps_without_an_overflow_warning():
     # q jumping between ±1e308 and a wrench of 1e308 N: the differences overflow to inf.
-    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=LIMIT, damping=DAMPING),
-                           gravity=gravity)
+    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=LIMIT), stop=FakeStop())
     s = RobotState(2, 2)
     for k in range(4):
         s.seq = k + 1
@@ -225,10 +247,103 @@ def test_monitors_flag_huge_finite_jumps_without_an_overflow_warning():
 
 def test_invalid_config_names_the_value():
     with pytest.raises(RtConfigError, match="torque_limit"):
-        Watchdog(2, 2, WatchdogConfig(torque_limit=[1.0, -1.0]), gravity=gravity)
+        Watchdog(2, 2, WatchdogConfig(torque_limit=[1.0, -1.0]), stop=FakeStop())
     with pytest.raises(RtConfigError, match="stale_cycles = 0"):
         WatchdogConfig(torque_limit=1.0, stale_cycles=0)
-    with pytest.raises(RtConfigError, match="safe_mode = 'brake'"):
-        WatchdogConfig(torque_limit=1.0, safe_mode="brake")
-    with pytest.raises(RtConfigError, match="gravity"):
-        Watchdog(2, 2, WatchdogConfig(torque_limit=1.0))
+    with pytest.raises(RtConfigError, match="stop_category = 3"):
+        WatchdogConfig(torque_limit=1.0, stop_category=3)
+    with pytest.raises(RtConfigError, match="stop_category = 'brake'"):
+        WatchdogConfig(torque_limit=1.0, stop_category="brake")
+    with pytest.raises(RtConfigError, match="JointStop"):
+        Watchdog(2, 2, WatchdogConfig(torque_limit=1.0))  # category 1 needs a stop law
+    Watchdog(2, 2, WatchdogConfig(torque_limit=1.0, stop_category=0))  # category 0 does not
+
+
+def test_watchdog_limits_cannot_be_changed_in_place():
+    wd = make()
+    with pytest.raises(ValueError):
+        wd.torque_limit[:] = 1.0
+
+
+def run_braked(category, cycles=300, **kw):
+    driver = FakeDriver(brakes=True, brake_delay=3)
+    wd = make(category=category, rest_time_s=0.05, **kw)
+
+    def cb(state, period):
+        return np.array([5.0, 10.5 if state.seq >= 10 else 1.0])  # over the limit from seq 10
+
+    run_with(driver, wd, cb, cycles=cycles)
+    return driver, wd
+
+
+def test_category_1_stops_holds_then_brakes_and_removes_the_torque():
+    driver, wd = run_braked(1)
+    assert wd.category == 1 and wd.phase is StopPhase.BRAKED
+    assert driver.brake_requests == [True]  # sent once, when requested
+    whats = [what for _, what in wd.stop_events]
+    assert whats[0].startswith("category 1: controlled stop")
+    assert whats[1:] == ["at the stop configuration: holding", "at rest: brakes requested",
+                         "brakes engaged: torque removed"]
+    t_req, t_on = wd.stop_events[2][0], wd.stop_events[3][0]
+    assert t_on - t_req == pytest.approx(4e-3)  # the brakes' delay, holding with power meanwhile
+    written = np.array(driver.written)
+    k_on = round(t_on / 1e-3) - 1  # the cycle of the sample that reported them engaged
+    np.testing.assert_allclose(written[9:k_on], np.tile(G, (k_on - 9, 1)))
+    np.testing.assert_array_equal(written[k_on:], 0.0)
+
+
+def test_category_2_holds_with_power_and_never_brakes():
+    driver, wd = run_braked(2)
+    assert wd.phase is StopPhase.HOLDING and driver.brake_requests == []
+    np.testing.assert_allclose(np.array(driver.written)[9:], np.tile(G, (291, 1)))
+
+
+def test_category_0_brakes_at_once_with_zero_torque():
+    driver, wd = run_braked(0)
+    assert driver.brake_requests == [True] and wd.phase is StopPhase.BRAKED
+    np.testing.assert_array_equal(np.array(driver.written)[9:], 0.0)
+
+
+def test_uncontrolled_faults_take_category_0_whatever_the_configured_one():
+    driver = FakeDriver(brakes=True)
+    wd = make(category=2)
+
+    def cb(state, period):
+        if state.seq == 4:
+            driver.q[0] = np.nan
+        return np.ones(2)
+
+    run_with(driver, wd, cb)
+    assert wd.first_fault.reason is FaultReason.NONFINITE_STATE
+    assert wd.category == 0 and driver.brake_requests == [True]
+    np.testing.assert_array_equal(np.array(driver.written)[4:], 0.0)
+
+
+def test_category_1_without_brakes_holds_with_power_and_says_so():
+    driver = FakeDriver(brakes=False)
+    wd = make(category=1, rest_time_s=0.05)
+    run_with(driver, wd, lambda s, p: np.full(2, 50.0), cycles=200)
+    assert wd.phase is StopPhase.HOLDING and not wd.brake_request
+    assert any("no brakes: holding with power (category 2)" in w for _, w in wd.stop_events)
+
+
+def test_brakes_that_never_engage_end_in_a_hold_with_power():
+    driver = FakeDriver(brakes=True, brake_delay=10_000)
+    wd = make(category=1, rest_time_s=0.05, brake_timeout_s=0.05)
+    run_with(driver, wd, lambda s, p: np.full(2, 50.0), cycles=400)
+    assert wd.phase is StopPhase.HOLDING and driver.brake_requests == [True, False]
+    assert any("brakes not engaged within 0.05 s" in w for _, w in wd.stop_events)
+    np.testing.assert_allclose(np.array(driver.written)[-1], G)
+
+
+def test_reset_releases_the_brakes_and_returns_to_running():
+    driver = FakeDriver(brakes=True, brake_delay=1)
+    wd = make(category=0)
+    loop = ControlLoop(driver, 1e-3, watchdog=wd, clock=FakeClock(),
+                       realtime=RealtimeConfig(freeze_gc=False), record_capacity=100)
+    loop.run(lambda s, p: np.full(2, 50.0), max_cycles=5)
+    assert wd.brake_request and driver.brake_requests == [True]
+    wd.reset()
+    loop.run(lambda s, p: np.ones(2), max_cycles=3)
+    assert wd.phase is StopPhase.RUNNING and driver.brake_requests == [True, False]
+    np.testing.assert_array_equal(driver.last, 1.0)
