@@ -66,6 +66,7 @@ deliver what the law asks, integrating the error only winds the integrator up.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
@@ -307,10 +308,12 @@ class TorqueAllocator:
 
         assert isinstance(config.torque_limit, np.ndarray)
         assert isinstance(config.task_weight, np.ndarray)
-        self.torque_limit = per("torque_limit", config.torque_limit, nv, "nv")
-        self._neg_limit = -self.torque_limit
+        self._limit = per("torque_limit", config.torque_limit, nv, "nv").copy()  # writable
+        self.torque_limit = self._limit.view()  # read-only: set_torque_limit changes it
+        self.torque_limit.setflags(write=False)
+        self._neg_limit = -self._limit
         # A result within this of a bound is on it (the solver's resolution).
-        self._active_tol = 1e-9 * (1.0 + float(self.torque_limit.max()))
+        self._active_tol = 1e-9 * (1.0 + float(self._limit.max()))
         self.torque_rate_limit: FloatArray | None = None
         if config.torque_rate_limit is not None:
             assert isinstance(config.torque_rate_limit, np.ndarray)
@@ -367,6 +370,21 @@ class TorqueAllocator:
 
     def __repr__(self) -> str:
         return f"TorqueAllocator(nv={self.nv}, task_dim={self.task_dim}, config={self.config!r})"
+
+    def set_torque_limit(self, limit: FloatArray | float) -> None:
+        """Change the torque box ±limit [N·m] (one per joint or one for all), in place.
+
+        Raises:
+            ConfigError: not finite and > 0, or neither 1 nor nv values; nothing changes then.
+        """
+        arr = _as_positive_vector("torque_limit", limit)
+        assert arr is not None
+        if arr.size not in (1, self.nv):
+            raise ConfigError("torque_limit", f"has {arr.size} entries, expected 1 or {self.nv}")
+        self.config = dataclasses.replace(self.config, torque_limit=arr)
+        self._limit[:] = arr
+        np.negative(self._limit, out=self._neg_limit)
+        self._active_tol = 1e-9 * (1.0 + float(self._limit.max()))
 
     def reset(self) -> None:
         """Forget the warm-start state (the next QP solve starts cold) and clear the status."""

@@ -9,7 +9,8 @@ A file describes one controller; units are part of the key names (SI)::
     torque_limit_nm = 120.0      # optional: scalar or per joint [N·m]
 
     [task]
-    axes = "xz"                  # "x", "xz", "xyz", ... or "pose"
+    axes = "xz"                  # "x", "xz", "zx", "xyz", ... or "pose"; per-axis values
+                                 # below follow this order ("zx": z first)
 
     [impedance]                  # per task axis (a scalar applies to every axis)
     inertia_kg = [1.2, 2.0]      # M_o [kg]

@@ -39,6 +39,22 @@ import numpy as np
 import pinocchio as pin
 
 from controller.allocation import AllocationConfig, TorqueAllocator, compute_minverse
+from controller.checks import (  # noqa: F401  (the bounds are re-exported: controller.law.MAX_*)
+    MAX_JOINT_POSITION,
+    MAX_JOINT_VELOCITY,
+    MAX_WRENCH,
+    StateCheck,
+    all_finite,
+    as_vector,
+    chain_reach,
+    check_target,
+    coerce,
+    is_number,
+    joint_vector,
+    nonfinite_block,
+    selector,
+    torque_limit_vector,
+)
 from controller.errors import ConfigError, InvalidGainError, InvalidStateError
 from controller.gains import ArrayLike, CompensatorGains, TargetImpedance, check_mode
 from controller.robots import Robot
@@ -47,14 +63,6 @@ from controller.task import TaskSpace
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _F64 = np.dtype(np.float64)
-_W6 = (6,)
-
-#: Plausibility bounds on the measured state (Euclidean norms): a sample beyond them is a sensor
-#: or transport fault, refused before it can poison the estimator or the virtual reference.
-MAX_JOINT_POSITION = 1e3  # ‖q‖ [rad]
-MAX_JOINT_VELOCITY = 1e3  # ‖v‖ [rad/s]
-MAX_WRENCH = 1e6  # ‖(f, m)‖ [N, N·m]
-_NUMBER = (int, float, np.integer, np.floating)
 _max_reduce = np.maximum.reduce
 
 # Rows of the gain matrix ``_gain``: [M_o, B_o, K_o, K_p, K_v, K_i].
@@ -62,6 +70,9 @@ _ACC, _VEL, _POS, _EPOS, _EVEL, _EINT = range(6)
 # Blocks of the stacked cycle vector ``z`` (module docstring).
 _Z_ACC, _Z_VEL, _Z_POS, _Z_FEXT, _Z_DEL, _Z_DELV, _Z_INT, _Z_ACCD, _Z_VELD, _Z_POSD, _Z_CORR = range(11)
 _NZ = 11
+_Z_NAMES = ("Ẍ (measured task acceleration)", "Ẋ (measured task velocity)", "X (measured task "
+            "position)", "F_e (wrench in world axes)", "δ = X_m − X_d", "δ̇", "∫e dt",
+            "Ẍ_d (xdd_d)", "Ẋ_d (xd_d)", "X_d (x_d)", "log-map correction")
 
 
 class ImpedanceController:
@@ -86,6 +97,7 @@ class ImpedanceController:
         max_dt: Longest period integrated in one step [s]; a longer measured period (a stall)
             is integrated as ``max_dt``.
         torque_limit: Output torque bound per joint [N·m]; defaults to ``robot.torque_limit``.
+            Read back as a read-only array; change it with :meth:`set_torque_limit`.
         schedule: Opt-in contact gain schedule (paper §IV(4), :class:`GainSchedule`): each cycle
             it turns the measured task force magnitude into a scale s and the compensator gains
             are ``s · (K_p, K_v, K_i)`` (on top of the mode ramp). When s changes, the integral
@@ -137,16 +149,16 @@ class ImpedanceController:
             ("switch_time", switch_time),
             ("max_dt", max_dt),
         ):
-            if not (_is_number(value) and math.isfinite(value) and value > 0.0):
+            if not (is_number(value) and math.isfinite(value) and value > 0.0):
                 raise InvalidGainError(name, value, "must be a finite number > 0")
         self.acceleration_filter_hz = float(acceleration_filter_hz)
         self.switch_time = float(switch_time)
         self.max_dt = float(max_dt)
-        damping = _joint_vector("joint_damping", joint_damping, nv)
+        damping = joint_vector("joint_damping", joint_damping, nv)
         if not np.all(np.isfinite(damping)) or np.any(damping < 0.0):
             raise InvalidGainError("joint_damping", joint_damping, "must be finite and >= 0")
         self.joint_damping = damping
-        k_q = _joint_vector("posture_stiffness", posture_stiffness, nv)
+        k_q = joint_vector("posture_stiffness", posture_stiffness, nv)
         if not np.all(np.isfinite(k_q)) or np.any(k_q < 0.0):
             raise InvalidGainError("posture_stiffness", posture_stiffness, "must be finite and >= 0")
         if k_q.any() and model.nq != model.nv:
@@ -156,39 +168,53 @@ class ImpedanceController:
         self._q_posture_fixed = q_posture is not None
         self._q_posture = np.zeros(model.nq)
         if q_posture is not None:
-            qp = _coerce(q_posture)
+            qp = coerce(q_posture)
             if not isinstance(qp, np.ndarray) or qp.dtype != _F64 or qp.shape != (model.nq,) or not np.all(np.isfinite(qp)):
                 raise InvalidGainError("q_posture", q_posture, f"must be {model.nq} finite values")
             self._q_posture[:] = qp
         limit = robot.torque_limit if torque_limit is None else torque_limit
-        self.torque_limit = _joint_vector("torque_limit", limit, nv)
-        if not np.all(np.isfinite(self.torque_limit)) or np.any(self.torque_limit <= 0.0):
-            raise InvalidGainError("torque_limit", limit, "must be finite and > 0 [N·m]")
+        self._limit = torque_limit_vector(limit, nv)  # the one writable copy: set_torque_limit
+        self._limit_view = self._limit.view()
+        self._limit_view.flags.writeable = False
+        self._neg_limit = -self._limit
+        self._state_check = StateCheck(model)
+        self._reach_centre, self.reach = chain_reach(model, robot.frame_id)
 
         self.frame_id = robot.frame_id
         self.sensor_frame_id = robot.sensor_frame_id
         self._np = task.n_position
-        # Every selection of axes is a basic slice (x, xz = 0:3:2, xyz, 0:6 ...): views, no gather.
-        self._pos_sl = _as_slice(task.position_axes)
-        self._row_sl = _as_slice(tuple(int(r) for r in task.rows))
+        # Axes in the user's order; an evenly spaced selection is a basic slice (x, xz = 0:3:2,
+        # zx = 2::-2, xyz, 0:6 ...): a view. Any other order (yxz) is gathered with np.take.
+        self._pos_sl = selector(task.position_axes)
+        self._row_sl = selector(tuple(int(r) for r in task.rows))
+        self._gather = type(self._pos_sl) is not slice
+        self._xyz = task.position_axes == (0, 1, 2)
 
         # --- preallocated state -------------------------------------------------------------
-        self._a_hat = np.zeros(nv)  # estimated joint acceleration [rad/s²]
-        self._v_prev = np.zeros(nv)
-        self._tmp_nv = np.zeros(nv)
-        self._tau = np.zeros(nv)
+        # What a cycle changes lives in one block, saved at the start of update() and put back
+        # if the cycle is refused: a refused cycle changes nothing (one copy per cycle).
+        sizes = (nv, nv, nv, n * nv, _NZ * n, n)
+        self._cycle = np.zeros(sum(sizes))
+        self._cycle_saved = np.zeros(sum(sizes))
+        self._cycle_ok = np.zeros(sum(sizes), dtype=bool)  # all_finite's scratch
+        a_hat, v_prev, tau, J, zf, force = np.split(self._cycle, np.cumsum(sizes)[:-1])
+        self._a_hat = a_hat  # estimated joint acceleration [rad/s²]
+        self._v_prev = v_prev
+        self._tau = tau
         self._tau_view = self._tau.view()
         self._tau_view.flags.writeable = False
-        self._J = np.zeros((n, nv))  # task Jacobian (selected LWA rows)
-        self._z = np.zeros((_NZ, n))  # the stacked cycle vector (module docstring)
-        self._zf = self._z.reshape(-1)  # flat view
+        self._J = J.reshape(n, nv)  # task Jacobian (selected LWA rows)
+        self._zf = zf  # the stacked cycle vector (module docstring), flat
+        self._z = zf.reshape(_NZ, n)
+        self._z_ok = self._cycle_ok[: _NZ * n]
+        self._force = force  # task-space force of U_o + U_c [N]
+        self._tmp_nv = np.zeros(nv)
         z = self._z
         self._z_acc, self._z_vel, self._z_pos, self._f_ext = z[_Z_ACC], z[_Z_VEL], z[_Z_POS], z[_Z_FEXT]
         self._delta, self._delta_v, self._int = z[_Z_DEL], z[_Z_DELV], z[_Z_INT]
         self._z_accd, self._z_veld, self._z_posd = z[_Z_ACCD], z[_Z_VELD], z[_Z_POSD]
         self._z_corr = z[_Z_CORR]
         self._gain = np.zeros((6, n))  # [M_o, B_o, K_o, K_p, K_v, K_i]
-        self._force = np.zeros(n)  # task-space force of U_o + U_c [N]
         self._wrench_world = np.zeros(6)
         self._delta_a = np.zeros(n)
         self._tmp_n = np.zeros(n)
@@ -201,7 +227,6 @@ class ImpedanceController:
         self._R_err = np.eye(3)  # R_d Rᵀ
         self._R_tmp = np.eye(3)
         self._lever = np.zeros(3)  # p_s − p_e [m]
-        self._neg_limit = -self.torque_limit
         self._damping_on = bool(self.joint_damping.any())
         m_o = self.impedance
         self._gain[_ACC] = m_o.inertia
@@ -210,6 +235,7 @@ class ImpedanceController:
         self._build_maps()
         # Compensator rows before the schedule's scale: the gain matrix itself without a schedule.
         self._schedule = schedule
+        self._schedule_saved = np.zeros(GainSchedule.STATE_SIZE)
         self._gc = self._gain[_EPOS:] if schedule is None else np.zeros((3, n))
         self._imax_base = self._integral_max if schedule is None else np.zeros(n)
         self._scale_now = 1.0 if schedule is None else schedule.scale
@@ -217,8 +243,8 @@ class ImpedanceController:
         self._alloc: TorqueAllocator | None = None
         if allocation is not None:
             self._alloc = TorqueAllocator(allocation, nv, n)
-            self.torque_limit = np.array(self._alloc.torque_limit, dtype=float)
-            self._neg_limit = -self.torque_limit
+            self._limit[:] = self._alloc.torque_limit  # the allocation's limit wins
+            np.negative(self._limit, out=self._neg_limit)
             self._data_minv = model.createData()
             self._Minv = np.zeros((nv, nv))
             self._tau_cmd = np.zeros(nv)
@@ -247,13 +273,15 @@ class ImpedanceController:
         """Activate at the current state: the target X_d := X(q), X_m := X_d, ∫e := 0, â := 0.
 
         Raises:
-            InvalidStateError: malformed or non-finite ``q`` / ``v``.
+            InvalidStateError: malformed, non-finite or implausible ``q`` / ``v`` (the bounds of
+                ``update``, and a continuous joint's (cos, sin) off the unit circle, naming the
+                joint); nothing changes then.
         """
-        q = self._as_vector("q", _coerce(q), self.model.nq)
-        v = np.zeros(self.model.nv) if v is None else self._as_vector("v", _coerce(v), self.model.nv)
+        q, v_in = self._state_check.check_configuration(q, v)
+        v = np.zeros(self.model.nv) if v_in is None else v_in
         pin.framesForwardKinematics(self.model, self.data, q)
         self._z.fill(0.0)
-        self._z_posd[: self._np] = self._p[self._pos_sl]
+        self._select(self._p, self._pos_sl, self._z_posd[: self._np])
         self._R_d[:] = self._R
         self._a_hat.fill(0.0)
         self._v_prev[:] = v
@@ -288,15 +316,26 @@ class ImpedanceController:
 
         For a pose task, ``x_d`` holds the position (3,), ``R_d`` the orientation (3×3) and
         ``xd_d``/``xdd_d`` the full twist and its derivative (6,) [m/s, rad/s].
+
+        Raises:
+            InvalidStateError: malformed or non-finite values, or implausible ones
+                (:mod:`controller.checks`): ``x_d`` beyond ``target_bound`` of the arm's reach
+                from its first joint, ``‖xd_d‖ > MAX_TARGET_VELOCITY``,
+                ``‖xdd_d‖ > MAX_TARGET_ACCELERATION``, or a term of the law that would not be
+                finite with the controller's gains. Nothing changes then.
         """
         n, npos = self.task.dim, self._np
         # Validate everything first: a refused call changes nothing.
-        pos = self._as_vector("x_d", _coerce(x_d), npos)
-        vel = None if xd_d is None else self._as_vector("xd_d", _coerce(xd_d), n)
-        acc = None if xdd_d is None else self._as_vector("xdd_d", _coerce(xdd_d), n)
+        pos = as_vector("x_d", coerce(x_d), npos)
+        vel = None if xd_d is None else as_vector("xd_d", coerce(xd_d), n)
+        acc = None if xdd_d is None else as_vector("xdd_d", coerce(xdd_d), n)
+        c = np.empty(npos)
+        self._select(self._reach_centre, self._pos_sl, c)
+        check_target(pos, vel, acc, centre=c, reach=self.reach, gains=self._gain[:3],
+                     task=str(self.task))
         R = None
         if R_d is not None:
-            R = _coerce(R_d)
+            R = coerce(R_d)
             if (
                 not isinstance(R, np.ndarray) or R.dtype != _F64 or R.shape != (3, 3)
                 or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6)
@@ -308,6 +347,28 @@ class ImpedanceController:
         self._z_accd[:] = 0.0 if acc is None else acc
         if R is not None:
             self._R_d[:] = typing.cast(np.ndarray, R)
+
+    @property
+    def torque_limit(self) -> np.ndarray:
+        """Output torque bound per joint [N·m]: a read-only view; :meth:`set_torque_limit`."""
+        return self._limit_view
+
+    def set_torque_limit(self, limit: ArrayLike) -> None:
+        """Change the output torque bound, one per joint or one for all [N·m] (e.g. derated
+        actuators). Not real-time: call it between cycles.
+
+        Validated first (shape, finite, > 0), then written into every copy the cycle uses: the
+        clip bounds ±limit and the allocator's box. Arrays read from :attr:`torque_limit`
+        before see the new values (it is a view of the one buffer).
+
+        Raises:
+            InvalidGainError: a limit that is not one or nv finite values > 0; nothing changes.
+        """
+        new = torque_limit_vector(limit, self.model.nv)
+        if self._alloc is not None:
+            self._alloc.set_torque_limit(new)
+        self._limit[:] = new
+        np.negative(new, out=self._neg_limit)
 
     # ------------------------------------------------------------------------------------------
     # the cycle
@@ -326,9 +387,29 @@ class ImpedanceController:
             A read-only view (nv,) of the joint torque command [N·m], within ``torque_limit``.
 
         Raises:
-            InvalidStateError: malformed or non-finite input (nothing is updated then).
+            InvalidStateError: malformed, non-finite or implausible input
+                (:mod:`controller.checks`), or a non-finite intermediate (the stacked vector z
+                or the torque: gains × errors beyond float range); nothing is updated then.
         """
-        self._check(q, v, wrench, dt)
+        if not self._ready:
+            raise InvalidStateError("controller", "call reset(q, v) before update()")
+        self._state_check.check(q, v, wrench, dt)
+        np.copyto(self._cycle_saved, self._cycle)  # put back if this cycle is refused
+        blend0, scale0 = self._blend, self._scale_now
+        if self._schedule is not None:
+            self._schedule.save_state(self._schedule_saved)
+        try:
+            self._step(q, v, wrench, dt, blend0, scale0)
+        except (RuntimeWarning, FloatingPointError) as exc:  # warnings or np.seterr as errors
+            raise self._refuse(blend0, scale0, InvalidStateError(
+                "update", f"floating-point overflow in the cycle ({exc}): the gains times the "
+                "errors are beyond float range; nothing changed")) from None
+        self.cycles += 1
+        return self._tau_view
+
+    def _step(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float, blend0: float,
+              scale0: float) -> None:
+        """The cycle on checked inputs, into the cycle block (update() saved it first)."""
         model, data = self.model, self.data
         a_hat, tmp = self._a_hat, self._tmp_nv
         if dt > 0.0:
@@ -349,17 +430,22 @@ class ImpedanceController:
         if self.sensor_frame_id != self.frame_id:
             pin.updateFramePlacement(model, data, self.sensor_frame_id)
         J = self._J
-        J[:] = J6[self._row_sl]
         acc = pin.getFrameClassicalAcceleration(model, data, self.frame_id, _LWA)
-        np.dot(J, v, out=self._z_vel)  # Ẋ = J v
         orientation = self.task.orientation
-        if orientation:
-            self._z_acc[:3] = acc.linear
-            self._z_acc[3:] = acc.angular
-            self._z_pos[:3] = self._p
+        if self._gather:  # axes in an order no slice gives (yxz ...)
+            np.take(J6, self._row_sl, axis=0, out=J, mode="clip")
+            np.take(acc.linear, self._pos_sl, out=self._z_acc, mode="clip")
+            np.take(self._p, self._pos_sl, out=self._z_pos, mode="clip")
         else:
-            self._z_acc[:] = acc.linear[self._pos_sl]
-            self._z_pos[:] = self._p[self._pos_sl]
+            J[:] = J6[self._row_sl]
+            if orientation:
+                self._z_acc[:3] = acc.linear
+                self._z_acc[3:] = acc.angular
+                self._z_pos[:3] = self._p
+            else:
+                self._z_acc[:] = acc.linear[self._pos_sl]
+                self._z_pos[:] = self._p[self._pos_sl]
+        np.dot(J, v, out=self._z_vel)  # Ẋ = J v
 
         # Measured external force in world axes, at the control point.
         w = self._wrench_world
@@ -380,14 +466,19 @@ class ImpedanceController:
             R_err = np.matmul(self._R_d, self._R.T, out=self._R_err)
             eps = pin.log3(R_err)
             self._z_pos[3:] = -eps  # X_d − X on rotational axes is log(R_d Rᵀ)
-        elif self._np == 3:
+        elif self._xyz:
             np.dot(self._R_s, wrench[:3], out=self._f_ext)
         else:
             np.dot(self._R_s, wrench[:3], out=w[:3])
-            self._f_ext[:] = w[self._pos_sl]
+            self._select(w, self._pos_sl, self._f_ext)
+
+        # z holds every input of the task-space maps (measured, target, state): one finite
+        # check before the state moves. NaN here would otherwise reach the torque.
+        zf = self._zf
+        if not all_finite(zf, self._z_ok):
+            raise self._refuse(blend0, scale0, nonfinite_block("update", zf, _Z_NAMES))
 
         # Virtual reference (eq. 6): δ̈ = M_o⁻¹ (F_e − B_o δ̇ − K_o δ), semi-implicit Euler.
-        zf = self._zf
         if h > 0.0:
             da = self._delta_a
             np.dot(self._D, zf, out=da)
@@ -431,20 +522,29 @@ class ImpedanceController:
             tmp *= self.posture_stiffness
             tau += tmp
 
-        # Output bounds; a non-finite value never leaves (cannot happen for checked inputs).
+        # A non-finite torque from finite z is an overflow (gains × errors): refused, never zeroed.
+        if not math.isfinite(np.vdot(tau, tau)):
+            raise self._refuse(blend0, scale0, InvalidStateError(
+                "tau", f"non-finite torque {tau} from the task force F = {self._force} [N] and "
+                f"rnea = {self._rnea_tau} [N·m]: the gains times the errors overflow; check the "
+                "impedance and compensator gains"))
+
+        # Output bounds.
         if self._alloc is not None:
-            self._allocate(q, dt)
+            saturated0 = self.saturated
+            try:
+                self._allocate(q, dt)
+            except InvalidStateError as exc:
+                self.saturated = saturated0
+                raise self._refuse(blend0, scale0, exc) from None
+            self._tau_prev[:] = tau
         else:
             np.abs(tau, out=tmp)
-            tmp -= self.torque_limit
+            tmp -= self._limit
             self.saturated = bool(_max_reduce(tmp) > 0.0)
             if self.saturated:
-                np.minimum(tau, self.torque_limit, out=tau)
+                np.minimum(tau, self._limit, out=tau)
                 np.maximum(tau, self._neg_limit, out=tau)
-        if not math.isfinite(np.vdot(tau, tau)):
-            tau.fill(0.0)
-        self.cycles += 1
-        return self._tau_view
 
     # ------------------------------------------------------------------------------------------
     # helpers for safe modes and inspection
@@ -605,19 +705,24 @@ class ImpedanceController:
         np.dot(J, t2, out=xdd)
         xdd += self._z_acc
         alloc.allocate(cmd, J, self._Minv, self._tau_prev, dt, out=tau, xdd_cmd=xdd)
+        if not math.isfinite(np.vdot(tau, tau)):
+            raise InvalidStateError("tau", f"the allocator returned a non-finite torque {tau}")
         self.saturated = alloc.status.saturated
-        self._tau_prev[:] = tau
 
     def _advance_blend(self, h: float) -> None:
         s = min(1.0, self._blend + h / self.switch_time)
         self._blend = s
+        self._blend_gains(s)
+        if s >= 1.0 and not np.any(self._gain_to[2] > 0):
+            self._int.fill(0.0)  # integral fully faded out: forget it
+        self._rows_changed()
+
+    def _blend_gains(self, s: float) -> None:
+        """Base compensator rows of the mode ramp at s ∈ [0, 1]: from + s (to − from)."""
         g = self._gc
         np.subtract(self._gain_to, self._gain_from, out=g)
         g *= s
         g += self._gain_from
-        if s >= 1.0 and not np.any(self._gain_to[2] > 0):
-            self._int.fill(0.0)  # integral fully faded out: forget it
-        self._rows_changed()
 
     def _gains_changed(self) -> None:
         """The compensator rows of ``_gain`` changed: refresh H before the next force."""
@@ -660,87 +765,21 @@ class ImpedanceController:
             H += T
         self._maps_stale = False
 
-    def _check(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> None:
-        if not self._ready:
-            raise InvalidStateError("controller", "call reset(q, v) before update()")
-        ndarray = np.ndarray
-        if not (
-            type(q) is ndarray and type(v) is ndarray and type(wrench) is ndarray
-            and q.dtype is _F64 and v.dtype is _F64 and wrench.dtype is _F64
-            and q.shape == self._q_shape and v.shape == self._v_shape and wrench.shape == _W6
-        ):
-            model = self.model
-            for name, arr, size in (("q", q, model.nq), ("v", v, model.nv), ("wrench", wrench, 6)):
-                self._as_vector(name, arr, size)  # raises with the precise reason
-        # NaN fails every comparison, so one test per array covers non-finite and implausible.
-        # np.vdot, unlike ndarray.dot, overflows to inf without a RuntimeWarning: huge input
-        # raises InvalidStateError even where warnings are errors.
-        if not (
-            np.vdot(q, q) <= MAX_JOINT_POSITION**2 and np.vdot(v, v) <= MAX_JOINT_VELOCITY**2
-            and np.vdot(wrench, wrench) <= MAX_WRENCH**2
-        ):
-            for name, arr, bound, unit in (
-                ("q", q, MAX_JOINT_POSITION, "rad"), ("v", v, MAX_JOINT_VELOCITY, "rad/s"),
-                ("wrench", wrench, MAX_WRENCH, "N, N·m"),
-            ):
-                self._as_vector(name, arr, arr.shape[0])
-                norm = math.hypot(*arr.tolist())  # no overflow warning, unlike linalg.norm
-                if not norm <= bound:
-                    raise InvalidStateError(
-                        name, f"norm {norm:.3g} [{unit}] is beyond the plausible {bound:g}: "
-                        "a sensor or transport fault",
-                    )
-        if not (isinstance(dt, _NUMBER) and not isinstance(dt, bool) and math.isfinite(dt)
-                and dt >= 0.0):
-            raise InvalidStateError(
-                "dt", f"measured period must be a finite number >= 0 [s], got {dt!r}"
-            )
+    def _select(self, src: np.ndarray, sel: slice | np.ndarray, out: np.ndarray) -> None:
+        """out := src on the task's position axes, in the task's order."""
+        if type(sel) is slice:
+            out[:] = src[sel]
+        else:
+            np.take(src, sel, out=out, mode="clip")
 
-    @staticmethod
-    def _as_vector(name: str, value: object, size: int) -> np.ndarray:
-        if type(value) is not np.ndarray:
-            raise InvalidStateError(
-                name, f"expected a numpy float64 array of shape ({size},), got {type(value).__name__}"
-            )
-        if value.dtype != _F64:
-            raise InvalidStateError(name, f"expected dtype float64, got {value.dtype}")
-        if value.shape != (size,):
-            raise InvalidStateError(name, f"expected shape ({size},), got {value.shape}")
-        bad = np.flatnonzero(~np.isfinite(value))
-        if bad.size:
-            raise InvalidStateError(
-                name, f"non-finite value {value[bad[0]]} at index {int(bad[0])}"
-            )
-        return value
-
-
-def _coerce(value: object) -> object:
-    """Real array-likes become float64 arrays outside the hot path; anything else (complex,
-    strings, ragged lists) is returned as is, for the shape/dtype check to refuse clearly."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        return value
-    return arr.astype(float) if arr.dtype.kind in "iuf" else value
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, _NUMBER) and not isinstance(value, bool)
-
-
-def _joint_vector(name: str, value: object, nv: int) -> np.ndarray:
-    """A scalar or (nv,) real vector as a fresh float64 (nv,) array, or InvalidGainError."""
-    arr = _coerce(value)
-    if not isinstance(arr, np.ndarray) or arr.dtype != _F64 or arr.shape not in ((), (1,), (nv,)):
-        raise InvalidGainError(name, value, f"expected a real number or {nv} of them (one per joint)")
-    return np.broadcast_to(arr, (nv,)).copy()
-
-
-def _as_slice(indices: tuple[int, ...]) -> slice:
-    """(0, 2) -> 0:3:2; every ordered, evenly spaced selection is a basic slice."""
-    if len(indices) == 1:
-        return slice(indices[0], indices[0] + 1)
-    step = indices[1] - indices[0]
-    if step <= 0 or any(b - a != step for a, b in zip(indices, indices[1:])):
-        raise ConfigError("task", f"axes {indices} are not evenly spaced")
-    return slice(indices[0], indices[-1] + 1, step)
+    def _refuse(self, blend0: float, scale0: float, exc: InvalidStateError) -> InvalidStateError:
+        """Put back what this cycle changed (the cycle block, the mode ramp, the schedule)."""
+        np.copyto(self._cycle, self._cycle_saved)
+        if self._schedule is not None:
+            self._schedule.restore_state(self._schedule_saved)
+            self._scale_now = scale0
+        if self._blend != blend0:
+            self._blend = blend0
+            self._blend_gains(blend0)
+        self._rows_changed()
+        return exc

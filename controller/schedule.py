@@ -37,6 +37,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from controller.errors import InvalidGainError
 
 __all__ = ["GainSchedule", "PHASES"]
@@ -215,6 +217,26 @@ class GainSchedule:
             s = min(target, s + up * dt)
         self.scale = s
         return s
+
+    #: Size of the state vector of :meth:`save_state` / :meth:`restore_state`.
+    STATE_SIZE = 9
+    _STATE = ("_f", "_f_slow", "force_rate", "_quiet", "_cap", "contact", "_phase", "scale",
+              "transients")
+
+    def save_state(self, out: np.ndarray) -> None:
+        """Write the schedule's state into ``out`` (STATE_SIZE,), allocation-free (the controller
+        puts it back with :meth:`restore_state` when it refuses a cycle)."""
+        for i, name in enumerate(self._STATE):
+            out[i] = getattr(self, name)
+
+    def restore_state(self, saved: np.ndarray) -> None:
+        """The state written by :meth:`save_state`."""
+        self._f, self._f_slow, self.force_rate, self._quiet, self._cap = (
+            float(x) for x in saved[:5])
+        self.contact = bool(saved[5])
+        self._phase = int(saved[6])
+        self.scale = float(saved[7])
+        self.transients = int(saved[8])
 
     def _enter_transient(self) -> None:
         if self._phase != _TRANSIENT:

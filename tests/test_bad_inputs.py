@@ -214,3 +214,293 @@ def test_missing_and_huge_config_files(tmp_path):
 
 def test_every_error_is_an_impedance_error():
     assert issubclass(ConfigError, ImpedanceError) and issubclass(UrdfError, ImpedanceError)
+
+
+# ---------------------------------------------------------------------------------------------
+# controller inputs (issue 10, section 2): targets, torque limits, axis order, continuous joints
+# ---------------------------------------------------------------------------------------------
+import math  # noqa: E402
+import tracemalloc  # noqa: E402
+import warnings  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+
+from controller import (  # noqa: E402
+    InvalidGainError,
+    InvalidStateError,
+    TargetImpedance,
+    TaskSpace,
+    load_robot,
+)
+from controller.allocation import AllocationConfig  # noqa: E402
+
+DT = 1e-3  # [s]
+PAPER = TargetImpedance.from_frequency([1.2, 2.0], [1.2, 1.0], [0.2, 0.4])
+
+
+def _pair(**kw):
+    """Two identical paper controllers (artra2, xz) reset at home, one cycle run."""
+    robot = load_robot("artra2")
+    ctrls = [ImpedanceController(robot, TaskSpace.position("xz"), PAPER, **kw) for _ in range(2)]
+    q, v, w = robot.q_home.copy(), np.zeros(2), np.array([1.0, 0.0, -3.0, 0.0, 0.0, 0.0])
+    for c in ctrls:
+        c.reset(q, v)
+        c.update(q, v, w, 0.0)
+    return robot, ctrls, (q, v, w)
+
+
+def _assert_twins(ctrl, twin, q, v, w, cycles=5):
+    for _ in range(cycles):
+        np.testing.assert_array_equal(ctrl.update(q, v, w, DT), twin.update(q, v, w, DT))
+
+
+def test_target_at_1e308_is_refused_instead_of_a_silent_zero_torque():
+    """Before: inf·0 = NaN inside, update returned [0, 0] with saturated=False (the arm falls)."""
+    _, (ctrl, twin), (q, v, w) = _pair()
+    with pytest.raises(InvalidStateError) as info:
+        ctrl.set_target(np.array([1e308, -1e308]))
+    msg = str(info.value)
+    assert msg.startswith("x_d:") and "from the arm's first joint" in msg and "valid: within" in msg
+    _assert_twins(ctrl, twin, q, v, w)
+
+
+@pytest.mark.parametrize("offset", [[0.0, 10.0], [-4.0, 0.0], [1e30, 0.0]])
+def test_target_beyond_the_reach_bound_is_refused(offset):
+    _, (ctrl, twin), (q, v, w) = _pair()
+    # artra2: first joint (shoulder pitch) at 0.6 m, chain 0.45 + 0.6 m: 2 × 1.05 + 1 = 3.1 m
+    assert ctrl.reach == pytest.approx(1.05)
+    with pytest.raises(InvalidStateError, match=r"x_d: .* valid: within 3\.1 m"):
+        ctrl.set_target(ctrl.x_d + np.array(offset))
+    _assert_twins(ctrl, twin, q, v, w)
+
+
+def test_targets_near_and_beyond_the_workspace_are_accepted():
+    """110 % of the reach (the singularity benchmark) and 2 m above home (test_properties)."""
+    _, (ctrl, _), (q, v, w) = _pair()
+    shoulder = np.array([0.0, 0.6])
+    ctrl.set_target(shoulder + 1.1 * 1.05 * np.array([1.0, 0.0]))
+    ctrl.set_target(ctrl.x_d + np.array([0.0, 2.0]))
+    assert np.all(np.isfinite(ctrl.update(q, v, w, DT)))
+
+
+@pytest.mark.parametrize(("field", "value", "needle"), [
+    ("xd_d", [1e3, 0.0], "beyond the plausible 100"),
+    ("xdd_d", [0.0, 1e6], "beyond the plausible 10000"),
+    ("xd_d", [1e300, 1e300], "beyond the plausible"),
+])
+def test_implausible_target_velocity_or_acceleration_is_refused(field, value, needle):
+    _, (ctrl, twin), (q, v, w) = _pair()
+    x0 = ctrl.x_d
+    with pytest.raises(InvalidStateError, match=rf"{field}: .*{needle}"):
+        ctrl.set_target(x0 + 0.01, **{field: np.array(value)})
+    np.testing.assert_array_equal(ctrl.x_d, x0)
+    _assert_twins(ctrl, twin, q, v, w)
+
+
+def test_chain_reach_bounds_the_frame_on_every_arm(rng):
+    """No configuration puts the control frame beyond the reach R of its first joint."""
+    from controller.checks import chain_reach
+    from controller.robots import robot_names
+
+    for name in robot_names():
+        robot = load_robot(name)
+        m, d = robot.model, robot.model.createData()
+        centre, reach = chain_reach(m, robot.frame_id)
+        assert 0.0 < reach < 10.0, (name, reach)
+        for _ in range(50):
+            q = pin.randomConfiguration(m, -np.pi * np.ones(m.nq), np.pi * np.ones(m.nq)) \
+                if m.nq == m.nv else pin.integrate(m, pin.neutral(m), rng.uniform(-3, 3, m.nv))
+            q = np.clip(q, m.lowerPositionLimit, m.upperPositionLimit) if m.nq == m.nv else q
+            pin.framesForwardKinematics(m, d, q)
+            dist = np.linalg.norm(d.oMf[robot.frame_id].translation - centre)
+            assert dist <= reach + 1e-9, (name, dist, reach)
+
+
+def test_overflowing_torque_is_refused_not_zeroed_and_changes_nothing():
+    """Absurd but finite gains (joint damping 1e308 N·m·s/rad at 10 rad/s): τ overflows. Before,
+    a NaN torque was zeroed and an infinite one clipped to the limit, silently."""
+    robot, (ctrl, twin), (q, v, w) = _pair(joint_damping=1e308)
+    fast = np.array([10.0, 0.0])  # [rad/s]
+    before = ctrl.update(q, v, w, DT).copy()
+    twin.update(q, v, w, DT)
+    with pytest.raises(InvalidStateError, match=r"overflow"):  # warnings are errors here
+        ctrl.update(q, fast, w, DT)
+    with np.errstate(over="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # as in production: τ = ±inf is refused by the check
+        with pytest.raises(InvalidStateError, match=r"tau: non-finite torque .* overflow"):
+            ctrl.update(q, fast, w, DT)
+    np.testing.assert_array_equal(ctrl.update(q, v, w, DT), twin.update(q, v, w, DT))
+    del robot, before
+
+
+def test_non_finite_state_is_refused_naming_the_block_and_restored():
+    """A NaN inside the controller's state (poked here: nothing valid puts one there) makes
+    update raise, naming the block of the stacked vector, instead of a zero torque."""
+    _, (ctrl, _), (q, v, w) = _pair()
+    ctrl._delta[1] = math.nan
+    a_hat, x = ctrl.acceleration_estimate, ctrl.x
+    with pytest.raises(InvalidStateError, match=r"update: non-finite intermediate δ = X_m − X_d"):
+        ctrl.update(q, v + 0.1, w, DT)
+    np.testing.assert_array_equal(ctrl.acceleration_estimate, a_hat)
+    np.testing.assert_array_equal(ctrl.x, x)
+    assert math.isnan(ctrl._delta[1])
+
+
+@pytest.mark.parametrize("allocation", [None, "clip", "qp"])
+def test_torque_limit_is_read_only_and_set_torque_limit_bounds_both_signs(allocation):
+    """Before: ``ctrl.torque_limit[:] = 30`` lowered only +limit; the output was −120 N·m."""
+    robot = load_robot("artra2")
+    kw = {} if allocation is None else {
+        "allocation": AllocationConfig(torque_limit=robot.torque_limit, policy=allocation)}
+    ctrl = ImpedanceController(robot, TaskSpace.position("xz"), PAPER, **kw)
+    q, v, w = robot.q_home.copy(), np.zeros(2), np.zeros(6)
+    ctrl.reset(q, v)
+    limit_view = ctrl.torque_limit
+    with pytest.raises(ValueError, match="read-only"):
+        ctrl.torque_limit[:] = 30.0
+    ctrl.set_torque_limit(30.0)
+    np.testing.assert_array_equal(limit_view, [30.0, 30.0])  # the view sees the new limit
+    for dx in ([0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.5]):
+        ctrl.reset(q, v)
+        ctrl.set_target(ctrl.x_d + np.array(dx))
+        for k in range(3):
+            tau = ctrl.update(q, v, w, DT if k else 0.0)
+            assert np.all(np.abs(tau) <= 30.0 + 1e-9), (dx, tau)
+        assert ctrl.saturated
+    if allocation is not None:
+        np.testing.assert_array_equal(ctrl._alloc.torque_limit, [30.0, 30.0])
+        np.testing.assert_array_equal(ctrl._alloc.config.torque_limit, [30.0, 30.0])
+    ctrl.set_torque_limit([120.0, 120.0])
+    ctrl.reset(q, v)
+    ctrl.set_target(ctrl.x_d + np.array([0.0, 1.0]))
+    assert np.max(np.abs(ctrl.update(q, v, w, 0.0))) > 30.0  # the old bound is gone
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, [30.0], [1.0, 2.0, 3.0], "30"])
+def test_set_torque_limit_refuses_bad_limits_and_changes_nothing(bad):
+    robot = load_robot("artra2")
+    ctrl = ImpedanceController(robot, TaskSpace.position("xz"), PAPER)
+    if bad == [30.0]:  # one value for all joints is valid
+        ctrl.set_torque_limit(bad)
+        np.testing.assert_array_equal(ctrl.torque_limit, [30.0, 30.0])
+        return
+    with pytest.raises(InvalidGainError, match="torque_limit"):
+        ctrl.set_torque_limit(bad)
+    np.testing.assert_array_equal(ctrl.torque_limit, robot.torque_limit)
+
+
+@pytest.mark.parametrize(("given", "perm"), [("zx", [1, 0]), ("yxz", [1, 0, 2]),
+                                             ("zyx", [2, 1, 0]), ("yx", [1, 0])])
+def test_axes_keep_the_order_given_and_per_axis_values_land_on_the_named_axis(given, perm):
+    """Before: TaskSpace.position("zx") was silently sorted to xz, so the first inertia (meant
+    for z) went to x."""
+    robot = load_robot("artra3")
+    ref = "".join(sorted(given))
+    n = len(ref)
+    m, f, z = (np.array(a[:n]) for a in ([1.2, 2.0, 1.5], [1.2, 1.0, 0.8], [0.2, 0.4, 0.3]))
+    a = ImpedanceController(robot, TaskSpace.position(ref), TargetImpedance.from_frequency(m, f, z))
+    task = TaskSpace.position(given)
+    assert str(task) == given and task.labels == list(given)
+    b = ImpedanceController(robot, task, TargetImpedance.from_frequency(m[perm], f[perm], z[perm]))
+    np.testing.assert_array_equal(b.impedance.inertia, m[perm])
+    q, v, w = robot.q_home.copy(), np.array([0.1, -0.2, 0.3]), np.array([1.0, 2.0, -3.0, 0, 0, 0])
+    off = np.array([0.01, -0.02, 0.03][:n])
+    for c, o in ((a, off), (b, off[perm])):
+        c.reset(q, v)
+        c.set_target(c.x_d + o)
+    for k in range(30):
+        ta, tb = a.update(q, v, w, DT if k else 0.0), b.update(q, v, w, DT if k else 0.0)
+        np.testing.assert_allclose(tb, ta, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(b.x, a.x[perm])  # b's first value is the axis named first
+    np.testing.assert_allclose(b.error, a.error[perm], rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(b.task_jacobian, a.task_jacobian[perm])
+
+
+def test_toml_axes_order_is_kept(tmp_path):
+    path = tmp_path / "zx.toml"
+    path.write_text(VALID.replace('axes = "xz"', 'axes = "zx"'))
+    cfg = load_config(path)
+    assert cfg.task.position_axes == (2, 0)
+    np.testing.assert_array_equal(cfg.impedance.inertia, [1.2, 2.0])  # z: 1.2 kg, x: 2.0 kg
+
+
+@pytest.mark.parametrize("axes", ["xx", "zxz", "xyzx"])
+def test_duplicate_axes_are_refused(axes):
+    with pytest.raises(ConfigError, match="at most once"):
+        TaskSpace.position(axes)
+
+
+def _kinova():
+    robot = load_robot("kinova")
+    imp = TargetImpedance.from_frequency([2.0] * 3 + [0.05] * 3, 1.0, 0.4)
+    return robot, ImpedanceController(robot, TaskSpace.pose(), imp)
+
+
+@pytest.mark.parametrize(("how", "joint"), [
+    ("times 10", "j2s6s200_joint_1"), ("off the circle by 1e-3", "j2s6s200_joint_4"),
+    ("zero pair", "j2s6s200_joint_6")])
+def test_continuous_joint_off_the_unit_circle_is_refused_naming_the_joint(how, joint):
+    """Before: kinova q × 10 was accepted by reset and update (X_d 22 m away)."""
+    robot, ctrl = _kinova()
+    _, twin = _kinova()
+    q, v, w = robot.q_home.copy(), np.zeros(6), np.zeros(6)
+    bad = {"times 10": q * 10.0, "off the circle by 1e-3": q.copy(), "zero pair": q.copy()}[how]
+    if how == "off the circle by 1e-3":
+        bad[4:6] *= 1.001
+    elif how == "zero pair":
+        bad[7:9] = 0.0
+    for c in (ctrl, twin):
+        c.reset(q, v)
+        c.update(q, v, w, 0.0)
+    x_d = ctrl.x_d
+    with pytest.raises(InvalidStateError, match=rf"q: joint '{joint}': \(cos θ, sin θ\) .* valid: "
+                                                r"within 1e-06 of 1"):
+        ctrl.reset(bad, v)
+    np.testing.assert_array_equal(ctrl.x_d, x_d)
+    with pytest.raises(InvalidStateError, match=rf"joint '{joint}'"):
+        ctrl.update(bad, v, w, DT)
+    _assert_twins(ctrl, twin, q, v, w)
+
+
+def test_continuous_joint_pairs_with_float_noise_are_accepted(rng):
+    robot, ctrl = _kinova()
+    m = robot.model
+    ctrl.reset(robot.q_home, np.zeros(6))
+    for _ in range(20):
+        q = pin.integrate(m, robot.q_home, rng.uniform(-0.5, 0.5, 6))
+        ctrl.update(q, np.zeros(6), np.zeros(6), DT)
+        ctrl.update(q.astype(np.float32).astype(np.float64), np.zeros(6), np.zeros(6), DT)
+        theta = rng.uniform(-math.pi, math.pi)
+        q2 = q.copy()
+        q2[0:2] = math.cos(theta), math.sin(theta)  # an encoder's angle, as (cos, sin)
+        ctrl.update(q2, np.zeros(6), np.zeros(6), DT)
+
+
+@pytest.mark.parametrize("name", ["kinova", "artra3"])
+def test_update_with_the_new_checks_retains_nothing(name):
+    """The unit-circle check (kinova) and the gathered axes (artra3, "yxz") allocate nothing."""
+    if name == "kinova":
+        robot, ctrl = _kinova()
+    else:
+        robot = load_robot("artra3")
+        imp = TargetImpedance.from_frequency([1.2, 2.0, 1.5], 1.0, 0.4)
+        ctrl = ImpedanceController(robot, TaskSpace.position("yxz"), imp)
+    q, v = robot.q_home.copy(), np.zeros(robot.nv)
+    w = np.array([0.0, 0.0, -4.9, 0.0, 0.0, 0.0])
+    ctrl.reset(q, v)
+    for _ in range(500):
+        ctrl.update(q, v, w, DT)
+    tracemalloc.start()
+    try:
+        for _ in range(500):
+            ctrl.update(q, v, w, DT)
+        base, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        for _ in range(5000):
+            ctrl.update(q, v, w, DT)
+        now, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert now - base <= 0
+    assert peak - base < 4096
