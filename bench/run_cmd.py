@@ -277,14 +277,8 @@ def format_report(report: dict[str, Any]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Entry point of ``impedance run``; returns 0 if the run was stable and fault-free."""
-    for name, value, ok in (("--rate", args.rate, args.rate > 0 and math.isfinite(args.rate)),
-                            ("--duration", args.duration, args.duration > 0),
-                            ("--load", args.load, args.load >= 0),
-                            ("--load-at", args.load_at, args.load_at >= 0)):
-        if not ok:
-            print(f"impedance run: invalid {name} {value!r}", file=sys.stderr)
-            return 2
+    """Entry point of ``impedance run``; returns 0 if the run was stable and fault-free (the
+    flags were checked at parse time)."""
     report = run(args)
     print(format_report(report))
     if args.json:
@@ -295,44 +289,58 @@ def main(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``impedance run``."""
+    """Register ``impedance run`` (every valued flag checked at parse time: bench.args)."""
+    from bench.args import bounded_float, int_range, nonnegative_float, output_file
+    from controller.robots import robot_names
+
     p = subparsers.add_parser(
         "run", help="run the controller in the real-time loop against the arm in its own process",
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--robot", default="artra2", help="arm short name (artra2: the paper's)")
+    p.add_argument("--robot", default="artra2", choices=robot_names(), metavar="NAME",
+                   help="arm short name (artra2: the paper's)")
     p.add_argument("--mode", default="pid", choices=("conventional", "pd", "pid"))
-    p.add_argument("--zeta", type=float, default=0.4, help="vertical damping ratio (artra2)")
-    p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]")
-    p.add_argument("--duration", type=float, default=5.0, help="run time [s]")
-    p.add_argument("--load", type=float, default=0.5, help="load put on the end-effector [kg]")
-    p.add_argument("--load-at", type=float, default=1.0, help="when the load is put on [s]")
-    p.add_argument("--mass-scale", type=float, default=1.1,
+    p.add_argument("--zeta", type=bounded_float(0.0, 10.0, min_open=True), default=0.4,
+                   help="vertical damping ratio (artra2)")
+    p.add_argument("--rate", type=bounded_float(1.0, 20_000.0, unit="Hz"), default=1000.0,
+                   help="control rate [Hz]")
+    p.add_argument("--duration", type=bounded_float(1e-3, 3600.0, unit="s"), default=5.0,
+                   help="run time [s]")
+    p.add_argument("--load", type=nonnegative_float(100.0, unit="kg"), default=0.5,
+                   help="load put on the end-effector [kg]")
+    p.add_argument("--load-at", type=nonnegative_float(3600.0, unit="s"), default=1.0,
+                   help="when the load is put on [s]")
+    p.add_argument("--mass-scale", type=bounded_float(0.1, 10.0), default=1.1,
                    help="plant link masses relative to the controller's model")
-    p.add_argument("--seed", type=int, default=1, help="sensor-noise seed")
+    p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=1, help="sensor-noise seed")
     p.add_argument("--overrun", default="skip", choices=("skip", "catch_up"),
                    help="overrun policy of the control loop")
-    p.add_argument("--busy-wait-us", type=float, default=0.0,
+    p.add_argument("--busy-wait-us", type=nonnegative_float(10_000.0, unit="µs"), default=0.0,
                    help="busy-wait before each deadline [µs]")
-    p.add_argument("--fifo", type=int, default=None, metavar="PRIO",
+    p.add_argument("--fifo", type=int_range(1, 99), default=None, metavar="PRIO",
                    help="SCHED_FIFO priority of both processes (reported if refused)")
-    p.add_argument("--cpu", type=int, default=None, help="pin the control loop to this CPU")
-    p.add_argument("--server-cpu", type=int, default=None, help="pin the arm server to this CPU")
+    cpus = os.cpu_count() or 1
+    p.add_argument("--cpu", type=int_range(0, cpus - 1), default=None,
+                   help="pin the control loop to this CPU")
+    p.add_argument("--server-cpu", type=int_range(0, cpus - 1), default=None,
+                   help="pin the arm server to this CPU")
     p.add_argument("--mlockall", action="store_true", help="lock both processes' memory")
-    p.add_argument("--timer-slack-ns", type=int, default=None,
+    p.add_argument("--timer-slack-ns", type=int_range(1, 10**9), default=None,
                    help="timer slack of both processes [ns] (the kernel's default is 50 µs)")
     p.add_argument("--rt", action="store_true",
                    help="shorthand for --fifo 80 --mlockall --timer-slack-ns 1, and the loop and "
                         "the arm server pinned to the last and the first CPU")
-    p.add_argument("--max-missed-commands", type=int, default=20,
+    p.add_argument("--max-missed-commands", type=int_range(1, 10**6), default=20,
                    help="arm side: consecutive missed commands before it brakes")
-    p.add_argument("--stale-cycles", type=int, default=10,
+    p.add_argument("--stale-cycles", type=int_range(1, 10**6), default=10,
                    help="watchdog: cycles a sample may repeat before a fault")
-    p.add_argument("--max-misses", type=int, default=10,
+    p.add_argument("--max-misses", type=int_range(0, 10**6), default=10,
                    help="watchdog: consecutive deadline misses before a fault (0: off)")
     p.add_argument("--stop-category", type=int, default=1, choices=(0, 1, 2),
                    help="the stop after a fault (IEC 60204-1): 0 brakes at once, 1 controlled "
                         "stop then brakes, 2 controlled stop and hold with power")
-    p.add_argument("--json", metavar="PATH", help="write the report as JSON")
-    p.add_argument("--npz", metavar="PATH", help="write the raw timing records (.npz)")
+    p.add_argument("--json", metavar="PATH", type=output_file((".json",)),
+                   help="write the report as JSON")
+    p.add_argument("--npz", metavar="PATH", type=output_file((".npz",)),
+                   help="write the raw timing records (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=main)

@@ -22,7 +22,8 @@ force step                   a jump that persists ``confirm_cycles``: accepted a
 stuck force sensor           the wrench bit-for-bit identical for ``stuck_cycles``     latch
                              new samples (a live sensor's noise changes it every
                              sample; a repeated seq is staleness, not a stuck sensor)
-encoder glitch               ``|Δq − v Δt| > encoder_jump_rad`` on any joint in one    latch
+encoder glitch               ``|Δq − v Δt| > encoder_jump_rad · k²`` on any joint,      latch
+                             k = max(1, Δt / period) (a stall's gap allows more)
                              sample; the glitched q never becomes the stop's q
 actuator saturation          a torque at its limit for ``saturation_cycles`` in a row  event
                              (control continues: the controller's anti-windup holds
@@ -216,7 +217,10 @@ class MonitoredWatchdog(Watchdog):
                     dq -= self._v_dt
                 np.abs(dq, out=dq)
                 j = int(np.argmax(dq))
-                if dq[j] > m.encoder_jump_rad:
+                # v Δt predicts Δq only over a short gap: after a stall of k periods the arm's
+                # acceleration adds up to k² times as much, so the bound grows with it.
+                gaps = max(1.0, dt / m.period_s)
+                if dq[j] > m.encoder_jump_rad * gaps * gaps:
                     self._q_suspect = True
                     moved = float(state.q[j]) - float(self._prev_q[j])  # Python: inf, no warning
                     self.fault(MonitorReason.ENCODER_GLITCH, cycle, state.t,  # type: ignore[arg-type]

@@ -34,7 +34,7 @@ NEG = ("-1",)
 INTS = ("nan", "1e9", "2.5", "abc", "-1")
 
 #: Sub-commands whose parsers are checked here.
-COMMANDS = ("demo", "bench", "validate", "contact")
+COMMANDS = ("demo", "bench", "validate", "contact", "run", "faults")
 #: Bad values of every valued flag, per sub-command (the files come from the fixture ``paths``).
 BAD: dict[str, dict[str, tuple[str, ...]]] = {
     "demo": {
@@ -91,6 +91,36 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--high-scale": (*FLOATS, *NEG, "0", "1e9"),
         "--json": ("@proc", "@under_file", "@dir"),
         "--plot": ("@proc", "@file"),
+    },
+    "run": {
+        "--robot": ("no_such_arm",),
+        "--mode": ("fast",),
+        "--zeta": (*FLOATS, *NEG, "0", "1e9"),
+        "--rate": (*FLOATS, *NEG, "0", "1e9"),
+        "--duration": (*FLOATS, *NEG, "0", "1e9"),
+        "--load": (*FLOATS, *NEG, "1e9"),
+        "--load-at": (*FLOATS, *NEG, "1e9"),
+        "--mass-scale": (*FLOATS, *NEG, "0", "1e9"),
+        "--seed": (*INTS, str(2**32)),
+        "--overrun": ("later",),
+        "--busy-wait-us": (*FLOATS, *NEG, "1e9"),
+        "--fifo": (*INTS, "0", "100"),
+        "--cpu": (*INTS, "100000"),
+        "--server-cpu": (*INTS, "100000"),
+        "--timer-slack-ns": (*INTS, "0"),
+        "--max-missed-commands": (*INTS, "0"),
+        "--stale-cycles": (*INTS, "0"),
+        "--max-misses": (*INTS, "1e9"),
+        "--stop-category": ("3", "-1", "nan", "one"),
+        "--json": ("@proc", "@under_file", "@dir"),
+        "--npz": ("@proc", "@under_file", "@dir"),
+    },
+    "faults": {
+        "--robot": ("no_such_arm",),
+        "--stop-category": ("3", "nan"),
+        "--after": (*FLOATS, *NEG, "0", "1", "1e9"),
+        "--json": ("@proc", "@under_file", "@dir"),
+        "--only": ("no_such_fault",),
     },
 }
 #: Values at the edge that stay valid (0 where 0 means "none", "ideal" or "continuous").

@@ -56,8 +56,9 @@ def test_five_second_run_at_1khz_is_stable_and_reports_the_schema(tmp_path, caps
 
 
 def test_invalid_arguments_name_the_value(capsys):
-    parser = argparse.ArgumentParser()
+    parser = argparse.ArgumentParser(prog="impedance")
     run_cmd.add_parser(parser.add_subparsers())
-    args = parser.parse_args(["run", "--rate", "-5"])
-    assert args.func(args) == 2
-    assert "--rate -5.0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        parser.parse_args(["run", "--rate", "-5"])
+    assert stop.value.code == 2
+    assert "argument --rate: '-5' is out of range" in capsys.readouterr().err

@@ -407,3 +407,45 @@ def test_stalled_arm_process_is_detected_as_stale_samples():
     f = res.faults[0]
     assert f.reason is FaultReason.STALE_STATE and "for 100 cycles" in f.detail, res.faults
     assert f.cycle >= 299
+
+
+def _inject_command(block_name, nq, nv, seq, tau, flags=0):
+    """Another writer on the command block (as another process of the same user could be)."""
+    from rt.shm_driver import C_ARRAYS, C_FLAGS, C_SEQ, _Layout
+
+    block = SharedBlock(name=block_name)
+    lay = _Layout(block.buf, nq, nv)
+    payload = lay.command.begin_write()
+    payload[C_SEQ] = seq
+    payload[C_FLAGS] = flags
+    payload[C_ARRAYS:] = tau
+    lay.command.end_write()
+    lay.release()
+    block.close()
+
+
+@pytest.mark.parametrize("replay", [False, True], ids=["new_seq", "same_seq"])
+def test_a_command_this_driver_did_not_write_is_a_latched_fault(replay):
+    drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3,
+                                                          max_missed_commands=1000))
+    wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
+                                       max_consecutive_misses=0, stop_category=0))
+    tau = np.zeros(2)
+    injected = []
+    with drv:
+        loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=False))
+
+        def cb(state, period):
+            # Forged right after our own write of the previous cycle (a newer number, or ours
+            # with another torque), every cycle until the server has applied one.
+            if 100 <= loop.cycle and not wd.faulted:
+                seq = drv._cmd_seq if replay else drv._cmd_seq + 1000
+                _inject_command(drv._block.name, 2, 2, seq, np.full(2, 40.0))
+                injected.append(seq)
+            return tau
+
+        res = loop.run(cb, max_cycles=600)
+    assert injected, "nothing was injected"
+    f = res.faults[0]
+    assert f.reason is FaultReason.DRIVER_FAULT and "COMMAND_MISMATCH" in f.detail, res.faults
+    assert "another writer on the command block" in drv.mismatch
