@@ -9,7 +9,7 @@ from typing import Any
 
 #: Leaf names compared by ``--compare`` (timings, tails, torques, errors, allocations).
 COMPARED = ("p50", "p99", "p99_9", "max", "peak_tau_Nm", "peak_qdot_rad_s",
-            "tracking_error_max_m", "missed_deadlines", "net_bytes_per_cycle",
+            "tracking_error_max_m", "missed_deadlines", "retained_bytes_per_cycle",
             "peak_transient_bytes")
 
 
