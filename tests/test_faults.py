@@ -183,3 +183,15 @@ def test_faults_command_is_registered():
 
     args = build_parser().parse_args(["faults", "--json", "x.json", "--only", "force_spike"])
     assert args.func is faults.main and args.only == ["force_spike"]
+
+
+@pytest.mark.parametrize("force_n", [1e4, 1e5, 9e5])
+def test_a_single_huge_wrench_sample_latches_with_the_default_monitors(force_n):
+    # Below the controller's own 1e6 N plausibility bound, one such sample used to push X_m
+    # metres away with no fault; the default sensor range (500 N) now latches before the
+    # controller runs, and the sample never becomes the controller's input.
+    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=10.0, stop_category=0))
+    assert wd.check_state(_state(0), 0)
+    assert not wd.check_state(_state(1, f=(0.0, 0.0, force_n)), 1)
+    assert wd.first_fault.reason is MonitorReason.FORCE_RANGE
+    assert "beyond the sensor range 500 N" in wd.first_fault.detail
