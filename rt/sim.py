@@ -6,8 +6,9 @@ and the controller's model lacks (SPEC §4):
 
 * reflected rotor inertia (``model.armature``, rotor inertia × ratio²);
 * link-mass errors (``PlantConfig.mass_scale``);
-* joint friction: Coulomb/static (``model.friction``) with stiction, and viscous
-  (``model.damping``), Karnopp-style so that a joint really sticks;
+* joint friction: Coulomb/static (``model.friction``) with stiction, Karnopp-style so that a
+  joint really sticks, and viscous (``model.damping``), integrated implicitly so that a stiff
+  damper on a light joint cannot diverge (see :meth:`SimulatedArm._substep`);
 * the actuator's torque-control bandwidth: a first-order lag at 20 Hz;
 * torque linearity error (within 3 % of rated torque) and saturation at the rated torque;
 * quantised encoders, noisy velocity, a noisy/quantised six-axis wrist force sensor;
@@ -285,6 +286,27 @@ class SimulatedArm:
         return tau
 
     def _substep(self, h: float) -> None:
+        """One semi-implicit Euler step of ``h`` [s], implicit in the viscous friction D::
+
+            (M + A + h D) a = τ − h(q, v) − D v,    v⁺ = v + h a,    q⁺ = q ⊕ h v⁺
+
+        (A: the armature), i.e. the damping torque is −D v⁺. ABA and RNEA add ``model.armature``·a,
+        so both run with the armature raised by h·D for the step and restored after it; the
+        Karnopp stick torque (RNEA at the stopping acceleration) includes the same term. An
+        explicit −D v diverges once h·D exceeds twice a joint's inertia (TIAGo's wrist: h·D/I = 25).
+        """
+        if not self.viscous.any():
+            self._substep_dynamics(h)
+            return
+        model = self.model
+        armature = model.armature.copy()  # the plant's true reflected rotor inertia
+        model.armature = armature + h * self.viscous
+        try:
+            self._substep_dynamics(h)
+        finally:
+            model.armature = armature
+
+    def _substep_dynamics(self, h: float) -> None:
         model, data = self.model, self.data
         q, v = self.q, self.v
         tau_drive = self.tau_actuator + self._external_torque() - self.viscous * v

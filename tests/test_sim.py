@@ -72,3 +72,87 @@ def test_sensors_are_quantised_and_noisy_but_unbiased(artra2):
     q = arm.read().q
     res = PlantConfig().encoder_resolution
     np.testing.assert_allclose(q / res, np.round(q / res), atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# Any arm a user brings (issue 11): every example-robot-data URDF the loader accepts stays bounded
+# with zero torque. A stiff URDF damper on a light joint (TIAGo: 1 N·m·s/rad on a 4e-6 kg·m²
+# wrist, h·D/I = 25 at 1e-4 s) diverged within milliseconds while the viscous term was explicit.
+# Simulated: every robot with <dynamics damping> > 0 (up to nv = 60), plus the zero-damping ones
+# of arm size (nv ≤ 7); URDFs with the same dynamics as one already simulated are simulated once.
+# ----------------------------------------------------------------------------------------------
+def _erd_urdfs() -> list:
+    try:
+        from controller.robots import example_robot_data_dir
+
+        return sorted(example_robot_data_dir().rglob("*.urdf"))
+    except Exception:  # example-robot-data missing: the test below reports it
+        return []
+
+
+_ERD_URDFS = _erd_urdfs()
+_SIMULATED: dict[bytes, str] = {}  # dynamics fingerprint -> first URDF simulated with it
+_BOUNDED_SECONDS = 0.2  # [s] of zero torque
+_SANE_SPEED = 100.0  # [rad/s] (or m/s): a free fall of 0.2 s reaches a few tens at most
+
+
+def _load_with_last_joint_frame(path):
+    """``load_urdf`` with a leaf frame of the last joint; torque limits where the URDF has none."""
+    from controller.errors import ConfigError, UrdfError
+    from controller.robots import load_urdf
+
+    try:
+        full = pin.buildModelFromUrdf(str(path))
+    except Exception as exc:  # noqa: BLE001 (Pinocchio raises plain RuntimeError/ValueError)
+        pytest.skip(f"Pinocchio cannot load {path.name}: {str(exc)[:80]}")
+    if full.nv == 0:
+        pytest.skip(f"{path.name} has no movable joint")
+    last = full.njoints - 1
+    frame = [f.name for f in full.frames if f.parentJoint == last][-1]
+    try:
+        return load_urdf(path, frame)
+    except UrdfError as exc:
+        pytest.skip(f"load_urdf refuses {path.name}: {str(exc)[-80:]}")
+    except ConfigError:  # no effort limits in the URDF: the simulator needs a rating
+        return load_urdf(path, frame, torque_limit=100.0)  # [N·m]
+
+
+def _fingerprint(model: pin.Model) -> bytes:
+    parts = [np.array([model.nv], dtype=float), np.asarray(model.damping),
+             np.asarray(model.friction)]
+    for Y, M in zip(model.inertias, model.jointPlacements, strict=True):
+        parts += [np.array([Y.mass]), Y.lever, Y.inertia.ravel(), M.translation, M.rotation.ravel()]
+    return np.round(np.concatenate(parts), 9).tobytes()
+
+
+def test_example_robot_data_is_found():
+    assert len(_ERD_URDFS) >= 40, "example-robot-data's URDFs are missing"
+
+
+@pytest.mark.parametrize("path", _ERD_URDFS, ids=lambda p: f"{p.parent.parent.name}/{p.stem}")
+def test_any_example_robot_stays_bounded_with_zero_torque(path):
+    robot = _load_with_last_joint_frame(path)
+    model = robot.model
+    damped = bool(np.any(np.asarray(model.damping) > 0.0))
+    if not damped and robot.nv > 7:
+        pytest.skip(f"no viscous friction and nv = {robot.nv} > 7: not simulated (test time)")
+    if robot.nv > 60:  # TIAGo dual: TIAGo's joints twice, 6 s alone
+        pytest.skip(f"nv = {robot.nv} > 60: not simulated (test time)")
+    key = _fingerprint(model)
+    if key in _SIMULATED:
+        pytest.skip(f"same dynamics as {_SIMULATED[key]}")
+    _SIMULATED[key] = path.name
+    # The stiffest plant: the URDF's own friction, no armature, an ideal noiseless actuator.
+    cfg = PlantConfig(torque_lag_hz=None, armature=0.0, linearity_error=0.0,
+                      encoder_resolution=0.0, velocity_noise=0.0, force_noise=0.0,
+                      force_resolution=0.0)
+    assert cfg.physics_dt == PlantConfig().physics_dt
+    arm = SimulatedArm(robot, cfg)
+    arm.reset()
+    zero = np.zeros(robot.nv)
+    for k in range(round(_BOUNDED_SECONDS / 1e-3)):
+        arm.step(zero, 1e-3)  # [s]
+        speed = float(np.max(np.abs(arm.v)))
+        assert np.all(np.isfinite(arm.q)) and speed < _SANE_SPEED, (
+            f"{path.name}: |v| = {speed:.3g} at t = {(k + 1) * 1e-3:.3f} s "
+            f"(damping up to {np.max(model.damping):g} N·m·s/rad)")
