@@ -64,6 +64,7 @@ from controller.analysis import (
     stable_target_inertia,
     task_inertia,
 )
+from controller.robots import URDF_DIR
 from controller.variants import VARIANTS, apply_variant, scale_link_masses
 from rt.sim import PlantConfig, SimulatedArm
 
@@ -315,7 +316,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
         stroke[ax] = a / math.sqrt(min(2, len(pos_axes)))
-    if robot.urdf_path.parent.name == "urdf":
+    if robot.urdf_path.resolve().parent == URDF_DIR:  # the project's arms (artra2, artra3)
         armature = np.full(nv, 0.04)  # SPEC §4: rotor 2.5e-5 kg·m² × 40²
     else:
         armature = np.maximum(ARMATURE_FRACTION * np.diag(M), 1e-5)
