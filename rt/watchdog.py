@@ -21,8 +21,9 @@ declared stop (IEC 60204-1 stop categories, :mod:`controller.stop`) is written i
 - **category 2**: the controlled stop and the hold, power kept;
 - **category 0**: brakes at once and zero torque. Used whatever the configured category for the
   faults after which nothing can be computed from the arm's state (``uncontrolled_reasons``:
-  non-finite or stale state, a callback error, an arm-side fault). An arm without brakes gets
-  the hold about the last trusted configuration instead (falling is not a stop).
+  non-finite or stale state, a callback error, an arm-side fault, repeated deadline misses); a
+  controlled stop escalates to it when such a fault follows the latch. An arm without brakes
+  gets the hold about the last trusted configuration instead (falling is not a stop).
 
 Where the current sample cannot be trusted (non-finite, stale, an encoder glitch) the hold writes
 the model's gravity at the stop reference plus its frozen integral, with no feedback on values
@@ -86,8 +87,10 @@ class StopPhase(str, Enum):
 STATIC_LOAD_TIME_S = 0.2
 
 #: The faults after which the arm's state cannot be used for a controlled stop: category 0.
+#: Also when such a fault comes while a controlled stop runs: the stop escalates to category 0
+#: (a hold cannot be computed from samples that stopped coming, nor at a rate the loop misses).
 UNCONTROLLED_REASONS = frozenset({"nonfinite_state", "stale_state", "callback_error",
-                                  "driver_fault"})
+                                  "driver_fault", "deadline_misses"})
 
 
 class FaultReason(str, Enum):
@@ -324,6 +327,12 @@ class Watchdog:
         self._c.faults.append(FaultRecord(reason, cycle, float(t), text))
         self._reasons.add(reason)
         self.faulted = True
+        if (self.category is not None and self.category is not StopCategory.UNCONTROLLED
+                and self.brakes_available and reason.value in self.config.uncontrolled_reasons):
+            # The controlled stop can no longer be trusted to hold: brakes, zero torque.
+            self.category = StopCategory.UNCONTROLLED
+            self._enter(StopPhase.BRAKING, t, f"escalated to category 0 ({reason.value}): "
+                                              "brakes, zero torque")
 
     # -- the sample -----------------------------------------------------------------------
 

@@ -347,3 +347,22 @@ def test_reset_releases_the_brakes_and_returns_to_running():
     loop.run(lambda s, p: np.ones(2), max_cycles=3)
     assert wd.phase is StopPhase.RUNNING and driver.brake_requests == [True, False]
     np.testing.assert_array_equal(driver.last, 1.0)
+
+
+def test_a_stale_link_during_a_controlled_stop_escalates_to_the_brakes():
+    driver = FakeDriver(brakes=True, brake_delay=2)
+    wd = make(category=2, stale_cycles=3)
+
+    def cb(state, period):
+        return np.full(2, 50.0)  # over the limit at once: category 2, the hold
+
+    loop = ControlLoop(driver, 1e-3, watchdog=wd, clock=FakeClock(),
+                       realtime=RealtimeConfig(freeze_gc=False), record_capacity=100)
+    loop.run(cb, max_cycles=20)
+    assert wd.category == 2 and wd.phase is StopPhase.HOLDING and driver.brake_requests == []
+    driver.freeze_seq = True  # the samples stop coming while the arm is held
+    loop.run(cb, max_cycles=20)
+    assert [f.reason for f in wd.faults] == [FaultReason.TORQUE_LIMIT, FaultReason.STALE_STATE]
+    assert wd.category == 0 and driver.brake_requests == [True]
+    assert any("escalated to category 0 (stale_state)" in w for _, w in wd.stop_events)
+    np.testing.assert_array_equal(driver.last, 0.0)
