@@ -161,7 +161,7 @@ class Arm:
         return MonitoredWatchdog(
             robot.nq, robot.nv,
             WatchdogConfig(torque_limit=robot.torque_limit * (1 + 1e-9),
-                           stale_cycles=stale_cycles, max_consecutive_misses=0,
+                           stale_cycles=stale_cycles, max_consecutive_misses=10,
                            stop_category=self.stop_category),
             stop=JointStop(robot), monitor=MonitorConfig(period_s=DT), clock=clock)
 
