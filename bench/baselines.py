@@ -1,10 +1,26 @@
 """Baseline implementations of the per-cycle law, for the benchmarks only.
 
-- :class:`NaivePinocchioLaw`: what a user would first write with Pinocchio's Python bindings:
-  ``computeAllTerms``, dense ``M @ a + nle``, gain matrices built with ``np.diag``, fresh arrays
-  every cycle. The same law as the controller (Jᵀ only).
-- :class:`MujocoLaw`: the same law with M, h, J and J̇ from MuJoCo (``mj_fullM``, ``qfrc_bias``,
-  ``mj_jacSite``, ``mj_jacDot``) on a MuJoCo model built from the same Pinocchio model.
+The latency benchmark's baselines are the lean ones, written as well as a rival would write them
+in an afternoon (STYLE: a slow baseline makes a ratio that says nothing):
+
+- :class:`LeanPinocchioLaw`: Pinocchio's Python bindings, the same four calls per cycle as ours
+  (``forwardKinematics(q, v, â)``, ``computeFrameJacobian``, ``getFrameClassicalAcceleration``,
+  one ``rnea`` for M̂ â + ĥ), preallocated buffers, in-place numpy, no input checks.
+- :class:`LeanFloatLaw`: the same with the per-axis task arithmetic in Python floats, faster than
+  numpy calls on 3- to 6-vectors.
+- :class:`LeanMujocoLaw` / :class:`LeanFloatMujocoLaw`: the same law on MuJoCo's minimal calls
+  (``mj_kinematics``, ``mj_comPos``, ``mj_comVel``, ``mj_rne``, ``mj_jacSite``, ``mj_jacDot``).
+
+First attempts, kept to show what the avoidable work costs (``*_first_attempt`` in the report):
+
+- :class:`NaivePinocchioLaw`: ``computeAllTerms`` plus a ``triu`` symmetrisation of M that one
+  ``rnea`` makes unnecessary, dense ``M @ a + nle``, six ``np.diag`` gain matrices built every
+  cycle, list comprehensions, ``concatenate`` and fancy indexing, fresh arrays every cycle.
+- :class:`MujocoLaw`: the same task-space code with M, h, J and J̇ from MuJoCo (``mj_fwdPosition``,
+  ``mj_fwdVelocity``, ``mj_fullM``, ``mj_jacSite``, ``mj_jacDot``), ``vstack`` of the Jacobians.
+
+Every one computes the same law as the controller (Jᵀ only); the MuJoCo ones on a MuJoCo model
+built from the same Pinocchio model (:func:`build_mujoco_model`).
 - :class:`ResolvedAccelerationLaw`: resolved-acceleration control through J⁺ or damped least
   squares, the singularity benchmark's baselines. It inverts the Jacobian; this lives here, never in
   ``controller/``, which uses Jᵀ only (paper §IV(2)).
@@ -128,7 +144,10 @@ class TaskState:
 
 
 class NaivePinocchioLaw:
-    """Straightforward Pinocchio-Python implementation of SPEC §2 (eqs. 2-6), Jᵀ only.
+    """First-attempt Pinocchio-Python implementation of SPEC §2 (eqs. 2-6), Jᵀ only.
+
+    Not the benchmark's baseline any more (:class:`LeanPinocchioLaw` is): kept as
+    ``naive_first_attempt`` to show what its avoidable work costs.
 
     ``tau = M(q) a_hat + h(q, v) + Jᵀ F``, clamped to the torque limits; M, h and the joint
     Jacobians from ``computeAllTerms``, a second kinematics pass at ``(q, v, a_hat)`` for Ẍ,
@@ -279,7 +298,10 @@ def build_mujoco_model(model: pin.Model, frame_ids: list[int]) -> tuple[Any, lis
 
 
 class MujocoLaw:
-    """The same law with the dynamics and kinematics computed by MuJoCo.
+    """The same law with the dynamics and kinematics computed by MuJoCo (first attempt).
+
+    Not the benchmark's baseline any more (:class:`LeanMujocoLaw` is): kept as
+    ``mujoco_first_attempt``.
 
     Per cycle: ``mj_fwdPosition``, ``mj_fwdVelocity`` (``qfrc_bias`` = h), ``mj_fullM``,
     ``mj_jacSite`` and ``mj_jacDot`` at the control point, then the same task-space maths as
@@ -435,3 +457,410 @@ class ResolvedAccelerationLaw:
             a_star = J.T @ np.linalg.solve(J @ J.T + self.lam**2 * np.eye(p.m), rhs)
         s.e = e
         return pin.rnea(model, data, q, v, a_star).copy()
+
+
+# ----------------------------------------------------------------------------------------------
+# The lean baselines: what a competent engineer writes in an afternoon (issue 12).
+# ----------------------------------------------------------------------------------------------
+_max_reduce = np.maximum.reduce
+
+
+def _selector(index: np.ndarray) -> slice | np.ndarray:
+    """A basic slice for consecutive ascending indices (a view, no copy), else the indices."""
+    idx = [int(i) for i in index]
+    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+        return slice(idx[0], idx[0] + len(idx))
+    return np.asarray(idx, dtype=np.intp)
+
+
+def _pick(src: np.ndarray, sel: slice | np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``src[sel]``: a view for a slice, else gathered into ``out`` (no allocation)."""
+    if type(sel) is slice:
+        return src[sel]
+    np.take(src, sel, axis=0, out=out, mode="clip")
+    return out
+
+
+class LeanTask:
+    """Task-space half of the law with preallocated buffers and in-place numpy (no checks).
+
+    Per cycle, from the task rows of X (position p, rotation R), Ẋ = J v, Ẍ and F_e::
+
+        δ̈ = M_o⁻¹ (F_e − B_o δ̇ − K_o δ);  δ̇ += h δ̈;  δ += h δ̇           (eq. 6)
+        e_d = X_d − X, e = X_m − X   (rotation rows: log3(R_d Rᵀ), log3(exp3(δ) R_d Rᵀ))
+        ė = Ẋ_d + δ̇ − Ẋ;  ∫e += h e unless the last output saturated, within ±clamp
+        F = M_o(Ẍ_d − Ẍ) + B_o(Ẋ_d − Ẋ) + K_o e_d + K_p e + K_v ė + K_i ∫e   (eqs. 4-5)
+
+    Args:
+        params: Law parameters (position rows first, rows 3-5 for a pose task).
+    """
+
+    def __init__(self, params: LawParams) -> None:
+        p = params
+        m = p.m
+        self.m = m
+        self.pose = p.pose
+        self.npos = int(np.sum(p.rows < 3))
+        self.pos_sel = _selector(p.rows[: self.npos])
+        self.Mo, self.Bo, self.Ko = p.inertia.copy(), p.damping.copy(), p.stiffness.copy()
+        self.Kp, self.Kv, self.Ki = p.kp.copy(), p.kv.copy(), p.ki.copy()
+        self.inv_Mo = 1.0 / p.inertia
+        self.clamp = p.integral_clamp.copy()
+        self.neg_clamp = -self.clamp
+        z = np.zeros
+        self.x_d, self.xd_d, self.xdd_d = z(self.npos), z(m), z(m)
+        self.R_d = np.eye(3)
+        self.delta, self.delta_dot, self.integral = z(m), z(m), z(m)
+        self.e_d, self.e, self.e_dot, self.vel_err = z(m), z(m), z(m), z(m)
+        self.dd, self.t, self.F = z(m), z(m), z(m)
+        self.p_sel = z(self.npos)
+        self.RdRt, self.R_tmp = np.eye(3), np.eye(3)
+        self.saturated = False
+
+    def reset(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        """Target at the current pose (X_d := X, R_d := R), X_m := X_d, ∫e := 0."""
+        self.x_d[:] = _pick(position, self.pos_sel, self.p_sel)
+        self.R_d[:] = rotation
+        for buf in (self.xd_d, self.xdd_d, self.delta, self.delta_dot, self.integral):
+            buf.fill(0.0)
+        self.saturated = False
+
+    def force(self, h: float, position: np.ndarray, rotation: np.ndarray, x_dot: np.ndarray,
+              x_ddot: np.ndarray, f_e: np.ndarray) -> np.ndarray:
+        """Task force F (m,) of one cycle, integrating eq. 6 and ∫e by ``h`` [s] (0: neither)."""
+        e_d, e, t, npos = self.e_d, self.e, self.t, self.npos
+        np.subtract(self.x_d, _pick(position, self.pos_sel, self.p_sel), out=e_d[:npos])
+        if h > 0.0:
+            dd = self.dd
+            np.multiply(self.Bo, self.delta_dot, out=dd)
+            np.subtract(f_e, dd, out=dd)
+            np.multiply(self.Ko, self.delta, out=t)
+            dd -= t
+            dd *= self.inv_Mo
+            dd *= h
+            self.delta_dot += dd
+            np.multiply(self.delta_dot, h, out=t)
+            self.delta += t
+        np.add(e_d[:npos], self.delta[:npos], out=e[:npos])
+        if self.pose:
+            RdRt = np.matmul(self.R_d, rotation.T, out=self.RdRt)
+            e_d[3:] = pin.log3(RdRt)
+            e[3:] = pin.log3(np.matmul(pin.exp3(self.delta[3:]), RdRt, out=self.R_tmp))
+        vel_err = np.subtract(self.xd_d, x_dot, out=self.vel_err)  # Ẋ_d − Ẋ
+        np.add(vel_err, self.delta_dot, out=self.e_dot)  # ė = Ẋ_m − Ẋ
+        integral = self.integral
+        if h > 0.0 and not self.saturated:
+            np.multiply(e, h, out=t)
+            integral += t
+            np.minimum(integral, self.clamp, out=integral)
+            np.maximum(integral, self.neg_clamp, out=integral)
+        F = np.subtract(self.xdd_d, x_ddot, out=self.F)
+        F *= self.Mo
+        for gain, err in ((self.Bo, vel_err), (self.Ko, e_d), (self.Kp, e), (self.Kv, self.e_dot),
+                          (self.Ki, integral)):
+            np.multiply(gain, err, out=t)
+            F += t
+        return F
+
+
+class FloatTask:
+    """:class:`LeanTask` with the per-axis arithmetic in Python floats (lists, one loop).
+
+    For task dimensions of 3 to 6, a Python float operation costs a fraction of a numpy call
+    on a small array, so the same maths runs faster as one loop over the axes; only the
+    rotation logs (``pin.log3`` / ``exp3``) and the mat-vecs around it stay in numpy.
+
+    Args:
+        params: Law parameters (position rows first, rows 3-5 for a pose task).
+    """
+
+    def __init__(self, params: LawParams) -> None:
+        p = params
+        self.m = p.m
+        self.pose = p.pose
+        self.npos = int(np.sum(p.rows < 3))
+        self.pos_axes = [int(r) for r in p.rows[: self.npos]]
+        self.inv_mo = (1.0 / p.inertia).tolist()
+        self.bo, self.ko = p.damping.tolist(), p.stiffness.tolist()
+        # Per axis, for the force loop: (M_o, B_o, K_o, K_p, K_v, K_i, clamp).
+        self.gains = list(zip(*(np.asarray(g, dtype=float).tolist() for g in (
+            p.inertia, p.damping, p.stiffness, p.kp, p.kv, p.ki, p.integral_clamp))))
+        m = self.m
+        self.x_d = [0.0] * self.npos
+        self.xd_d, self.xdd_d = [0.0] * m, [0.0] * m
+        self.delta, self.delta_dot, self.integral = [0.0] * m, [0.0] * m, [0.0] * m
+        self.R_d = np.eye(3)
+        self.RdRt, self.R_tmp = np.eye(3), np.eye(3)
+        self.d_rot = np.zeros(3)
+        self.F = np.zeros(m)
+        self.saturated = False
+
+    def reset(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        """Target at the current pose (X_d := X, R_d := R), X_m := X_d, ∫e := 0."""
+        pos = position.tolist()
+        self.x_d = [pos[a] for a in self.pos_axes]
+        self.R_d[:] = rotation
+        m = self.m
+        self.xd_d, self.xdd_d = [0.0] * m, [0.0] * m
+        self.delta, self.delta_dot, self.integral = [0.0] * m, [0.0] * m, [0.0] * m
+        self.saturated = False
+
+    def force(self, h: float, position: np.ndarray, rotation: np.ndarray, x_dot: np.ndarray,
+              x_ddot: np.ndarray, f_e: np.ndarray) -> np.ndarray:
+        """As :meth:`LeanTask.force`; ``x_dot``, ``x_ddot``, ``f_e`` are the task rows (m,)."""
+        delta, delta_dot = self.delta, self.delta_dot
+        if h > 0.0:
+            for i, (f, inv_m, b, k) in enumerate(zip(f_e.tolist(), self.inv_mo, self.bo, self.ko)):
+                dv = delta_dot[i] + h * ((f - b * delta_dot[i] - k * delta[i]) * inv_m)
+                delta_dot[i] = dv
+                delta[i] += h * dv
+        pos = position.tolist()
+        e_d = [xd - pos[a] for xd, a in zip(self.x_d, self.pos_axes)]
+        e = [ed + d for ed, d in zip(e_d, delta)]
+        if self.pose:
+            RdRt = np.matmul(self.R_d, rotation.T, out=self.RdRt)
+            e_d += pin.log3(RdRt).tolist()
+            self.d_rot[:] = delta[3:]
+            e += pin.log3(np.matmul(pin.exp3(self.d_rot), RdRt, out=self.R_tmp)).tolist()
+        integrate = h > 0.0 and not self.saturated
+        integral = self.integral
+        F = []
+        for i, (xdot, xddot, xd_d, xdd_d, ed, ei, dv, g) in enumerate(zip(
+                x_dot.tolist(), x_ddot.tolist(), self.xd_d, self.xdd_d, e_d, e, delta_dot,
+                self.gains)):
+            mo, bo, ko, kp, kv, ki, clamp = g
+            vel_err = xd_d - xdot
+            if integrate:
+                s = integral[i] + h * ei
+                integral[i] = clamp if s > clamp else (-clamp if s < -clamp else s)
+            F.append(mo * (xdd_d - xddot) + bo * vel_err + ko * ed + kp * ei
+                     + kv * (vel_err + dv) + ki * integral[i])
+        self.F[:] = F
+        return self.F
+
+
+class _LeanArm:
+    """Joint-space half shared by the lean laws: â, the world wrench, τ = base + Jᵀ F, clipping."""
+
+    def _init_joint(self, nv: int, params: LawParams, float_task: bool) -> None:
+        p = self.p = params
+        self.task: LeanTask | FloatTask = FloatTask(p) if float_task else LeanTask(p)
+        self.rate = -2.0 * math.pi * p.acc_cutoff_hz
+        self.max_dt = p.max_dt
+        self.a_hat, self.v_prev, self.tmp_nv, self.tau = (np.zeros(nv) for _ in range(4))
+        self.limit, self.neg_limit = p.tau_limit.copy(), -p.tau_limit
+        self.row_sel = _selector(p.rows)
+        self.lever_on = p.pose and p.sensor_frame_id != p.frame_id
+        self.fw, self.lever = np.zeros(6), np.zeros(3)
+        m = p.m
+        self.x_dot, self.x_ddot, self.f_e, self.J = np.zeros(m), np.zeros(m), np.zeros(m), None
+
+    def _estimate(self, v: np.ndarray, dt: float) -> float:
+        """â ← â + α ((v − v_prev)/dt − â), α = 1 − exp(−2π f_c dt); returns h = min(dt, max_dt)."""
+        h = 0.0
+        if dt > 0.0:
+            h = dt if dt < self.max_dt else self.max_dt
+            alpha = 1.0 - math.exp(self.rate * dt)
+            tmp, a_hat = self.tmp_nv, self.a_hat
+            np.subtract(v, self.v_prev, out=tmp)
+            tmp *= alpha / dt
+            a_hat *= 1.0 - alpha
+            a_hat += tmp
+        self.v_prev[:] = v
+        return h
+
+    def _world_wrench(self, wrench: np.ndarray, R_s: np.ndarray, p_s: np.ndarray,
+                      p_e: np.ndarray) -> np.ndarray:
+        """Task rows of the sensed wrench in world axes (moment about the control point)."""
+        fw = self.fw
+        np.dot(R_s, wrench[:3], out=fw[:3])
+        if self.p.pose:
+            np.dot(R_s, wrench[3:], out=fw[3:])
+            if self.lever_on:  # m_e = m_s + (p_s − p_e) × f, by hand (np.cross is slow on 3-vectors)
+                rx, ry, rz = (p_s - p_e).tolist()
+                fx, fy, fz = fw[:3].tolist()
+                fw[3] += ry * fz - rz * fy
+                fw[4] += rz * fx - rx * fz
+                fw[5] += rx * fy - ry * fx
+        return _pick(fw, self.row_sel, self.f_e)
+
+    def _torque(self, base: np.ndarray, J: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """τ = base + Jᵀ F clipped to ±limit; remembers saturation for the anti-windup."""
+        tau, tmp = self.tau, self.tmp_nv
+        np.dot(F, J, out=tau)
+        tau += base
+        np.abs(tau, out=tmp)
+        tmp -= self.limit
+        sat = bool(_max_reduce(tmp) > 0.0)
+        self.task.saturated = sat
+        if sat:
+            np.minimum(tau, self.limit, out=tau)
+            np.maximum(tau, self.neg_limit, out=tau)
+        return tau
+
+
+class LeanPinocchioLaw(_LeanArm):
+    """The law written lean on Pinocchio's Python bindings: the baseline a rival would write.
+
+    Per cycle the same four Pinocchio calls as ours (``forwardKinematics(q, v, â)``,
+    ``computeFrameJacobian``, ``getFrameClassicalAcceleration``, ``rnea(q, v, â)`` for
+    M̂ â + ĥ; ``updateFramePlacement`` of the sensor frame when it differs), preallocated
+    buffers, in-place numpy, task rows as views, no input checks; ``τ = rnea + Jᵀ F`` clipped.
+
+    Args:
+        model: Pinocchio model.
+        params: Law parameters.
+        float_task: Per-axis task arithmetic in Python floats (:class:`FloatTask`) instead of
+            in-place numpy (:class:`LeanTask`).
+    """
+
+    def __init__(self, model: pin.Model, params: LawParams, float_task: bool = False) -> None:
+        self.model = model
+        self.data = model.createData()
+        self._init_joint(model.nv, params, float_task)
+        self.fid, self.sid = params.frame_id, params.sensor_frame_id
+        oMf, oMs = self.data.oMf[self.fid], self.data.oMf[self.sid]
+        self.p_e, self.R = oMf.translation, oMf.rotation  # views, refreshed in place
+        self.p_s, self.R_s = oMs.translation, oMs.rotation
+        self.J = np.zeros((params.m, model.nv))
+
+    def reset(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Activate at (q, v): target at the current pose, â := 0.
+
+        Args:
+            q: Joint positions (nq,) [rad].
+            v: Joint velocities (nv,) [rad/s].
+        """
+        pin.framesForwardKinematics(self.model, self.data, q)
+        self.task.reset(self.p_e, self.R)
+        self.a_hat.fill(0.0)
+        self.v_prev[:] = v
+
+    def update(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> np.ndarray:
+        """One control cycle (arguments as :meth:`NaivePinocchioLaw.update`).
+
+        Returns:
+            Joint torques (nv,) [N·m]: the law's own buffer, overwritten by the next cycle.
+        """
+        model, data, a_hat = self.model, self.data, self.a_hat
+        h = self._estimate(v, dt)
+        pin.forwardKinematics(model, data, q, v, a_hat)
+        J = _pick(pin.computeFrameJacobian(model, data, q, self.fid, LWA), self.row_sel, self.J)
+        if self.sid != self.fid:
+            pin.updateFramePlacement(model, data, self.sid)
+        acc = pin.getFrameClassicalAcceleration(model, data, self.fid, LWA).vector
+        x_ddot = _pick(acc, self.row_sel, self.x_ddot)
+        x_dot = np.dot(J, v, out=self.x_dot)
+        f_e = self._world_wrench(wrench, self.R_s, self.p_s, self.p_e)
+        F = self.task.force(h, self.p_e, self.R, x_dot, x_ddot, f_e)
+        return self._torque(pin.rnea(model, data, q, v, a_hat), J, F)
+
+
+class LeanMujocoLaw(_LeanArm):
+    """The law written lean on MuJoCo: its minimal calls, the same task half as the lean Pinocchio.
+
+    Per cycle: ``mj_kinematics``, ``mj_comPos``, ``mj_comVel`` (what the next three need),
+    ``mj_rne(flg_acc=1)`` with ``qacc = â`` for M â + h (plus ``armature · â``, which
+    ``mj_rne`` leaves out and ``mj_fullM`` includes), ``mj_jacSite`` and ``mj_jacDot`` at the
+    control point (Ẍ = J â + J̇ v); no ``mj_fullM``, no dense M. The MuJoCo model is
+    :func:`build_mujoco_model` of the same Pinocchio model.
+
+    Args:
+        model: Pinocchio model (1-DOF joints; continuous joints map onto hinges).
+        params: Law parameters.
+        float_task: As :class:`LeanPinocchioLaw`.
+    """
+
+    def __init__(self, model: pin.Model, params: LawParams, float_task: bool = False) -> None:
+        import mujoco
+
+        self.mj = mujoco
+        nv = model.nv
+        self._init_joint(nv, params, float_task)
+        fids = [params.frame_id, params.sensor_frame_id]
+        self.m, (self.site, self.sensor_site) = build_mujoco_model(model, fids)
+        self.d = mujoco.MjData(self.m)
+        self.body = int(self.m.site_bodyid[self.site])
+        d = self.d
+        self.p_e, self.R = d.site_xpos[self.site], d.site_xmat[self.site].reshape(3, 3)
+        self.p_s = d.site_xpos[self.sensor_site]
+        self.R_s = d.site_xmat[self.sensor_site].reshape(3, 3)
+        self.J6, self.Jd6 = np.zeros((6, nv)), np.zeros((6, nv))
+        self.J = _pick(self.J6, self.row_sel, np.zeros((params.m, nv)))
+        self.Jd = _pick(self.Jd6, self.row_sel, np.zeros((params.m, nv)))
+        # Rotation rows of J only for a pose task (mj_jac* skip a None block).
+        self.jacr = self.J6[3:] if params.pose else None
+        self.jdr = self.Jd6[3:] if params.pose else None
+        self.armature = self.m.dof_armature.copy()
+        self.armature_on = bool(self.armature.any())
+        self.rne = np.zeros(nv)
+        self.tmp_m = np.zeros(params.m)
+        # Continuous joints (nq = 2: cos, sin) become hinge angles; other joints copy through
+        # (one slice copy when Pinocchio's q and MuJoCo's qpos have the same layout).
+        self.direct: list[tuple[int, int]] = []
+        self.continuous: list[tuple[int, int]] = []
+        for j in range(1, model.njoints):
+            jid = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_JOINT, model.names[j])
+            pair = (model.joints[j].idx_q, int(self.m.jnt_qposadr[jid]))
+            (self.continuous if model.joints[j].nq == 2 else self.direct).append(pair)
+        self.q_direct = not self.continuous and all(iq == adr for iq, adr in self.direct)
+
+    def _set_qpos(self, q: np.ndarray) -> None:
+        if self.q_direct:
+            self.d.qpos[:] = q
+            return
+        qpos = self.d.qpos
+        for iq, adr in self.direct:
+            qpos[adr] = q[iq]
+        for iq, adr in self.continuous:
+            qpos[adr] = math.atan2(q[iq + 1], q[iq])
+
+    def reset(self, q: np.ndarray, v: np.ndarray) -> None:
+        """See :meth:`LeanPinocchioLaw.reset` (the target pose is read from MuJoCo)."""
+        self._set_qpos(q)
+        self.mj.mj_kinematics(self.m, self.d)
+        self.task.reset(self.p_e, self.R)
+        self.a_hat.fill(0.0)
+        self.v_prev[:] = v
+
+    def update(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray, dt: float) -> np.ndarray:
+        """One control cycle (arguments and result as :meth:`LeanPinocchioLaw.update`)."""
+        mj, m, d, a_hat = self.mj, self.m, self.d, self.a_hat
+        h = self._estimate(v, dt)
+        self._set_qpos(q)
+        d.qvel[:] = v
+        d.qacc[:] = a_hat
+        mj.mj_kinematics(m, d)
+        mj.mj_comPos(m, d)
+        mj.mj_comVel(m, d)
+        mj.mj_rne(m, d, 1, self.rne)
+        mj.mj_jacSite(m, d, self.J6[:3], self.jacr, self.site)
+        mj.mj_jacDot(m, d, self.Jd6[:3], self.jdr, self.p_e, self.body)
+        J, Jd, sel = self.J, self.Jd, self.row_sel
+        if type(sel) is not slice:
+            np.take(self.J6, sel, axis=0, out=J)
+            np.take(self.Jd6, sel, axis=0, out=Jd)
+        x_dot = np.dot(J, v, out=self.x_dot)
+        x_ddot = np.dot(J, a_hat, out=self.x_ddot)
+        x_ddot += np.dot(Jd, v, out=self.tmp_m)
+        f_e = self._world_wrench(wrench, self.R_s, self.p_s, self.p_e)
+        F = self.task.force(h, self.p_e, self.R, x_dot, x_ddot, f_e)
+        base = self.rne
+        if self.armature_on:
+            np.multiply(self.armature, a_hat, out=self.tmp_nv)
+            base += self.tmp_nv
+        return self._torque(base, J, F)
+
+
+class LeanFloatLaw(LeanPinocchioLaw):
+    """:class:`LeanPinocchioLaw` with the per-axis task arithmetic in Python floats (:class:`FloatTask`)."""
+
+    def __init__(self, model: pin.Model, params: LawParams) -> None:
+        super().__init__(model, params, float_task=True)
+
+
+class LeanFloatMujocoLaw(LeanMujocoLaw):
+    """:class:`LeanMujocoLaw` with the per-axis task arithmetic in Python floats (:class:`FloatTask`)."""
+
+    def __init__(self, model: pin.Model, params: LawParams) -> None:
+        super().__init__(model, params, float_task=True)

@@ -1,9 +1,14 @@
-"""Per-cycle latency of one full control cycle: ours against the C++ floor, MuJoCo and naive Python.
+"""Per-cycle latency of one full control cycle: ours against lean baselines and the C++ floor.
 
 Every implementation runs the same law with the controller's own parameters on the same input
 sequence (:mod:`bench.common`); their torques are cross-checked against ours before timing
-(``agreement``: max |τ − τ_ours| over the sequence [N·m]). Python implementations are timed in
-interleaved blocks (ours, naive, MuJoCo, ours, ...) so that a noisy neighbour slows all of them
+(``agreement``: max |τ − τ_ours| over the sequence [N·m]). The baselines are the lean ones of
+:mod:`bench.baselines` (``lean_python``, ``lean_python_float``, ``lean_mujoco``,
+``lean_mujoco_float``: what a rival writes in an afternoon), beside the first attempts that
+carried avoidable work (``naive_first_attempt``, ``mujoco_first_attempt``). ``ours`` is
+``ImpedanceController.update`` in Python; ``ours_python`` repeats its figures under that name
+(``same_as``), for reports that set it beside a native cycle. Python implementations are timed
+in interleaved blocks (ours, lean, ..., ours, ...) so that a noisy neighbour slows all of them
 alike; the C++ floor runs as a subprocess once per block. The garbage collector is disabled while
 timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
 ``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
@@ -22,7 +27,15 @@ from typing import Any
 import numpy as np
 
 from bench import cpp_floor
-from bench.baselines import MujocoLaw, NaivePinocchioLaw, mujoco_available
+from bench.baselines import (
+    LeanFloatLaw,
+    LeanFloatMujocoLaw,
+    LeanMujocoLaw,
+    LeanPinocchioLaw,
+    MujocoLaw,
+    NaivePinocchioLaw,
+    mujoco_available,
+)
 from bench.common import (
     InputSequence,
     Skipped,
@@ -37,6 +50,29 @@ from bench.common import (
 
 ROBOTS = ("artra3", "ur5", "panda")
 STAT_KEYS = ("p50", "p99", "p99_9", "max")
+#: What each key of ``implementations`` is (written into the report's ``config``).
+LABELS = {
+    "ours": "ImpedanceController.update (Python, input checks, refusable cycle)",
+    "ours_python": "same figures as ours, under the name a native cycle would sit beside",
+    "lean_python": "lean Pinocchio-Python baseline: ours's four Pinocchio calls, in-place numpy, "
+                   "no checks (bench.baselines.LeanPinocchioLaw)",
+    "lean_python_float": "lean_python with the per-axis task arithmetic in Python floats "
+                         "(LeanFloatLaw)",
+    "lean_mujoco": "lean MuJoCo baseline: mj_kinematics, mj_comPos, mj_comVel, mj_rne, "
+                   "mj_jacSite, mj_jacDot, in-place numpy (LeanMujocoLaw)",
+    "lean_mujoco_float": "lean_mujoco with the per-axis task arithmetic in Python floats "
+                         "(LeanFloatMujocoLaw)",
+    "naive_first_attempt": "first attempt, avoidable work left in: computeAllTerms + triu, np.diag "
+                           "gains every cycle, fresh arrays (NaivePinocchioLaw)",
+    "mujoco_first_attempt": "first attempt on MuJoCo: mj_fwdPosition/Velocity, mj_fullM, vstack, "
+                            "np.diag gains (MujocoLaw)",
+    "cpp_floor": "the same law in C++ against Pinocchio (bench/cpp/law.cpp, g++ -O3)",
+    "python_pin_calls": "ours's Pinocchio calls alone from Python, no law (not cross-checked)",
+    "ours_qp_allocation": "ours with the proxsuite QP torque allocation under tight limits",
+    "ours_clip_tight": "ours with per-joint clipping under the same tight limits",
+}
+#: The lean baselines, the reference of every ratio the docs quote.
+LEAN_KEYS = ("lean_python", "lean_python_float", "lean_mujoco", "lean_mujoco_float")
 
 
 class PinocchioCallsFloor:
@@ -158,13 +194,24 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     ctrl = make_controller(robot)
     params = params_from_controller(ctrl)
     inputs = make_inputs(robot.model, robot.q_home)
-    laws: dict[str, Any] = {"ours": ctrl, "naive_python": NaivePinocchioLaw(robot.model, params)}
+    laws: dict[str, Any] = {
+        "ours": ctrl,
+        "lean_python": LeanPinocchioLaw(robot.model, params),
+        "lean_python_float": LeanFloatLaw(robot.model, params),
+    }
     skipped: dict[str, Skipped] = {}
     mj_reason = mujoco_available()
+    mj_laws = {"lean_mujoco": LeanMujocoLaw, "lean_mujoco_float": LeanFloatMujocoLaw}
+    for key, cls in mj_laws.items():
+        if mj_reason is None:
+            laws[key] = cls(robot.model, params)
+        else:
+            skipped[key] = Skipped(mj_reason)
+    laws["naive_first_attempt"] = NaivePinocchioLaw(robot.model, params)
     if mj_reason is None:
-        laws["mujoco"] = MujocoLaw(robot.model, params)
+        laws["mujoco_first_attempt"] = MujocoLaw(robot.model, params)
     else:
-        skipped["mujoco"] = Skipped(mj_reason)
+        skipped["mujoco_first_attempt"] = Skipped(mj_reason)
     exe = cpp_floor.ensure_built(allow_build)
     if isinstance(exe, Skipped):
         skipped["cpp_floor"] = exe
@@ -176,6 +223,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     for key, law in laws.items():
         if key != "ours":
             agreement[key] = float(np.abs(_run_sequence(law, inputs) - ref).max())
+    agreement["ours_python"] = 0.0  # the same object as ours
 
     # The QP allocation's cost: limits at half the unconstrained peak torque of the sequence.
     from controller.allocation import AllocationConfig
@@ -217,12 +265,14 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
                     out = cpp.run(exe, "time", warmup, per_block)
                     samples["cpp_floor"].append(out["ns"])
 
-    impls: dict[str, Any] = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
+    stats = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
+    ours = stats["ours"]
+    impls: dict[str, Any] = {"ours": ours, "ours_python": {**ours, "same_as": "ours"}}
+    impls.update({k: st for k, st in stats.items() if k != "ours"})
     impls.update({k: s.to_json() for k, s in skipped.items()})
-    ours = impls["ours"]
     ratio: dict[str, Any] = {}
     for key, st in impls.items():
-        if key != "ours" and "p50" in st:
+        if key != "ours" and "p50" in st and "same_as" not in st:
             ratio[key] = {s: st[s] / ours[s] for s in STAT_KEYS}
     allocations = {
         key: allocations_per_cycle(steps[key], len(inputs), alloc_cycles)
@@ -260,7 +310,8 @@ def run(quick: bool = False, robots: tuple[str, ...] = ROBOTS) -> dict[str, Any]
     out: dict[str, Any] = {
         "config": {"cycles": cycles, "warmup_per_block": warmup, "blocks": blocks,
                    "dt_s": 1e-3, "gc": "disabled while timing", "quick": quick,
-                   "clock": "time.perf_counter_ns / std::chrono::steady_clock"},
+                   "clock": "time.perf_counter_ns / std::chrono::steady_clock",
+                   "implementations": LABELS},
         "robots": {},
     }
     for name in robots:
@@ -275,17 +326,25 @@ def format_report(section: dict[str, Any]) -> str:
         lines.append(f"  {name} (nv={r['nv']}, task {r['task']}, {r['mode']}):")
         for key, st in r["implementations"].items():
             if "skipped" in st:
-                lines.append(f"    {key:<17} skipped: {st['skipped']}")
+                lines.append(f"    {key:<20} skipped: {st['skipped']}")
+                continue
+            if "same_as" in st:
+                lines.append(f"    {key:<20} = {st['same_as']}")
                 continue
             rat = r["ratio_to_ours"].get(key)
             rtxt = ("  ratio p50 {p50:.2f} p99 {p99:.2f} p99.9 {p99_9:.2f} max {max:.2f}"
                     .format(**rat)) if rat else ""
             lines.append(
-                f"    {key:<17} p50 {st['p50']:8.2f}  p99 {st['p99']:8.2f}  p99.9 {st['p99_9']:8.2f}"
+                f"    {key:<20} p50 {st['p50']:8.2f}  p99 {st['p99']:8.2f}  p99.9 {st['p99_9']:8.2f}"
                 f"  max {st['max']:9.2f}  (n={st['n']}){rtxt}"
             )
         cpp = r["implementations"].get("cpp_floor", {})
         ours_p50 = r["implementations"]["ours"]["p50"]
+        lean = [(k, r["implementations"][k]["p50"]) for k in LEAN_KEYS
+                if "p50" in r["implementations"].get(k, {})]
+        if lean:
+            lines.append("    ours / lean baseline at p50 (> 1: ours slower): " + ", ".join(
+                f"{k} {ours_p50 / p50:.2f}x" for k, p50 in lean))
         if "p50" in cpp:
             lines.append(f"    ours / C++ floor at p50: {ours_p50 / cpp['p50']:.1f}x")
         calls = r["implementations"].get("python_pin_calls", {})
@@ -299,7 +358,7 @@ def format_report(section: dict[str, Any]) -> str:
         lines.append(f"    torque agreement with ours, max |Δτ| [N·m]: {ag}")
         for key, a in r["allocations"].items():
             lines.append(
-                f"    alloc {key:<13} retained {a['retained_bytes_per_cycle']:6.1f} B/cycle "
+                f"    alloc {key:<20} retained {a['retained_bytes_per_cycle']:6.1f} B/cycle "
                 f"+ {a['one_time_bytes']:5.0f} B once, "
                 f"peak transient {a['peak_transient_bytes']:8.0f} B, "
                 f"{a['blocks_per_cycle']:.2f} live blocks/cycle"

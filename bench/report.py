@@ -112,11 +112,12 @@ def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         robots = list(lat["robots"])
         fig, axes = plt.subplots(1, len(robots), figsize=(4.5 * len(robots), 4), squeeze=False)
         for ax, name in zip(axes[0], robots):
-            impls = {k: v for k, v in lat["robots"][name]["implementations"].items() if "p50" in v}
+            impls = {k: v for k, v in lat["robots"][name]["implementations"].items()
+                     if "p50" in v and "same_as" not in v}  # an alias is the same bar again
             keys = list(impls)
             _bars(ax, len(keys), {stat.replace("_", "."): [impls[k][stat] for k in keys]
                                   for stat in ("p50", "p99", "p99_9")}, 0.27)
-            ax.set_xticks(list(range(len(keys))), keys, rotation=20)
+            ax.set_xticks(list(range(len(keys))), keys, rotation=35, ha="right", fontsize=7)
             ax.set_yscale("log")
             ax.set_ylabel("cycle time [µs]")
             ax.set_title(f"{name} (nv={lat['robots'][name]['nv']})")

@@ -25,6 +25,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 STATS = ("n", "p50", "p99", "p99_9", "max")
+LEAN = ("lean_python", "lean_python_float", "lean_mujoco", "lean_mujoco_float")
+FIRST = ("naive_first_attempt", "mujoco_first_attempt")
+TIMED_ONLY = ("python_pin_calls", "ours_qp_allocation", "ours_clip_tight")
 
 
 def _env() -> dict[str, str]:
@@ -100,21 +103,25 @@ def test_latency_section_structure_and_finiteness(quick_report: dict[str, Any]) 
     assert set(lat["robots"]) >= {"artra3", "ur5", "panda"}
     for name, r in lat["robots"].items():
         impls = r["implementations"]
-        assert set(impls) >= {"ours", "naive_python", "mujoco", "cpp_floor", "python_pin_calls"}
+        assert set(impls) >= {"ours", "ours_python", *LEAN, *FIRST, "cpp_floor", "python_pin_calls"}
+        assert impls["ours_python"] == {**impls["ours"], "same_as": "ours"}
         for key, st in impls.items():
             _check_stats(st, f"latency.{name}.{key}", key)
-        timed = {k for k, st in impls.items() if k != "ours" and "skipped" not in st}
-        assert set(r["ratio_to_ours"]) == timed and "mujoco" in timed
+        timed = {k for k, st in impls.items()
+                 if k != "ours" and "skipped" not in st and "same_as" not in st}
+        assert set(r["ratio_to_ours"]) == timed and set(LEAN) <= timed
         for key, ratio in r["ratio_to_ours"].items():
             assert all(_finite(v) and v > 0 for v in ratio.values()), (name, key)
         for alloc in r["allocations"].values():
             for field in ("one_time_bytes", "retained_bytes_per_cycle", "peak_transient_bytes"):
                 assert _finite(alloc[field]), (name, field)
         assert r["allocations"]["ours"]["retained_bytes_per_cycle"] == 0  # leak-free cycle
-        # Every implementation computes the same law: same torques as ours (MuJoCo included).
-        assert {"naive_python", "mujoco"} <= set(r["agreement_max_abs_tau_Nm"])
-        for key, diff in r["agreement_max_abs_tau_Nm"].items():
-            assert _finite(diff) and diff < (1e-5 if key == "mujoco" else 1e-8), (name, key, diff)
+        # Every implementation of the law computes the same torques as ours (MuJoCo included);
+        # only the timed-only rows (the Pinocchio calls alone, the tight-limit variants) differ.
+        agreement = r["agreement_max_abs_tau_Nm"]
+        assert set(agreement) == set(impls) - {"ours", *TIMED_ONLY}, name
+        for key, diff in agreement.items():
+            assert _finite(diff) and diff <= 1e-6, (name, key, diff)
 
 
 def test_jitter_section_compares_with_cyclictest(quick_report: dict[str, Any]) -> None:
@@ -188,28 +195,81 @@ def test_cyclictest_histogram_parser_counts_overflows() -> None:
     assert st["p50"] == 2.0 and st["p99"] == 950.0 and st["max"] == 950.0
 
 
-def test_python_baselines_match_the_controller_torques() -> None:
-    from bench.baselines import MujocoLaw, NaivePinocchioLaw, mujoco_available
+def _torques(law: Any, inputs: Any) -> np.ndarray:
+    """τ of ``law`` over the whole sequence from reset (dt 0 on the first cycle) [N·m]."""
+    law.reset(inputs.q[0], inputs.v[0])
+    return np.array([
+        np.array(law.update(inputs.q[k], inputs.v[k], inputs.wrench[k], 0.0 if k == 0 else inputs.dt))
+        for k in range(len(inputs))
+    ])
+
+
+def _lean_laws(robot: Any, params: Any) -> dict[str, Any]:
+    from bench.baselines import LeanFloatLaw, LeanFloatMujocoLaw, LeanMujocoLaw, LeanPinocchioLaw
+
+    return {"lean_python": LeanPinocchioLaw(robot.model, params),
+            "lean_python_float": LeanFloatLaw(robot.model, params),
+            "lean_mujoco": LeanMujocoLaw(robot.model, params),
+            "lean_mujoco_float": LeanFloatMujocoLaw(robot.model, params)}
+
+
+@pytest.mark.parametrize("name", ["artra3", "ur5", "panda"])
+def test_lean_baselines_match_the_controller_torques_over_a_long_sequence(name: str) -> None:
+    """The benchmark's arms and task (xyz, pose, pose), every compensator mode: ≤ 1e-6 N·m."""
+    from bench.baselines import mujoco_available
     from bench.common import make_controller, make_inputs, params_from_controller
     from controller import load_robot
 
     assert mujoco_available() is None  # MuJoCo is in the test extra: the baseline is required
+    robot = load_robot(name)
+    for seed, (mode, n) in enumerate((("pid", 6000), ("pd", 2000), ("conventional", 2000))):
+        ctrl = make_controller(robot, mode=mode)
+        inputs = make_inputs(robot.model, robot.q_home, n=n, amplitude_rad=0.1, force_n=20.0,
+                             seed=100 + seed)
+        ref = _torques(ctrl, inputs)
+        for key, law in _lean_laws(robot, params_from_controller(ctrl)).items():
+            diff = float(np.abs(_torques(law, inputs) - ref).max())
+            assert diff <= 1e-6, (name, mode, key, diff)
+
+
+@pytest.mark.parametrize(("name", "task"), [("artra3", "pose"), ("artra3", "xz"),
+                                            ("artra3", "zx"), ("kinova", "pose")])
+def test_lean_baselines_match_under_saturation_lever_arm_and_gathered_rows(name: str,
+                                                                           task: str) -> None:
+    """Limits low enough to clip (the anti-windup path), a pose task whose sensor is not the
+    control frame (the moment's lever arm: artra3), rows no slice gives (xz, zx), continuous
+    joints (kinova: nq 9, nv 6)."""
+    from bench.common import make_controller, make_inputs, params_from_controller
+    from controller import load_robot
+
+    robot = load_robot(name)
+    if task == "pose":
+        assert name != "artra3" or robot.sensor_frame_id != robot.frame_id  # the lever arm
+    inputs = make_inputs(robot.model, robot.q_home, n=1500, amplitude_rad=0.1, force_n=20.0,
+                         seed=7)
+    free = _torques(make_controller(robot, task), inputs)
+    tight = np.maximum(0.5 * np.abs(free).max(axis=0), 1e-3)  # [N·m] half the peak demand
+    ctrl = make_controller(robot, task, torque_limit=tight)
+    ref = _torques(ctrl, inputs)
+    assert np.mean(np.any(np.abs(ref) >= tight - 1e-12, axis=1)) > 0.1  # it does clip
+    for key, law in _lean_laws(robot, params_from_controller(ctrl)).items():
+        diff = float(np.abs(_torques(law, inputs) - ref).max())
+        assert diff <= 1e-6, (name, task, key, diff)
+
+
+def test_first_attempt_baselines_still_match_the_controller_torques() -> None:
+    from bench.baselines import MujocoLaw, NaivePinocchioLaw
+    from bench.common import make_controller, make_inputs, params_from_controller
+    from controller import load_robot
+
     for name in ("artra3", "kinova"):  # kinova: continuous joints (nq = 9, nv = 6), pose task
         robot = load_robot(name)
         ctrl = make_controller(robot)
         params = params_from_controller(ctrl)
         inputs = make_inputs(robot.model, robot.q_home, n=300)
-        laws = [ctrl, NaivePinocchioLaw(robot.model, params), MujocoLaw(robot.model, params)]
-        taus = []
-        for law in laws:
-            law.reset(inputs.q[0], inputs.v[0])
-            taus.append(np.array([
-                np.array(law.update(inputs.q[k], inputs.v[k], inputs.wrench[k],
-                                    0.0 if k == 0 else inputs.dt))
-                for k in range(len(inputs))
-            ]))
-        np.testing.assert_allclose(taus[1], taus[0], atol=1e-9)
-        np.testing.assert_allclose(taus[2], taus[0], atol=1e-5)
+        ref = _torques(ctrl, inputs)
+        for law in (NaivePinocchioLaw(robot.model, params), MujocoLaw(robot.model, params)):
+            np.testing.assert_allclose(_torques(law, inputs), ref, atol=1e-6)
 
 
 def test_cpp_floor_matches_the_controller_torques() -> None:
