@@ -28,6 +28,9 @@ from controller import CompensatorGains, ImpedanceController, TargetImpedance, T
 from rt.sim import PlantConfig, SimulatedArm
 
 MODES = ("conventional", "pd", "pid")
+#: The plants the experiment runs on: the project's own (Pinocchio's ABA, ``rt.sim``) or MuJoCo
+#: (``rt.mujoco_sim``, built from the same URDF by MuJoCo's importer).
+PLANTS = ("pinocchio", "mujoco")
 ZETAS = (0.4, 0.1)
 G = 9.81  # [m/s²]
 
@@ -55,10 +58,24 @@ class Experiment:
     # 1.0 N·m; `impedance demo --friction-scale 1` runs the worst case.
     plant_friction_scale: float = 0.25
     seed: int = 1
+    plant_engine: str = "pinocchio"  # one of PLANTS
+
+    def __post_init__(self) -> None:
+        if self.plant_engine not in PLANTS:
+            raise ValueError(f"plant_engine {self.plant_engine!r}: expected one of {PLANTS}")
 
     def plant(self) -> PlantConfig:
         """The simulated geared arm of the experiment (SPEC §4): lag, friction, armature, noise."""
         return PlantConfig(mass_scale=self.plant_mass_scale, friction_scale=self.plant_friction_scale)
+
+    def make_arm(self, robot: Any, plant: PlantConfig | None = None) -> Any:
+        """The simulated arm on :attr:`plant_engine`, with :meth:`plant` (or ``plant``)."""
+        cfg = plant or self.plant()
+        if self.plant_engine == "mujoco":
+            from rt.mujoco_sim import MujocoArm
+
+            return MujocoArm(robot, cfg, seed=self.seed)
+        return SimulatedArm(robot, cfg, seed=self.seed)
 
     def impedance(self, zeta: float) -> TargetImpedance:
         """The target impedance (x, z), vertical damping ratio ``zeta``."""
@@ -129,7 +146,7 @@ def run_case(
     """Simulate one case; returns the metrics and the traces."""
     robot = load_robot("artra2")
     ctrl = exp.controller(robot, zeta, mode)
-    arm = SimulatedArm(robot, plant or exp.plant(), seed=exp.seed)
+    arm = exp.make_arm(robot, plant)
     arm.reset()
     dt = exp.control_dt
     n = int(round(exp.duration / dt))
@@ -215,7 +232,7 @@ def format_table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(results: list[dict], path: Path) -> None:
+def plot(results: list[dict], path: Path, plant_engine: str = "pinocchio") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -240,7 +257,10 @@ def plot(results: list[dict], path: Path) -> None:
                 f"steady err {1e3 * r['steady_state_error_m']:.2f} mm",
                 transform=ax.transAxes, ha="right", va="bottom", fontsize=8)
     axes[0][0].legend(loc="upper right", fontsize=8)
-    fig.suptitle("Step response to a 0.5 kg load: simulated geared ARTRA arm, 2 DOF vertical plane")
+    title = "Step response to a 0.5 kg load: simulated geared ARTRA arm, 2 DOF vertical plane"
+    if plant_engine != "pinocchio":
+        title += f" ({plant_engine} plant)"
+    fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -253,7 +273,7 @@ def to_json(results: list[dict]) -> dict:
 
 def main(args: argparse.Namespace) -> int:
     exp = Experiment(duration=args.duration, seed=args.seed,
-                     plant_friction_scale=args.friction_scale)
+                     plant_friction_scale=args.friction_scale, plant_engine=args.plant)
     try:
         results = run_all(exp, jobs=args.jobs)
     except PoolInterrupted as stop:
@@ -263,7 +283,7 @@ def main(args: argparse.Namespace) -> int:
             print(format_table([stop.done[i] for i in sorted(stop.done)]))
         return 130
     print("Paper's experiment (Fig. 6): 0.5 kg load step at t = 1 s, errors against the ideal "
-          "target-impedance response")
+          "target-impedance response" + ("" if args.plant == "pinocchio" else f", {args.plant} plant"))
     print(format_table(results))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -271,7 +291,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"wrote {args.json}")
     if args.plot:
         try:
-            plot(results, Path(args.plot))
+            plot(results, Path(args.plot), exp.plant_engine)
             print(f"wrote {args.plot}")
         except ImportError:
             print("matplotlib is not installed: pip install -e '.[plot]' for the figure",
@@ -293,6 +313,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--friction-scale", type=nonnegative_float(10.0),
                    default=Experiment.plant_friction_scale,
                    help="plant Coulomb friction as a fraction of the URDF's (3.4%% of rated)")
+    p.add_argument("--plant", choices=PLANTS, default="pinocchio",
+                   help="the simulated arm: the project's own (Pinocchio) or MuJoCo's")
     p.add_argument("--jobs", type=int_range(1, 256), default=None,
                    help="worker processes (default: all cores)")
     p.set_defaults(func=main)

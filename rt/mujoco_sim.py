@@ -88,8 +88,8 @@ class ModelMismatchError(ConfigError):
 
 
 def stripped_urdf(robot: Robot) -> str:
-    """The arm's URDF text for MuJoCo's importer: no visual/collision geometry, the robot's
-    locked joints fixed, the compiler options of the module docstring."""
+    """The arm's URDF text for MuJoCo's importer: no visual/collision geometry, no joint range,
+    the robot's locked joints fixed, the compiler options of the module docstring."""
     root = ET.fromstring(robot.urdf_path.read_text())
     for link in root.iter("link"):
         for tag in ("visual", "collision"):
@@ -105,6 +105,9 @@ def stripped_urdf(robot: Robot) -> str:
             for e in list(joint):
                 if e.tag in ("axis", "limit", "dynamics", "mimic", "safety_controller", "calibration"):
                     joint.remove(e)
+    for limit in root.iter("limit"):  # joint limits are off on both plants; MuJoCo would warn
+        for key in ("lower", "upper"):  # (into ./MUJOCO_LOG.TXT) about an empty range
+            limit.attrib.pop(key, None)
     mj = ET.SubElement(root, "mujoco")
     ET.SubElement(mj, "compiler", discardvisual="true", fusestatic="false",
                   balanceinertia="false", strippath="true")

@@ -1,0 +1,247 @@
+"""The MuJoCo plant (rt/mujoco_sim.py): built from the URDF by MuJoCo's importer, it agrees with
+Pinocchio at load, behaves like the project's plant where physics says it must, and runs the
+paper's experiment (issue 13)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from bench.cli import main
+from bench.paper import Experiment
+from controller import load_robot
+from rt.mujoco_sim import ModelMismatchError, MujocoArm
+from rt.sim import PlantConfig, SimulatedArm
+
+DT = 1e-3  # control period [s]
+G = 9.81  # [m/s²]
+
+
+@pytest.fixture(scope="module")
+def robots():
+    return {name: load_robot(name) for name in ("artra2", "artra3", "ur5", "panda")}
+
+
+def hold(arm, tau_of, seconds):
+    """Step ``arm`` for ``seconds`` with the torque ``tau_of(arm)`` each control period."""
+    qs = []
+    for _ in range(int(round(seconds / DT))):
+        arm.step(tau_of(arm), DT)
+        qs.append(arm.q)
+    return np.array(qs)
+
+
+# --- the model ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["artra2", "artra3", "ur5", "panda"])
+def test_model_agrees_with_pinocchio_at_load(robots, name):
+    """M(q), g(q), C(q, v) v and the tool position at 6 seeded configurations, with the paper's
+    armature and +10 % link masses on both sides: MuJoCo and Pinocchio agree to rounding."""
+    arm = MujocoArm(robots[name], PlantConfig(mass_scale=1.1))
+    a = arm.agreement
+    assert a["configurations"] == 6
+    for key in ("mass_matrix", "gravity", "coriolis", "tool_position"):
+        assert a[key] < 1e-10, (key, a[key])
+    assert a["tool_position_m"] < 1e-12
+
+
+def test_a_model_that_disagrees_with_the_urdf_is_refused(robots):
+    """A Pinocchio model that is not the URDF's (a link 1 % heavier) cannot be checked against
+    MuJoCo's import of the URDF: refused, naming the quantities that disagree."""
+    robot = robots["artra2"]
+    model = robot.copy_model()
+    Y = model.inertias[2]
+    model.inertias[2] = pin.Inertia(Y.mass * 1.01, Y.lever, Y.inertia * 1.01)
+    with pytest.raises(ModelMismatchError, match="mass_matrix relative error"):
+        MujocoArm(robot.with_model(model), PlantConfig())
+
+
+# --- the plant ---------------------------------------------------------------------------------
+
+def test_zero_torque_swing_stays_bounded_and_matches_the_pinocchio_plant(robots):
+    """artra2 falling from home with zero torque and no friction: energy is kept within 0.5 %
+    over 2 s, and the first 0.5 s is the project's plant's swing to 1e-6 rad."""
+    robot = robots["artra2"]
+    cfg = PlantConfig.ideal()
+    arm = MujocoArm(robot, cfg)
+    arm.reset()
+    model, data = arm.model, arm.data
+
+    def energies():
+        q, v = arm.q, arm.v
+        return (pin.computeKineticEnergy(model, data, q, v),
+                pin.computePotentialEnergy(model, data, q))
+
+    zero = np.zeros(robot.nv)
+    kinetic, total = [], []
+    for _ in range(2000):
+        arm.step(zero, DT)
+        ek, ep = energies()
+        kinetic.append(ek)
+        total.append(ek + ep)
+    assert np.all(np.isfinite(arm.q)) and np.max(np.abs(arm.v)) < 20.0
+    assert max(kinetic) > 10.0  # [J] a real swing, not a sag
+    assert np.ptp(total) < 0.005 * max(kinetic)
+
+    ref = SimulatedArm(robot, cfg)
+    ref.reset()
+    mj = MujocoArm(robot, cfg)
+    mj.reset()
+    for _ in range(500):
+        ref.step(zero, DT)
+        mj.step(zero, DT)
+    assert np.max(np.abs(ref.q - robot.q_home)) > 0.1  # it did swing
+    np.testing.assert_allclose(mj.q, ref.q, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["artra2", "ur5", "panda"])
+def test_gravity_compensation_from_the_controllers_model_holds_the_arm_still(robots, name):
+    """τ = g(q) computed by Pinocchio on the controller's model holds MuJoCo's arm: < 1e-6 rad in 1 s."""
+    robot = robots[name]
+    arm = MujocoArm(robot, PlantConfig.ideal())
+    arm.reset()
+    model, data = robot.model, robot.model.createData()
+    qs = hold(arm, lambda a: pin.computeGeneralizedGravity(model, data, a.q).copy(), 1.0)
+    assert np.max(np.abs(qs - robot.q_home)) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["artra2", "ur5"])
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.02, -0.01, 0.03)])
+def test_static_payload_is_sensed_as_its_weight_on_the_arm_in_the_sensor_frame(robots, name, offset):
+    """A held 0.5 kg payload: MuJoCo's force/torque sensors give f = m g (downwards, acting on
+    the arm) and its moment about the sensor origin, in the sensor frame — SimulatedArm's value."""
+    robot = robots[name]
+    m = 0.5  # [kg]
+    arm = MujocoArm(robot, PlantConfig.ideal())
+    arm.attach_payload(m, offset)
+    arm.reset()  # the actuators start at the plant's gravity torque, payload included
+    hold(arm, lambda a: a.gravity_torque(), 0.2)
+    w = arm.true_wrench()
+
+    model, data = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(model, data, arm.q)
+    oMs, oMt = data.oMf[robot.sensor_frame_id], data.oMf[robot.frame_id]
+    f = np.array([0.0, 0.0, -m * G])  # weight of the payload, acting on the arm (world)
+    r = oMt.translation + oMt.rotation @ np.asarray(offset) - oMs.translation
+    np.testing.assert_allclose(w[:3], oMs.rotation.T @ f, atol=1e-6)
+    np.testing.assert_allclose(w[3:], oMs.rotation.T @ np.cross(r, f), atol=1e-6)
+    assert (oMs.rotation @ w[:3])[2] == pytest.approx(-m * G, abs=1e-6)  # down, on the arm
+
+    ref = SimulatedArm(robot, PlantConfig.ideal())
+    ref.reset(arm.q)
+    ref.attach_payload(m, offset)
+    np.testing.assert_allclose(w, ref.true_wrench(), atol=1e-6)
+
+
+def test_environment_force_is_sensed_and_the_disturbance_is_not(robots):
+    robot = robots["ur5"]
+    arm = MujocoArm(robot, PlantConfig.ideal())
+    arm.reset()
+    arm.disturbance_force[:] = (0.0, 0.0, -20.0)
+    arm.step(np.zeros(robot.nv), DT)
+    np.testing.assert_allclose(arm.true_wrench(), 0.0, atol=1e-9)  # no mass beyond the sensor
+    push = np.array([3.0, -4.0, 5.0])
+    arm.disturbance_force[:] = 0.0
+    arm.environment = lambda p, v: push
+    arm.step(np.zeros(robot.nv), DT)
+    model, data = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(model, data, arm.q)
+    R = data.oMf[robot.sensor_frame_id].rotation
+    np.testing.assert_allclose(arm.true_wrench()[:3], R.T @ push, atol=1e-9)
+
+
+def test_brakes_engage_after_the_delay_and_hold_the_geared_arm(robots):
+    """Zero torque on the geared artra2 and the brakes requested: not engaged at 10 ms, engaged
+    from 20 ms; the arm sags < 2 mrad before they hold, then moves < 1 µrad in 0.9 s; released,
+    it falls."""
+    robot = robots["artra2"]
+    cfg = PlantConfig()
+    arm = MujocoArm(robot, cfg, seed=1)
+    arm.reset()
+    zero = np.zeros(robot.nv)
+    arm.set_brake(True)
+    for _ in range(10):
+        arm.step(zero, DT)
+    assert not arm.brake_engaged
+    qs = hold(arm, lambda a: zero, 0.09)
+    assert arm.brake_engaged
+    assert np.max(np.abs(qs - robot.q_home)) < 2e-3
+    held = hold(arm, lambda a: zero, 0.9)
+    assert np.max(np.abs(held - qs[-1])) < 1e-6
+    arm.set_brake(False)
+    assert not arm.brake_engaged
+    fall = hold(arm, lambda a: zero, 0.2)
+    assert np.max(np.abs(fall[-1] - held[-1])) > 1e-2
+
+
+# --- the paper's experiment on MuJoCo --------------------------------------------------------
+
+def test_pd_steady_state_error_is_a_quarter_of_conventional_on_mujoco(robots):
+    """Exact-model, frictionless MuJoCo plant, unsensed constant -3 N vertical force:
+    e_ss(PD) / e_ss(conventional) = K_o / (K_o + K_p) = 0.25 (SPEC §3), and conventional d / K_o."""
+    robot = robots["artra2"]
+    exp = Experiment()
+    d = -3.0  # [N]
+    e_ss = {}
+    for mode in ("conventional", "pd"):
+        ctrl = exp.controller(robot, 0.4, mode)
+        arm = MujocoArm(robot, PlantConfig.ideal())
+        arm.reset()
+        arm.disturbance_force[:] = (0.0, 0.0, d)
+        z0 = arm.endpoint_position()[2]
+        s = arm.read()
+        ctrl.reset(s.q, s.v)
+        for k in range(5000):
+            s = arm.read()
+            assert not s.wrench.any()  # the disturbance is not sensed
+            arm.step(ctrl.update(s.q, s.v, s.wrench, DT if k else 0.0), DT)
+        e_ss[mode] = arm.endpoint_position()[2] - z0
+    k_o = exp.impedance(0.4).stiffness[1]
+    assert e_ss["conventional"] == pytest.approx(d / k_o, rel=0.03)
+    assert e_ss["pd"] / e_ss["conventional"] == pytest.approx(0.25, abs=0.03)
+
+
+@pytest.fixture(scope="module")
+def mujoco_demo(tmp_path_factory):
+    """``impedance demo --plant mujoco`` over 4 s (the load at 1 s, the steady-state error over
+    the last second): 6 cases, about 20 s of CPU."""
+    out = tmp_path_factory.mktemp("demo_mujoco")
+    code = main(["demo", "--plant", "mujoco", "--duration", "4", "--jobs", "2",
+                 "--json", str(out / "demo.json"), "--plot", str(out / "fig6.png")])
+    return code, json.loads((out / "demo.json").read_text())
+
+
+def test_demo_cli_runs_on_the_mujoco_plant_with_the_same_json(mujoco_demo):
+    code, data = mujoco_demo
+    assert code == 0
+    assert list(data) == ["cases"]
+    assert {(c["mode"], c["zeta"]) for c in data["cases"]} == {
+        (m, z) for m in ("conventional", "pd", "pid") for z in (0.4, 0.1)
+    }
+    for c in data["cases"]:
+        assert set(c) == {"mode", "zeta", "peak_error_m", "steady_state_error_m",
+                          "settling_time_s", "stable", "peak_torque_nm"}
+        assert c["stable"] is True
+
+
+@pytest.mark.parametrize("zeta", [0.4, 0.1])
+def test_demo_on_mujoco_reproduces_the_papers_qualitative_result(mujoco_demo, zeta):
+    """PD's steady-state error below conventional's, PID's under 5 % of it (2–3 % at 4 s, 0.2 %
+    at the demo's 7 s), both compensators' peaks below conventional's."""
+    by_mode = {c["mode"]: c for c in mujoco_demo[1]["cases"] if c["zeta"] == zeta}
+    conv, pd, pid = by_mode["conventional"], by_mode["pd"], by_mode["pid"]
+    assert pd["steady_state_error_m"] < conv["steady_state_error_m"]
+    assert pid["steady_state_error_m"] < 0.05 * conv["steady_state_error_m"]
+    assert pd["peak_error_m"] < conv["peak_error_m"]
+    assert pid["peak_error_m"] < conv["peak_error_m"]
+
+
+def test_an_unknown_plant_is_refused():
+    with pytest.raises(ValueError, match="plant_engine"):
+        Experiment(plant_engine="bullet")
+    with pytest.raises(SystemExit) as stop:
+        main(["demo", "--plant", "bullet"])
+    assert stop.value.code == 2
