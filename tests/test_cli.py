@@ -44,6 +44,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--jobs": (*INTS, "0", "257", "1000000"),
         "--json": ("@proc", "@under_file", "@dir"),
         "--plot": ("@proc_png", "@under_file_png", "@dir", "fig.xyz", "fig"),
+        "--plant": ("bullet",),
     },
     "bench": {
         "--priority": (*INTS, "0", "100"),
