@@ -132,9 +132,9 @@ class Arm:
             from bench.paper import Experiment
 
             return Experiment().controller(robot, 0.4, "pid")
-        from bench.validate import _controller, design
+        from controller.validation import controller_for, design
 
-        return _controller(robot, design(robot), "pid")
+        return controller_for(robot, design(robot), "pid")
 
     def plant(self, seed: int = 0) -> Any:
         """The simulated arm, reset at home (the paper's plant on artra2, the battery's
@@ -147,7 +147,7 @@ class Arm:
 
             arm = SimulatedArm(robot, Experiment().plant(), seed=seed)
         else:
-            from bench.validate import design, plant_for
+            from controller.validation import design, plant_for
 
             arm = plant_for(robot, design(robot), "nominal", seed)
         arm.reset()

@@ -292,7 +292,7 @@ def test_run_pool_interrupted_keeps_the_results_and_ends_the_workers():
 #: forked: they see the shortened battery.)
 VALIDATE_ALL_SHORT = """
 import sys
-import bench.validate as v
+import controller.validation.battery as v
 for name, value in {"HOLD_S": 0.15, "FORCE_S": 0.15, "TRACK_S": 0.05, "TRACK_REST_S": 0.05,
                     "SINGULAR_S": 0.05, "WINDOW_S": 0.05}.items():
     setattr(v, name, value)

@@ -1,4 +1,5 @@
-"""``impedance validate`` (bench/validate.py): the acceleration-loop analysis, the battery, the CLI.
+"""``impedance validate`` (bench/validate.py, controller/validation/): the acceleration-loop analysis,
+the battery, the CLI.
 
 The battery's durations are shortened here (module constants, read at call time) so that the
 closed-loop tests stay within a few seconds each; the full battery is ``impedance validate --all``.
@@ -12,6 +13,7 @@ import pytest
 
 from bench import validate as val
 from controller import analysis, load_robot
+from controller.validation import battery
 
 SHORT = {"HOLD_S": 1.5, "FORCE_S": 1.8, "TRACK_S": 1.0, "TRACK_REST_S": 0.6, "SINGULAR_S": 0.9}
 #: For the plumbing tests (CLI, Dask): the figures are not asserted there.
@@ -21,13 +23,13 @@ TINY = {"HOLD_S": 0.6, "FORCE_S": 0.6, "TRACK_S": 0.3, "TRACK_REST_S": 0.3, "SIN
 @pytest.fixture
 def short_battery(monkeypatch):
     for name, value in SHORT.items():
-        monkeypatch.setattr(val, name, value)
+        monkeypatch.setattr(battery, name, value)
 
 
 @pytest.fixture
 def tiny_battery(monkeypatch):
     for name, value in TINY.items():
-        monkeypatch.setattr(val, name, value)
+        monkeypatch.setattr(battery, name, value)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,471 @@
+"""The validation battery: the controller against an arm built differently from its model.
+
+For each arm, the controller runs on the arm's nominal model while the simulated plant
+(:func:`controller.validation.design.plant_for`) is a different arm: link masses +10 %,
+unmodelled reflected rotor inertia (armature), joint friction, the 20 Hz actuator torque lag,
+torque non-linearity and noisy, quantised sensors — plus, with a plant variant, one of the
+perturbations of :mod:`controller.variants`. The fixed battery, each run in the three modes
+(conventional, PD, PID):
+
+1. **hold** a pose for ``HOLD_S`` under the model error plus an unsensed constant endpoint
+   force d of two friction bands (:func:`~controller.validation.design.friction_band`): the
+   steady-state error ``‖X − X_d‖`` (mean over the last 0.5 s);
+2. **force step**: a constant *sensed* force ``F`` (world −z, or the task's last position axis) at
+   the endpoint, at least two friction bands; the realised stiffness ``|F| / |Δx|`` along the
+   force (quasi-static: after ``FORCE_S``) is compared with ``K_o`` on that axis;
+3. **track** a slow trajectory (a raised-cosine stroke of a few cm at 0.25 Hz, then a rest at
+   its end point): RMS ``‖X − X_d‖`` over the stroke;
+4. **approach a singular pose**: the target follows the forward kinematics of a joint path from
+   home to the most singular configuration one joint can reach (elbow stretched, wrist axes
+   aligned...), found by a scan of ``σ_min(J)``: the command stays finite and bounded (Jᵀ only).
+
+"Stable" means bounded, finite and not diverging (:func:`_stable`), not "settled". A check that
+cannot move the arm (friction holding the joints) is reported as a failure of the battery
+(:func:`summarise`). The durations and thresholds are module constants read at call time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from controller import ImpedanceController, Robot
+from controller.analysis import _jacobian
+from controller.validation.arms import ArmJob
+from controller.validation.design import CONTROL_DT, Setup, controller_for, design, plant_for
+from rt.sim import SimulatedArm
+
+_controller = controller_for
+
+MODES = ("conventional", "pd", "pid")
+#: Durations of the battery [s]. The hold and the force step are long enough for the PID
+#: integral to work through the plant's friction (stick-slip: the integral's rate falls with the
+#: error) and for the slowest arm to become quasi-static: the xArm7, whose URDF viscous friction
+#: (10 N·m·s/rad at the shoulder, 2 at the wrist) is many times its 0.5 kg / 0.0125 kg·m² target
+#: damping, rings at ~0.2 Hz through its wrist friction: PID stiffness error 11.6 / 6.0 / 9.8 /
+#: 6.3 / 1.4 / 0.7 % at 4 / 6 / 7 / 8 / 10 / 12 s after the step (docs/VALIDATION.md). TRACK_S is one period of the 0.25 Hz stroke, followed by
+#: TRACK_REST_S holding its end point (the part the stability check looks at).
+HOLD_S = 4.0
+FORCE_S = 10.0
+TRACK_S = 4.0
+TRACK_REST_S = 1.5
+SINGULAR_S = 3.0
+#: Steady-state windows [s].
+WINDOW_S = 0.5
+
+#: Pass thresholds.
+STIFFNESS_TOL_PCT = 5.0  # PID realised stiffness within 5 % of K_o
+SSE_RATIO = 0.1  # PID steady-state error below 10 % of conventional's ...
+SSE_FLOOR_M = 2e-4  # ... or below 0.2 mm (when conventional's is itself tiny)
+SATURATION_MAX = 0.01  # PID runs saturate the torque on < 1 % of cycles
+NULL_DRIFT_MAX_RAD = 0.1  # redundant arms: joint drift while holding (PID)
+#: Stability ("bounded, finite, not diverging", docs/VALIDATION.md): joint speeds below
+#: SPEED_MAX_RAD_S; no sustained growth of the error envelope or of the joint-speed envelope
+#: over the last three WINDOW_S windows of a phase (growth that does not slow down and whose
+#: last step exceeds the floor).
+SPEED_MAX_RAD_S = 20.0
+GROWTH_FLOOR_M = 1e-3
+GROWTH_FLOOR_RAD_S = 0.05
+#: Battery validity: a check that cannot move the arm is a failure of the battery. Conventional
+#: must move the endpoint by at least MOVE_FRACTION of the impedance's prediction (|d| / K_o
+#: while holding, |F| / K_o in every mode under the force step).
+MOVE_FRACTION = 0.25
+
+@dataclasses.dataclass
+class Trace:
+    """Per-cycle records of one closed-loop run (measured X, true X, commands)."""
+
+    x: np.ndarray  # controller's measured X (position axes, world) [m]
+    x_true: np.ndarray  # plant's true endpoint [m]
+    x_d: np.ndarray  # target [m]
+    x_m: np.ndarray  # virtual reference X_m, the ideal impedance response to the sensed force [m]
+    rot_err: np.ndarray  # ‖log(R_d Rᵀ)‖ [rad] (pose tasks)
+    tau_ratio: np.ndarray  # max_i |τ_i| / limit_i
+    saturated: np.ndarray
+    v_max: np.ndarray  # max |v_true| [rad/s]
+    q: np.ndarray
+    finite: bool
+
+
+def closed_loop(
+    ctrl: ImpedanceController,
+    arm: SimulatedArm,
+    seconds: float,
+    hook: Callable[[int, ImpedanceController, SimulatedArm], None] | None = None,
+) -> Trace:
+    """Run ``ctrl`` against ``arm`` at :data:`CONTROL_DT` from its current state."""
+    s = arm.read()
+    ctrl.reset(s.q, s.v)
+    n = int(round(seconds / CONTROL_DT))
+    npos = ctrl.task.n_position
+    x = np.empty((n, npos))
+    xt = np.empty((n, 3))
+    xd = np.empty((n, npos))
+    xm = np.empty((n, npos))
+    rot = np.zeros(n)
+    ratio = np.empty(n)
+    sat = np.zeros(n, dtype=bool)
+    vmax = np.empty(n)
+    qs = np.empty((n, arm.model.nq))
+    limit = ctrl.torque_limit
+    finite = True
+    for k in range(n):
+        if hook is not None:
+            hook(k, ctrl, arm)
+        s = arm.read()
+        tau = ctrl.update(s.q, s.v, s.wrench, CONTROL_DT if k else 0.0)
+        finite &= bool(np.all(np.isfinite(tau)))
+        ratio[k] = float(np.max(np.abs(tau) / limit))
+        sat[k] = ctrl.saturated
+        arm.step(tau, CONTROL_DT)
+        x[k] = ctrl.x
+        xd[k] = ctrl.x_d
+        xm[k] = ctrl.x_m
+        xt[k] = arm.endpoint_position()
+        if ctrl.task.orientation:
+            rot[k] = float(np.linalg.norm(ctrl.target_error[3:]))
+        vmax[k] = float(np.max(np.abs(arm.v)))
+        qs[k] = arm.q
+        if not (np.all(np.isfinite(arm.q)) and vmax[k] < 1e3):
+            finite = False
+            break
+    if not finite:
+        k += 1
+        x, xt, xd, xm, rot, ratio, sat, vmax, qs = (
+            a[:k] for a in (x, xt, xd, xm, rot, ratio, sat, vmax, qs))
+    return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite)
+
+
+def _growing(envelope: np.ndarray, window: int, floor: float) -> bool:
+    """Sustained growth of a non-negative signal over its last three ``window``-cycle windows.
+
+    With E1, E2, E3 the maxima over those windows: E1 < E2 < E3, the last rise no smaller than
+    the one before (growth that does not slow down: exponential divergence, or a drift at
+    constant speed), and the last rise above ``floor``. A converging response (a slow sag
+    towards d / K_o, a decaying oscillation) rises less and less and is not growing; a bounded
+    limit cycle does not rise at all.
+    """
+    n = len(envelope)
+    if window < 1 or n < 3 * window:
+        return False
+    e1, e2, e3 = (float(np.max(envelope[n - (3 - i) * window: n - (2 - i) * window]))
+                  for i in range(3))
+    return e3 - e2 > floor and e2 - e1 > 0.0 and e3 - e2 >= (e2 - e1) * (1.0 - 1e-9)
+
+
+def _stable(tr: Trace, start: int = 0, stop: int | None = None,
+            growth_start: int | None = None) -> tuple[bool, str]:
+    """"Stable" = bounded, finite and not diverging over the cycles ``start:stop`` of a run.
+
+    ``growth_start``: judge growth over ``growth_start:stop`` only (where the reference no longer
+    moves: a tracking error that follows the stroke's phase is not a divergence); speeds are
+    bounded over ``start:stop`` anyway.
+
+    Finite positions and torques (``tr.finite``); joint speeds below :data:`SPEED_MAX_RAD_S`;
+    neither the error envelope ``‖X − X_m‖`` (against the ideal impedance response: under the
+    force step the endpoint is meant to move to X_m) nor the joint-speed envelope growing
+    (:func:`_growing` over the last three windows of WINDOW_S, or of a third of a shorter
+    phase). Whether the arm has *settled* is not asked: a large slow sag of the conventional
+    law under an unsensed payload is the d / K_o behaviour the compensator exists to remove
+    (docs/VALIDATION.md).
+
+    Returns:
+        ``(stable, reason)``; the reason is empty when stable.
+    """
+    if not tr.finite:
+        return False, "non-finite state or torque"
+    stop = len(tr.x) if stop is None else stop
+    v = tr.v_max[start:stop]
+    if len(v) == 0:
+        return False, "no cycles"
+    if float(np.max(v)) >= SPEED_MAX_RAD_S:
+        return False, f"joint speed {float(np.max(v)):.1f} rad/s >= {SPEED_MAX_RAD_S:g}"
+    if growth_start is not None:
+        start = growth_start
+        v = tr.v_max[start:stop]
+    window = min(int(round(WINDOW_S / CONTROL_DT)), len(v) // 3)
+    err = np.linalg.norm(tr.x[start:stop] - tr.x_m[start:stop], axis=1)
+    if _growing(err, window, GROWTH_FLOOR_M):
+        return False, "error envelope growing"
+    if _growing(v, window, GROWTH_FLOOR_RAD_S):
+        return False, "joint-speed envelope growing"
+    return True, ""
+
+
+def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S."""
+    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm.reset(robot.q_home)
+    arm.disturbance_force = setup.hold_disturbance.copy()  # unsensed, the whole run
+    ctrl = _controller(robot, setup, mode)
+    k_step = int(round(HOLD_S / CONTROL_DT))
+    force = setup.force.copy()
+
+    def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
+        if k == k_step:
+            a.environment = lambda p, v: force
+
+    tr = closed_loop(ctrl, arm, HOLD_S + FORCE_S, hook)
+    w = int(round(WINDOW_S / CONTROL_DT))
+    out: dict[str, Any] = {"finite": tr.finite}
+    if not tr.finite or len(tr.x) < k_step + w:
+        out.update(stable=False, unstable_reason="non-finite state or torque", sse_m=math.inf,
+                   stiffness_error_pct=math.inf, displacement_m=0.0,
+                   peak_tau_ratio=float(np.max(tr.tau_ratio, initial=0.0)), saturation=1.0,
+                   null_drift_rad=math.inf, rot_sse_rad=math.inf)
+        return out
+    hold = slice(k_step - w, k_step)
+    end = slice(len(tr.x) - w, len(tr.x))
+    sse = float(np.linalg.norm(np.mean(tr.x[hold] - tr.x_d[hold], axis=0)))
+    fa = setup.force_axis
+    f = float(np.linalg.norm(force))
+    dx = float(np.mean(tr.x[end, fa]) - np.mean(tr.x[hold, fa]))
+    dx_true_vec = np.mean(tr.x_true[end], axis=0) - np.mean(tr.x_true[hold], axis=0)
+    unit = force / f
+    dx_true = float(dx_true_vec @ unit)
+    k_o = float(setup.impedance.stiffness[fa])
+    k_meas = f / abs(dx) if dx != 0.0 else math.inf
+    k_true = f / abs(dx_true) if dx_true != 0.0 else math.inf
+    drift = float(np.max(np.abs(tr.q[:k_step] - tr.q[0])))
+    ok_hold, why_hold = _stable(tr, 0, k_step)
+    ok_force, why_force = _stable(tr, k_step)
+    out.update(
+        stable=ok_hold and ok_force,
+        unstable_reason="; ".join(f"{phase}: {why}" for phase, why in
+                                  (("hold", why_hold), ("force step", why_force)) if why),
+        sse_m=sse,
+        displacement_m=abs(dx),
+        rot_sse_rad=float(np.mean(tr.rot_err[hold])),
+        stiffness_target=k_o,
+        stiffness_realised=k_meas,
+        stiffness_error_pct=100.0 * abs(k_meas / k_o - 1.0),
+        stiffness_realised_true=k_true,
+        stiffness_error_true_pct=100.0 * abs(k_true / k_o - 1.0),
+        peak_tau_ratio=float(np.max(tr.tau_ratio)),
+        saturation=float(np.mean(tr.saturated)),
+        null_drift_rad=drift,
+    )
+    return out
+
+
+def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery item 3: X_d = X_0 + stroke (1 − cos ω t)/2, ω = 2π·0.25 Hz, for TRACK_S."""
+    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm.reset(robot.q_home)
+    ctrl = _controller(robot, setup, mode)
+    w = 2.0 * math.pi * 0.25
+    axes = list(setup.task.position_axes)
+    stroke = setup.stroke[axes]
+    n = setup.task.dim
+    x0 = np.zeros(len(axes))
+    R0 = np.eye(3)
+    xd = np.zeros(n)
+    xdd = np.zeros(n)
+
+    k_rest = int(round(TRACK_S / CONTROL_DT))
+
+    def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
+        if k == 0 or k > k_rest:
+            return
+        if k == 1:
+            x0[:] = c.x_d
+            R0[:] = c.R_d
+        t = k * CONTROL_DT
+        if k == k_rest:  # the rest: hold the stroke's end point
+            xd.fill(0.0)
+            xdd.fill(0.0)
+        else:
+            xd[: len(axes)] = stroke * 0.5 * w * math.sin(w * t)
+            xdd[: len(axes)] = stroke * 0.5 * w * w * math.cos(w * t)
+        c.set_target(x0 + stroke * 0.5 * (1.0 - math.cos(w * t)), xd, xdd,
+                     R0 if c.task.orientation else None)
+
+    tr = closed_loop(ctrl, arm, TRACK_S + TRACK_REST_S, hook)
+    if not tr.finite:
+        return {"finite": False, "stable": False, "unstable_reason": "non-finite state or torque",
+                "rms_m": math.inf, "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
+                "saturation": 1.0}
+    e = np.linalg.norm(tr.x[1:k_rest] - tr.x_d[1:k_rest], axis=1)
+    # Speeds bounded over the whole run; growth judged over the rest, where the reference no
+    # longer moves (a tracking error that follows the stroke's phase is not a divergence).
+    ok, why = _stable(tr, 1, growth_start=k_rest)
+    return {
+        "finite": True,
+        "stable": ok,
+        "unstable_reason": why,
+        "rms_m": float(np.sqrt(np.mean(e**2))),
+        "peak_tau_ratio": float(np.max(tr.tau_ratio)),
+        "saturation": float(np.mean(tr.saturated)),
+    }
+
+
+def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery item 4: the target follows FK(q(s)), q(s) from home to ``q_singular``.
+
+    ``s`` is a smoothstep over the first 2/3 of SINGULAR_S, then the target holds the singular
+    pose. Twist targets come from the nominal J·q̇ (exact), accelerations are left at 0.
+    """
+    model = robot.model
+    data = model.createData()
+    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm.reset(robot.q_home)
+    ctrl = _controller(robot, setup, mode)
+    t_move = SINGULAR_S * 2.0 / 3.0
+    delta = pin.difference(model, robot.q_home, setup.q_singular)
+    axes = list(setup.task.position_axes)
+    rows = setup.task.rows
+    sv_end = np.linalg.svd(_jacobian(model, data, setup.q_singular, robot.frame_id)[rows],
+                           compute_uv=False)
+
+    def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
+        if k == 0:
+            return
+        t = min(k * CONTROL_DT, t_move) / t_move
+        s = t * t * (3.0 - 2.0 * t)
+        ds = (6.0 * t * (1.0 - t)) / t_move if k * CONTROL_DT < t_move else 0.0
+        q = pin.integrate(model, robot.q_home, s * delta)
+        J = _jacobian(model, data, q, robot.frame_id)  # also updates data.oMf
+        oMf = data.oMf[robot.frame_id]
+        twist = (J @ (ds * delta))[rows]
+        c.set_target(oMf.translation[axes], twist, None,
+                     oMf.rotation.copy() if c.task.orientation else None)
+
+    tr = closed_loop(ctrl, arm, SINGULAR_S, hook)
+    k_hold = int(round(t_move / CONTROL_DT))
+    out: dict[str, Any] = {
+        "finite": tr.finite,
+        "sigma_min_end": float(sv_end[-1]),
+        "cond_end": float(sv_end[-1] / sv_end[0]),
+        "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
+    }
+    if not tr.finite:
+        out.update(stable=False, unstable_reason="non-finite state or torque",
+                   final_error_m=math.inf, saturation=1.0)
+        return out
+    ok, why = _stable(tr, 1, growth_start=k_hold)  # growth: while the target holds the pose
+    out.update(
+        stable=ok,
+        unstable_reason=why,
+        final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
+        saturation=float(np.mean(tr.saturated)),
+    )
+    return out
+
+
+def validate_arm(job: ArmJob) -> dict[str, Any]:
+    """The full battery on one arm, in the three modes; the checks and the verdict."""
+    t0 = time.perf_counter()
+    robot = job.load()
+    setup = design(robot, job.variant)
+    runs: dict[str, dict[str, Any]] = {}
+    for mode in MODES:
+        runs[mode] = {
+            "hold_force": hold_and_force_step(robot, setup, job, mode),
+            "track": track(robot, setup, job, mode),
+            "singular": approach_singular(robot, setup, job, mode),
+        }
+    return summarise(job, robot, setup, runs, time.perf_counter() - t0)
+
+
+def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, Any]],
+              wall_s: float) -> dict[str, Any]:
+    """Checks (each failure names the arm and the check) and the JSON record of one arm."""
+    label = job.label
+    failures: list[str] = []
+    stable = True
+    for mode, r in runs.items():
+        for test, m in r.items():
+            if not m["stable"]:
+                stable = False
+                why = m.get("unstable_reason")
+                failures.append(f"{label}: {test} ({mode}) not stable" + (f": {why}" if why else ""))
+    pid, conv = runs["pid"], runs["conventional"]
+    # Battery validity: a check that cannot move the arm measures nothing (friction holds the
+    # joints); that is a failure of the battery, never a 0.000 mm pass.
+    k_o = float(setup.impedance.stiffness[setup.force_axis])
+    d = float(np.linalg.norm(setup.hold_disturbance))
+    sse_conv = conv["hold_force"]["sse_m"]
+    if not sse_conv >= MOVE_FRACTION * d / k_o:
+        failures.append(
+            f"{label}: battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
+            f"under the unsensed {d:.3g} N (|d|/K_o = {1e3 * d / k_o:.2f} mm): friction holds the "
+            "joints, the hold check measures nothing")
+    f = float(np.linalg.norm(setup.force))
+    for mode in MODES:
+        moved = runs[mode]["hold_force"].get("displacement_m", 0.0)
+        if not moved >= MOVE_FRACTION * f / k_o:
+            failures.append(
+                f"{label}: battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
+                f"under {f:.3g} N (|F|/K_o = {1e3 * f / k_o:.2f} mm): friction holds the joints, "
+                "the stiffness check measures nothing")
+    stiff = pid["hold_force"]["stiffness_error_pct"]
+    if not stiff <= STIFFNESS_TOL_PCT:
+        failures.append(f"{label}: stiffness (pid) realised {stiff:.2f} % off K_o "
+                        f"(limit {STIFFNESS_TOL_PCT} %)")
+    sse = {m: runs[m]["hold_force"]["sse_m"] for m in MODES}
+    if not (sse["pid"] <= SSE_RATIO * sse["conventional"] or sse["pid"] <= SSE_FLOOR_M):
+        failures.append(f"{label}: steady-state error (pid) {1e3 * sse['pid']:.3f} mm not far "
+                        f"below conventional's {1e3 * sse['conventional']:.3f} mm")
+    sat = max(pid[t]["saturation"] for t in pid)
+    if sat > SATURATION_MAX:
+        failures.append(f"{label}: torque (pid) saturated on {100 * sat:.1f} % of cycles")
+    if not pid["track"]["rms_m"] <= max(conv["track"]["rms_m"], SSE_FLOOR_M) * 1.05:
+        failures.append(f"{label}: tracking (pid) rms {1e3 * pid['track']['rms_m']:.2f} mm worse "
+                        f"than conventional's {1e3 * conv['track']['rms_m']:.2f} mm")
+    redundant = robot.nv > setup.task.dim
+    drift = pid["hold_force"]["null_drift_rad"]
+    if redundant and not drift <= NULL_DRIFT_MAX_RAD:
+        failures.append(f"{label}: null space (pid) drifted {drift:.3f} rad while holding "
+                        f"(limit {NULL_DRIFT_MAX_RAD})")
+    peak = max(m["peak_tau_ratio"] for r in runs.values() for m in r.values())
+    return {
+        "name": label,
+        "nv": robot.nv,
+        "task_dim": setup.task.dim,
+        "task": str(setup.task),
+        "stable": stable,
+        "stiffness_error_pct": stiff,
+        "stiffness_error_true_pct": pid["hold_force"].get("stiffness_error_true_pct"),
+        "sse_m": sse,
+        "tracking_rms_m": {m: runs[m]["track"]["rms_m"] for m in MODES},
+        "peak_tau_ratio": peak,
+        "passed": not failures,
+        "failures": failures,
+        "design": {
+            "inertia": setup.impedance.inertia.tolist(),
+            "stiffness": setup.impedance.stiffness.tolist(),
+            "damping": setup.impedance.damping.tolist(),
+            "mu_max": setup.mu_max,
+            "joint_damping": setup.joint_damping.tolist(),
+            "posture_stiffness": setup.posture_stiffness.tolist(),
+            "force_n": setup.force.tolist(),
+            "hold_disturbance_n": setup.hold_disturbance.tolist(),
+            "friction_band_n": setup.friction_band,
+            "armature": setup.armature.tolist(),
+            "singular_cond": runs["pid"]["singular"]["cond_end"],
+        },
+        "runs": runs,
+        "wall_s": wall_s,
+    }
+
+
+def _failed_record(job: ArmJob, exc: BaseException) -> dict[str, Any]:
+    return {"name": job.label, "nv": None, "task_dim": None, "stable": False,
+            "stiffness_error_pct": None, "sse_m": {m: None for m in MODES},
+            "peak_tau_ratio": None, "passed": False,
+            "failures": [f"{job.label}: battery raised {type(exc).__name__}: {exc}"]}
+
+
+def _safe_validate(job: ArmJob) -> dict[str, Any]:
+    try:
+        return validate_arm(job)
+    except Exception as exc:  # a failure names the arm; the sweep goes on
+        return _failed_record(job, exc)
+
+

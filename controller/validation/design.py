@@ -1,0 +1,340 @@
+"""The validation battery's design rules: gains and disturbances derived from the arm.
+
+Everything :mod:`controller.validation.battery` needs for one arm comes from its nominal model,
+with no per-arm tuning table (:func:`design`, :class:`Setup`): the task space (:func:`task_for`),
+the target impedance (the paper's 2.0 kg, 1.0 Hz, ζ 0.4, halved until the acceleration loop is
+stable), the compensator, the null-space terms of a redundant task, the force step and the
+unsensed hold disturbance sized from the plant's friction band (:func:`friction_band`,
+:func:`hold_direction`), the stroke of the slow trajectory and the singular configuration the
+battery approaches (:func:`singular_configuration`). The plant (:func:`plant_for`) is the arm
+built differently from that model: friction (:func:`plant_friction`), the variant of
+:mod:`controller.variants`, masses +10 %, armature, the 20 Hz torque lag, noisy sensors.
+
+Unlike the control law (``controller`` proper: no time, no I/O, no simulator),
+``controller.validation`` depends on ``rt``'s plants (:class:`rt.sim.SimulatedArm`, and
+:class:`rt.mujoco_sim.MujocoArm` for ``plant="mujoco"``): it is what a user calls to validate
+the law on an arm from Python. ``impedance validate`` (``bench/validate.py``) is its command.
+
+Timing **[choice]**: control at 1 kHz, plant physics at ``PHYSICS_DT`` = 5e-4 s (coarser than the
+simulator's default 1e-4 s, to keep a full ``--all`` sweep to minutes; the 20 Hz torque lag's
+8 ms time constant still spans 16 physics steps, two per control cycle; see docs/VALIDATION.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from controller import CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace
+from controller.analysis import _jacobian, mass_matrix, stable_target_inertia, task_inertia
+from controller.robots import URDF_DIR
+from controller.variants import apply_variant, scale_link_masses
+from rt.sim import PlantConfig, SimulatedArm
+
+#: Control period [s] (1 kHz) and plant integration step [s] (see the module docstring).
+CONTROL_DT = 1e-3
+PHYSICS_DT = 5e-4
+#: Link masses and inertias of every plant relative to the model (PlantConfig.mass_scale).
+PLANT_MASS_SCALE = 1.1
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """Everything the battery needs for one arm, derived from its nominal model.
+
+    Attributes:
+        task: The task space: 6-D pose for arms with ≥ 6 joints, else position on the axes the
+            arm can move (``xz`` for the paper's 2-DOF arm).
+        impedance: Target impedance.
+        compensator: PD/PID gains (paper: error dynamics 2.0 Hz, ζ 0.7).
+        joint_damping: Null-space damping D [N·m·s/rad] (0 for non-redundant tasks).
+        posture_stiffness: Null-space posture stiffness K_q [N·m/rad] (0 for non-redundant).
+        reach: Distance from the first joint to the endpoint at home [m].
+        force: Sensed force of the force step, world axes [N]: sized for 5 cm at K_o (at most
+            10 % of the reach), and at least FRICTION_MARGIN friction bands.
+        force_axis: Task row of the force step.
+        hold_disturbance: Unsensed constant endpoint force during the hold and the force step,
+            world axes [N]: FRICTION_MARGIN friction bands along the force step's axis, signed
+            to add to the plant's gravity-model error (:func:`hold_direction`), so that the hold
+            check moves the arm whatever its friction (SPEC §2: e_ss = d / K_o conventional,
+            d / (K_o + K_p) PD, 0 PID).
+        friction_band: The plant's friction band at the endpoint along the force direction [N]
+            (:func:`friction_band`).
+        stroke: Trajectory stroke, world axes [m].
+        q_singular: The singular configuration approached.
+        armature: The plant's reflected rotor inertia [kg·m²], (nv,).
+        mu_max: Largest eigenvalue μ of Λ̂⁻¹ M_o at home (SPEC §2), for the report.
+    """
+
+    task: TaskSpace
+    impedance: TargetImpedance
+    compensator: CompensatorGains
+    joint_damping: np.ndarray
+    posture_stiffness: np.ndarray
+    reach: float
+    force: np.ndarray
+    force_axis: int
+    hold_disturbance: np.ndarray
+    friction_band: float
+    stroke: np.ndarray
+    q_singular: np.ndarray
+    armature: np.ndarray
+    mu_max: float
+
+
+#: Nominal target impedance (the paper's vertical axis: 2.0 kg, 1.0 Hz, ζ 0.4) and rotational
+#: inertia [kg·m²]; halved on arms where the acceleration loop would be unstable (design()).
+NOMINAL_INERTIA_KG = 2.0
+NOMINAL_INERTIA_ROT = 0.05
+IMPEDANCE_HZ = 1.0
+IMPEDANCE_ZETA = 0.4
+COMPENSATOR_HZ = 2.0
+COMPENSATOR_ZETA = 0.7
+#: Null space (redundant tasks), on the diagonal M̂_ii of the nominal inertia at home: a weak
+#: posture stiffness K_q = M̂_ii (2π POSTURE_HZ)² and the damping D = 2 ζ (2π DAMPING_HZ) M̂_ii.
+POSTURE_HZ = 0.2
+DAMPING_HZ = 0.5
+DAMPING_ZETA = 1.0
+#: The plant's reflected rotor inertia on arms without a documented value: this fraction of the
+#: nominal joint-space inertia diagonal at home (the paper's arm: 0.04 kg·m², SPEC §4).
+ARMATURE_FRACTION = 0.2
+#: Plant friction where the URDF gives none [choice]: Coulomb FRICTION_GRAVITY_FRACTION of the
+#: arm's gravity-torque scale g_s = max_i |g_i(q_home)| (at least 1e-3 × the largest rated torque),
+#: shared out in proportion to each joint's rated torque, and the same figure per rad/s viscous.
+#: 5 % is the paper's arm as simulated here: 4.08 N·m × 0.25 = 1.02 N·m sliding friction under
+#: joint torque feedback against a 20.2 N·m shoulder gravity torque. A fraction of the *rated*
+#: torque is not used: the URDF ratings of the SO arms (10–35 N·m for 0.5–0.6 kg) and of the UR3
+#: (330 N·m) are far above what gravity loads them with, so friction would lock them.
+FRICTION_GRAVITY_FRACTION = 0.05
+#: URDF Coulomb friction is the open-loop figure; under joint torque feedback it is this fraction
+#: (as bench/paper.py: sliding friction with the paper's torque loop).
+URDF_FRICTION_SCALE = 0.25
+#: The battery's disturbances exceed the plant's friction band (the endpoint force that breaks
+#: every loaded joint free) by this factor: the unsensed hold disturbance is FRICTION_MARGIN
+#: bands, the sensed force step at least that.
+FRICTION_MARGIN = 2.0
+
+
+def task_for(robot: Robot) -> TaskSpace:
+    """6-D pose for ≥ 6 joints; otherwise position on the world axes the arm moves most."""
+    if robot.nv >= 6:
+        return TaskSpace.pose()
+    J = _jacobian(robot.model, robot.model.createData(), robot.q_home, robot.frame_id)[:3]
+    rank = int(np.linalg.matrix_rank(J, tol=1e-6))
+    k = min(3, rank)
+    order = np.argsort(-np.linalg.norm(J, axis=1))[:k]
+    return TaskSpace(tuple(sorted(int(i) for i in order)))
+
+
+def design(robot: Robot, variant: str = "nominal") -> Setup:
+    """Gains and battery parameters derived from the arm's nominal model.
+
+    The gains depend on the nominal model only; the battery's disturbances also on the plant's
+    friction (``variant``: :data:`controller.variants.VARIANTS`), see :func:`friction_band`.
+
+    * M_o: the paper's 2.0 kg (0.05 kg·m² rotational), halved until the acceleration loop of
+      :func:`acceleration_loop_matrix` (nominal plant, the controller's 40 Hz filter, a 20 Hz
+      lag) has no eigenvalue outside the unit circle at home; K_o, B_o from 1.0 Hz, ζ 0.4; the
+      compensator from 2.0 Hz, ζ 0.7 (the paper's).
+    * The PID integral bound: the task force that takes the weakest joint to its limit at the
+      reach, so the integrator can hold a real payload but never winds up past saturation.
+    * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii (2π·0.2 Hz)²`` and
+      ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home
+      (docs/VALIDATION.md).
+    """
+    model = robot.model
+    data = model.createData()
+    q = robot.q_home
+    task = task_for(robot)
+    rows = task.rows
+    n = task.dim
+    Lam = task_inertia(model, q, robot.frame_id, rows)
+    m_o = np.array([NOMINAL_INERTIA_KG] * task.n_position + [NOMINAL_INERTIA_ROT] * (n - task.n_position))
+    # Halve M_o until the discrete acceleration loop (filter + lag, nominal plant) has no
+    # eigenvalue outside the unit circle; marginal ones (|λ| = 1, the null space) are left to
+    # the joint damping and posture term.
+    m_o = stable_target_inertia(robot, task, m_o, q, dt=CONTROL_DT)
+    mu = float(np.max(np.linalg.eigvals(np.linalg.solve(Lam, np.diag(m_o))).real))
+    imp = TargetImpedance.from_frequency(m_o, IMPEDANCE_HZ, IMPEDANCE_ZETA)
+
+    pin.framesForwardKinematics(model, data, q)
+    p_ee = data.oMf[robot.frame_id].translation.copy()
+    first = int(np.flatnonzero(np.array(model.nvs[1:]) > 0)[0]) + 1
+    reach = float(np.linalg.norm(p_ee - data.oMi[first].translation))
+    reach = max(reach, 0.05)
+    f_lim = float(np.min(robot.torque_limit)) / reach
+    lim = np.full(n, f_lim)
+    lim[task.n_position:] = float(np.min(robot.torque_limit))
+    comp = CompensatorGains.design(imp, frequency_hz=COMPENSATOR_HZ,
+                                   damping_ratio=COMPENSATOR_ZETA, integral_limit=lim)
+
+    M = mass_matrix(model, data, q)
+    nv = model.nv
+    if nv > n:
+        k_q = np.diag(M) * (2.0 * math.pi * POSTURE_HZ) ** 2
+        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * DAMPING_HZ) * np.diag(M)
+    else:
+        k_q = np.zeros(nv)
+        d_q = np.zeros(nv)
+
+    pos_axes = task.position_axes
+    force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
+    force_row = pos_axes.index(force_axis_world)
+    unit = np.zeros(3)
+    unit[force_axis_world] = -1.0
+    plant = plant_robot(robot, variant)
+    band = friction_band(plant, robot.q_home, unit)
+    disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
+    force = unit * max(float(imp.stiffness[force_row]) * disp, FRICTION_MARGIN * band)
+    hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
+    stroke = np.zeros(3)
+    a = min(0.04, 0.1 * reach)
+    for ax in pos_axes[:2]:
+        stroke[ax] = a / math.sqrt(min(2, len(pos_axes)))
+    if robot.urdf_path.resolve().parent == URDF_DIR:  # the project's arms (artra2, artra3)
+        armature = np.full(nv, 0.04)  # SPEC §4: rotor 2.5e-5 kg·m² × 40²
+    else:
+        armature = np.maximum(ARMATURE_FRACTION * np.diag(M), 1e-5)
+    return Setup(
+        task=task, impedance=imp, compensator=comp, joint_damping=d_q, posture_stiffness=k_q,
+        reach=reach, force=force, force_axis=force_row, hold_disturbance=hold_disturbance,
+        friction_band=band, stroke=stroke,
+        q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
+    )
+
+
+def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> np.ndarray:
+    """The most singular configuration reachable by moving one joint from home.
+
+    Scans each joint over its limits (at most ±``span`` rad from home) and returns the
+    configuration of smallest ``σ_min(J_task) / σ_max(J_task)``.
+    """
+    model = robot.model
+    data = model.createData()
+    rows = task.rows
+    q0 = robot.q_home
+    best, best_q = np.inf, q0.copy()
+    for j in range(1, model.njoints):
+        if model.nvs[j] != 1:
+            continue
+        iv, iq = model.idx_vs[j], model.idx_qs[j]
+        lo, hi = -span, span
+        if model.nqs[j] == 1:
+            lo = max(lo, float(model.lowerPositionLimit[iq]) - float(q0[iq]) + 0.02)
+            hi = min(hi, float(model.upperPositionLimit[iq]) - float(q0[iq]) - 0.02)
+        for dq in np.linspace(lo, hi, 41):
+            step = np.zeros(model.nv)
+            step[iv] = dq
+            q = pin.integrate(model, q0, step)
+            s = np.linalg.svd(_jacobian(model, data, q, robot.frame_id)[rows], compute_uv=False)
+            c = s[-1] / s[0]
+            if c < best - 1e-9 or (abs(c - best) <= 1e-9 and abs(dq) < 1e-12):
+                best, best_q = c, q
+    return best_q
+
+
+def _non_singular_home(robot: Robot) -> np.ndarray:
+    """For a user URDF: a configuration away from the neutral one's typical singularities."""
+    model = robot.model
+    q = pin.neutral(model)
+    step = np.full(model.nv, 0.4)
+    step[::2] *= -1.0
+    q = pin.integrate(model, q, step)
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    if model.nq == model.nv:
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        q[finite] = np.clip(q[finite], lo[finite] + 0.05, hi[finite] - 0.05)
+    return q
+
+
+def plant_friction(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's joint friction for the nominal arm: (Coulomb [N·m], viscous [N·m·s/rad]).
+
+    From the URDF where it gives Coulomb friction (× :data:`URDF_FRICTION_SCALE`, viscous as
+    given); otherwise :data:`FRICTION_GRAVITY_FRACTION` of the arm's gravity-torque scale, in
+    proportion to each joint's rated torque (Coulomb, and the same per rad/s viscous, at least
+    the URDF's damping).
+    """
+    model = robot.model
+    coulomb = np.array(model.friction, dtype=float)
+    viscous = np.array(model.damping, dtype=float)
+    if coulomb.any():
+        return URDF_FRICTION_SCALE * coulomb, viscous
+    rated = np.asarray(robot.torque_limit, dtype=float)
+    g = pin.computeGeneralizedGravity(model, model.createData(), robot.q_home)
+    g_scale = max(float(np.max(np.abs(g))), 1e-3 * float(np.max(rated)))
+    share = FRICTION_GRAVITY_FRACTION * g_scale * rated / float(np.max(rated))
+    return share, np.maximum(viscous, share)
+
+
+def plant_robot(robot: Robot, variant: str = "nominal") -> Robot:
+    """The plant's arm before the simulator's own errors: the friction of :func:`plant_friction`,
+    then the variant (so that ``high_friction`` doubles the default friction too)."""
+    coulomb, viscous = plant_friction(robot)
+    model = robot.copy_model()
+    model.friction = coulomb
+    model.damping = viscous
+    return apply_variant(dataclasses.replace(robot, model=model), variant)
+
+
+def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray) -> float:
+    """The endpoint force along ``unit`` that breaks every loaded joint of ``plant`` free at q [N].
+
+    Joint i carries ``|uᵀ J_i|`` N·m per N (J: world-aligned position Jacobian); the loaded
+    joints are those carrying at least 20 % of the most loaded one's share. The band is the
+    largest ``coulomb_i / |uᵀ J_i|`` over them (Coulomb = static friction in the simulator).
+    """
+    model = plant.model
+    J = _jacobian(model, model.createData(), q, plant.frame_id)[:3]
+    lever = np.abs(unit @ J)
+    coulomb = np.array(model.friction, dtype=float)
+    loaded = lever >= 0.2 * float(np.max(lever))
+    if not loaded.any() or float(np.max(lever)) <= 0.0:
+        return 0.0
+    return float(np.max(coulomb[loaded] / lever[loaded]))
+
+
+def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
+    """``±unit``: the sign along which an endpoint force adds to the gravity-model error at home.
+
+    The controller compensates its model's gravity ĝ; the plant (``plant`` with its masses
+    × :data:`PLANT_MASS_SCALE`) needs g, so the arm feels the joint torque ĝ − g. A force f at
+    the endpoint adds Jᵀ f; the hold disturbance takes the sign for which the two add (a lighter
+    plant, ``mass_minus20``, is pushed up by its over-compensated gravity: the disturbance then
+    pushes up too, instead of cancelling it). ``unit`` (downwards) when they are orthogonal.
+    """
+    q = robot.q_home
+    model = robot.model
+    g_hat = pin.computeGeneralizedGravity(model, model.createData(), q)
+    heavy = scale_link_masses(plant, PLANT_MASS_SCALE).model
+    g = pin.computeGeneralizedGravity(heavy, heavy.createData(), q)
+    J = _jacobian(model, model.createData(), q, robot.frame_id)[:3]
+    along = float((g_hat - g) @ (J.T @ unit))
+    return -unit if along < 0.0 else unit.copy()
+
+
+def plant_for(robot: Robot, setup: Setup, variant: str, seed: int) -> SimulatedArm:
+    """The simulated arm: friction, the variant, masses +10 %, armature, lag, noise."""
+    plant = plant_robot(robot, variant)
+    # Force sensor noise/resolution relative to the force step (a small arm carries a small
+    # sensor): 0.05 N / 0.02 N at a 1.6 N step (the paper's arm), proportionally less below.
+    scale = min(1.0, float(np.linalg.norm(setup.force)) / 1.6)
+    cfg = PlantConfig(
+        physics_dt=PHYSICS_DT, armature=setup.armature, mass_scale=PLANT_MASS_SCALE,
+        friction_scale=1.0, force_noise=0.05 * scale, force_resolution=0.02 * scale,
+    )
+    return SimulatedArm(plant, cfg, seed=seed)
+
+
+def controller_for(robot: Robot, setup: Setup, mode: str) -> ImpedanceController:
+    """The controller the battery runs on ``robot`` in ``mode``, from :func:`design`'s gains."""
+    return ImpedanceController(
+        robot, setup.task, setup.impedance, setup.compensator, mode=mode,
+        joint_damping=setup.joint_damping, posture_stiffness=setup.posture_stiffness,
+    )
+
+
+_controller = controller_for
