@@ -1,9 +1,9 @@
 """Shared pieces of the benchmarks: law parameters, input sequences, timing statistics.
 
-Every implementation timed by ``impedance bench`` (ours, the C++ floor, the straightforward
-Pinocchio-Python baseline, MuJoCo) runs the same per-cycle law (SPEC §2, eqs. 2-6) with the same
-parameters (:class:`LawParams`) on the same input sequence (:class:`InputSequence`), so that their
-times can be compared and their torques cross-checked.
+Every implementation timed by ``impedance bench`` (ours, the C++ floor, the lean Pinocchio-Python
+and MuJoCo baselines and their first attempts, :mod:`bench.baselines`) runs the same per-cycle
+law (SPEC §2, eqs. 2-6) with the same parameters (:class:`LawParams`) on the same input sequence
+(:class:`InputSequence`), so that their times can be compared and their torques cross-checked.
 """
 
 from __future__ import annotations

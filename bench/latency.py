@@ -9,7 +9,10 @@ carried avoidable work (``naive_first_attempt``, ``mujoco_first_attempt``). ``ou
 ``ImpedanceController.update`` in Python; ``ours_python`` repeats its figures under that name
 (``same_as``), for reports that set it beside a native cycle. Python implementations are timed
 in interleaved blocks (ours, lean, ..., ours, ...) so that a noisy neighbour slows all of them
-alike; the C++ floor runs as a subprocess once per block. The garbage collector is disabled while
+alike: 20 blocks of 1 000 cycles, the order rotated by one every block, so that a load that
+changes over seconds (a neighbour's test suite) falls on every implementation and no position in
+the round is favoured; the C++ floor runs as a subprocess once per block (with its own warm-up
+of 1 000 cycles, the process being new). The garbage collector is disabled while
 timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
 ``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
 of any Python implementation built on the same calls. ``ours_qp_allocation`` is our cycle with
@@ -71,6 +74,8 @@ LABELS = {
     "ours_qp_allocation": "ours with the proxsuite QP torque allocation under tight limits",
     "ours_clip_tight": "ours with per-joint clipping under the same tight limits",
 }
+#: Untimed cycles of the C++ floor before each of its blocks (a new process each time).
+CPP_WARMUP = 1000
 #: The lean baselines, the reference of every ratio the docs quote.
 LEAN_KEYS = ("lean_python", "lean_python_float", "lean_mujoco", "lean_mujoco_float")
 
@@ -180,8 +185,9 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     Args:
         name: Robot short name (``load_robot``).
         cycles: Timed cycles per implementation (split over ``blocks``).
-        warmup: Untimed cycles before each block.
-        blocks: Interleaved blocks.
+        warmup: Untimed cycles before each block of a Python implementation (every law has
+            run the whole sequence once for the cross-check before).
+        blocks: Interleaved blocks (the order rotated by one each block).
         allow_build: Build the C++ floor if it is not cached.
         alloc_cycles: Cycles for the tracemalloc measurement.
 
@@ -257,13 +263,17 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         for law in laws.values():
             law.reset(inputs.q[0], inputs.v[0])
         steps = {k: stepper(law, inputs) for k, law in laws.items()}
+        order = list(steps)
+        if not isinstance(exe, Skipped):
+            order.append("cpp_floor")
         with gc_paused():
-            for _ in range(blocks):
-                for key, step in steps.items():
-                    samples[key].append(time_cycles(step, len(inputs), warmup, per_block))
-                if not isinstance(exe, Skipped):
-                    out = cpp.run(exe, "time", warmup, per_block)
-                    samples["cpp_floor"].append(out["ns"])
+            for b in range(blocks):
+                for key in order[b % len(order):] + order[: b % len(order)]:
+                    if key == "cpp_floor":
+                        out = cpp.run(exe, "time", CPP_WARMUP, per_block)
+                        samples["cpp_floor"].append(out["ns"])
+                    else:
+                        samples[key].append(time_cycles(steps[key], len(inputs), warmup, per_block))
 
     stats = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
     ours = stats["ours"]
@@ -304,11 +314,12 @@ def run(quick: bool = False, robots: tuple[str, ...] = ROBOTS) -> dict[str, Any]
         The ``latency`` section of the report.
     """
     cycles = 2000 if quick else 20000
-    warmup = 200 if quick else 1000
-    blocks = 2 if quick else 5
+    warmup = 200
+    blocks = 4 if quick else 20
     alloc_cycles = 200 if quick else 1000
     out: dict[str, Any] = {
         "config": {"cycles": cycles, "warmup_per_block": warmup, "blocks": blocks,
+                   "cpp_floor_warmup_per_block": CPP_WARMUP, "block_order": "rotated by one each block",
                    "dt_s": 1e-3, "gc": "disabled while timing", "quick": quick,
                    "clock": "time.perf_counter_ns / std::chrono::steady_clock",
                    "implementations": LABELS},
