@@ -91,7 +91,11 @@ class ImpedanceController:
         posture_stiffness: Opt-in joint-space posture term ``K_q (q_posture − q)`` added to τ
             [N·m/rad] (scalar or (nv,)); with ``joint_damping`` it holds the null space of a
             redundant arm without inverting J (docs/VALIDATION.md). 0 (default): no term.
-            Needs ``nq == nv`` (no continuous joints) when non-zero.
+            The posture error is the tangent vector ``pin.difference(q, q_posture)`` (nv,), so
+            continuous joints (nq = 2, nv = 1) take the shortest angle; it is computed without
+            allocating for revolute, prismatic and continuous joints, and with one transient
+            ``pin.difference`` vector per cycle for any other joint type (none after
+            :func:`~controller.robots.load_urdf` has fixed floating roots).
         q_posture: Posture of that term (nq,) [rad]; ``None``: the configuration at ``reset``.
         switch_time: Duration of the bumpless ramp between compensator modes [s].
         max_dt: Longest period integrated in one step [s]; a longer measured period (a stall)
@@ -161,10 +165,9 @@ class ImpedanceController:
         k_q = joint_vector("posture_stiffness", posture_stiffness, nv)
         if not np.all(np.isfinite(k_q)) or np.any(k_q < 0.0):
             raise InvalidGainError("posture_stiffness", posture_stiffness, "must be finite and >= 0")
-        if k_q.any() and model.nq != model.nv:
-            raise ConfigError(robot.name, "posture_stiffness needs nq == nv (no continuous joints)")
         self.posture_stiffness = k_q
         self._posture_on = bool(k_q.any())
+        self._posture_map = _PostureMap(model)
         self._q_posture_fixed = q_posture is not None
         self._q_posture = np.zeros(model.nq)
         if q_posture is not None:
@@ -517,8 +520,8 @@ class ImpedanceController:
         if self._damping_on:
             np.multiply(self.joint_damping, v, out=tmp)
             tau -= tmp
-        if self._posture_on:  # K_q (q_posture − q), nq == nv checked in __init__
-            np.subtract(self._q_posture, q, out=tmp)
+        if self._posture_on:  # K_q (q_posture ⊖ q), the tangent-space difference
+            self._posture_map.difference(q, self._q_posture, out=tmp)
             tmp *= self.posture_stiffness
             tau += tmp
 
@@ -783,3 +786,75 @@ class ImpedanceController:
             self._blend_gains(blend0)
         self._rows_changed()
         return exc
+
+
+class _PostureMap:
+    """``pin.difference(model, q, q_target)`` (nv,) into a buffer, without allocating.
+
+    Vector-space joints (revolute, prismatic: nq = nv) are a subtraction on their slice;
+    continuous joints (``JointModelRUB*``: q = (cos θ, sin θ), one velocity) the wrapped angle
+    ``atan2(sin(θ_t − θ), cos(θ_t − θ))`` from the products of the two (cos, sin) pairs. An arm
+    with any other joint type (free-flyer, spherical, planar ...) falls back on
+    ``pin.difference`` itself, one transient (nv,) vector per call.
+    """
+
+    def __init__(self, model: pin.Model) -> None:
+        self.model = model
+        self._plain = model.nq == model.nv
+        vec_q: list[int] = []
+        vec_v: list[int] = []
+        cos_q: list[int] = []
+        cont_v: list[int] = []
+        self._generic = False
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            kind = joint.shortname()
+            if joint.nq == joint.nv:
+                if kind.startswith(("JointModelR", "JointModelP")):  # RX..PZ, *Unaligned
+                    vec_q += range(joint.idx_q, joint.idx_q + joint.nq)
+                    vec_v += range(joint.idx_v, joint.idx_v + joint.nv)
+                    continue
+            elif joint.nq == 2 and joint.nv == 1 and kind.startswith(
+                    ("JointModelRUB", "JointModelRevoluteUnbounded")):
+                cos_q.append(joint.idx_q)
+                cont_v.append(joint.idx_v)
+                continue
+            self._generic = True
+        self._vec_q = np.array(vec_q, dtype=np.intp)
+        self._vec_v = np.array(vec_v, dtype=np.intp)
+        self._cos_q = np.array(cos_q, dtype=np.intp)
+        self._sin_q = self._cos_q + 1
+        self._cont_v = np.array(cont_v, dtype=np.intp)
+        nc, nvec = len(cos_q), len(vec_q)
+        self._vec_a, self._vec_b = np.zeros(nvec), np.zeros(nvec)
+        self._c, self._s, self._ct, self._st = (np.zeros(nc) for _ in range(4))
+        self._x, self._y, self._w = np.zeros(nc), np.zeros(nc), np.zeros(nc)
+
+    def difference(self, q: np.ndarray, q_target: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """``out[:] = pin.difference(model, q, q_target)`` (the tangent vector from q)."""
+        if self._plain:
+            return np.subtract(q_target, q, out=out)
+        if self._generic:
+            out[:] = pin.difference(self.model, q, q_target)
+            return out
+        if self._vec_q.size:
+            np.take(q_target, self._vec_q, out=self._vec_a)
+            np.take(q, self._vec_q, out=self._vec_b)
+            self._vec_a -= self._vec_b
+            out.put(self._vec_v, self._vec_a)
+        if self._cos_q.size:
+            c, s, ct, st, x, y, w = self._c, self._s, self._ct, self._st, self._x, self._y, self._w
+            np.take(q, self._cos_q, out=c)
+            np.take(q, self._sin_q, out=s)
+            np.take(q_target, self._cos_q, out=ct)
+            np.take(q_target, self._sin_q, out=st)
+            # cos(θ_t − θ) = c_t c + s_t s ;  sin(θ_t − θ) = s_t c − c_t s
+            np.multiply(ct, c, out=x)
+            np.multiply(st, s, out=w)
+            x += w
+            np.multiply(st, c, out=y)
+            np.multiply(ct, s, out=w)
+            y -= w
+            np.arctan2(y, x, out=w)
+            out.put(self._cont_v, w)
+        return out
