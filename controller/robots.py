@@ -4,6 +4,29 @@ A :class:`Robot` bundles what the controller needs from a description: the Pinoc
 control-point (end-effector) frame, the wrist force-sensor frame, the torque limits and a
 sensible, non-singular home configuration. Only the kinematic/dynamic model is built: meshes are
 never loaded.
+
+The arm is a chain (issue 11). :func:`load_urdf` takes as the arm the joints from the root (or
+``base=LINK``) to the control frame and locks every other joint with
+``pin.buildReducedModel`` (at its neutral value, or ``lock={"joint": value}``): a humanoid's
+arm, a mobile manipulator's arm without its wheels, a quadruped's arm without its legs.
+``Robot.locked`` / ``Robot.locked_values`` say what was locked, ``Robot.notes`` what else was
+decided:
+
+* **floating and planar roots** (``JointModelFreeFlyer``, ``JointModelPlanar``: a URDF
+  ``floating``/``planar`` joint, or ``root_joint=pin.JointModelFreeFlyer()``), and any other
+  multi-DOF joint on the chain, are **fixed** at their neutral placement (identity, or the
+  ``lock`` value) with a note: an arm is validated on a fixed base, which is what a user
+  bringing a mobile or floating robot's arm wants. ``floating="refuse"`` refuses them instead.
+* **mimic joints** are loaded as mimic joints (``buildModelFromUrdf(..., mimic=True)``).
+  Pinocchio 4.1 runs RNEA, CRBA and the Jacobians on them but not ABA nor ``computeMinverse``
+  (the simulated plant, the QP allocation), and its Jacobians then have ``nvExtended`` columns,
+  not ``nv``: a mimic joint *on the chain* is refused with that reason; off the chain it is
+  locked with the rest (its placement follows its locked primary). ``mimic=False`` reads the
+  URDF as before, every mimic joint an independent one.
+* **the home**: given (``home=`` joint values, ``q_home=`` a configuration) or automatic,
+  :func:`controller.home.automatic_home` (σ_min of the task Jacobian maximised within the limits,
+  gravity ≤ 50 % of each rating); :func:`controller.home.gravity_load` says when gravity at the
+  home exceeds a rating, and the note says it too.
 """
 
 from __future__ import annotations
@@ -11,7 +34,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import sysconfig
-from collections.abc import Sequence
+import types
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +66,15 @@ class Robot:
             (:meth:`with_torque_limit` makes an arm with another one).
         q_home: A non-singular start configuration, shape ``(nq,)``.
         urdf_path: Where the model came from.
+        locked: Joints of the URDF's model that were locked (off the chain, or asked), in
+            model order.
+        locked_values: Their configuration values: ``(q,)`` [rad or m] for revolute and
+            prismatic joints, ``(cos θ, sin θ)`` for continuous ones, ``(x, y, z, qx, qy, qz,
+            qw)`` for a free-flyer, ``()`` for a mimic joint (it follows its primary).
+        notes: What the loader decided that a report must say (a floating root fixed, mimic
+            joints locked, how the home was chosen, gravity beyond a rating at home).
+        base: The link the chain starts from (``None``: the root).
+        home_source: ``"registered"``, ``"given"``, ``"neutral"`` or ``"automatic"``.
     """
 
     name: str
@@ -53,6 +86,12 @@ class Robot:
     torque_limit: np.ndarray
     q_home: np.ndarray
     urdf_path: Path
+    locked: tuple[str, ...] = ()
+    locked_values: Mapping[str, tuple[float, ...]] = dataclasses.field(
+        default_factory=lambda: types.MappingProxyType({}))
+    notes: tuple[str, ...] = ()
+    base: str | None = None
+    home_source: str = "neutral"
 
     @property
     def nq(self) -> int:
@@ -85,7 +124,8 @@ class Robot:
     def __repr__(self) -> str:
         return (
             f"Robot({self.name!r}, nq={self.nq}, nv={self.nv}, frame={self.frame!r}, "
-            f"sensor_frame={self.sensor_frame!r}, torque_limit={np.round(self.torque_limit, 1)} N·m)"
+            f"sensor_frame={self.sensor_frame!r}, torque_limit={np.round(self.torque_limit, 1)} N·m, "
+            f"locked={len(self.locked)} joints)"
         )
 
 
@@ -124,6 +164,8 @@ class ArmSpec:
     q_home: tuple[float, ...] | None = None  # joint angles (nv,) after locking; None: neutral
     torque_limit: tuple[float, ...] | None = None  # overrides missing URDF effort limits
     description: str = ""
+    chain: bool = True  # False: every joint of the tree is the arm
+    mimic: bool = True  # False: the URDF's mimic joints as independent joints
 
 
 _PI = float(np.pi)
@@ -159,7 +201,9 @@ ARMS: dict[str, ArmSpec] = {
     "panda_fingers": ArmSpec(
         "erd", "panda_description/urdf/panda.urdf", "panda_hand_tcp", None, (),
         (0.0, -_PI / 4, 0.0, -3 * _PI / 4, 0.0, _PI / 2, _PI / 4, 0.02, 0.02),
-        description="Franka Emika Panda with its two finger joints, 9 DOF",
+        description="Franka Emika Panda with its two finger joints, 9 DOF (the whole tree; the "
+                    "URDF's mimic on finger 2 ignored: independent fingers, as before issue 11)",
+        chain=False, mimic=False,
     ),
     "kinova": ArmSpec(
         "erd", "kinova_description/robots/kinova.urdf", "j2s6s200_end_effector", None, (),
@@ -217,18 +261,23 @@ def load_robot(
     spec = ARMS[aliases[key]]
     root = URDF_DIR if spec.source == "project" else example_robot_data_dir()
     locked = tuple(spec.lock_joints if lock_joints is None else lock_joints)
+    # Registered homes are joint angles (home=: integrate() maps them onto continuous joints
+    # too); with other locked joints the registered home no longer fits: automatic.
+    registered = spec.q_home is not None and lock_joints is None
     robot = load_urdf(
         root / spec.path,
         frame=frame or spec.frame,
         sensor_frame=spec.sensor_frame,
         lock_joints=locked,
+        home=spec.q_home if registered else None,
         torque_limit=spec.torque_limit,
         name=aliases[key],
+        chain=spec.chain,
+        mimic=spec.mimic,
     )
-    if spec.q_home is not None and lock_joints is None:
-        # Registered homes are joint angles; integrate() maps them onto continuous joints too.
-        home = pin.integrate(robot.model, pin.neutral(robot.model), np.array(spec.q_home))
-        robot = dataclasses.replace(robot, q_home=home)
+    if registered:
+        robot = dataclasses.replace(robot, home_source="registered", notes=tuple(
+            n for n in robot.notes if not n.startswith("home given")) + ("registered home",))
     return robot
 
 
@@ -284,26 +333,61 @@ def _check_inertias(path: Path, model: pin.Model) -> None:
             )
 
 
+#: What the ``floating=`` argument of :func:`load_urdf` accepts.
+FLOATING_POLICIES = ("fix", "refuse")
+
+_FLOATING_KINDS = {"JointModelFreeFlyer": "floating", "JointModelPlanar": "planar"}
+
+
 def load_urdf(
     path: str | os.PathLike[str],
     frame: str,
     *,
     sensor_frame: str | None = None,
+    base: str | None = None,
+    lock: Mapping[str, float | Sequence[float]] | None = None,
     lock_joints: Sequence[str] = (),
+    chain: bool = True,
+    home: Sequence[float] | np.ndarray | str | None = None,
     q_home: Sequence[float] | np.ndarray | None = None,
+    home_seed: int = 0,
+    root_joint: pin.JointModel | None = None,
+    floating: str = "fix",
+    mimic: bool = True,
     torque_limit: Sequence[float] | float | np.ndarray | None = None,
     name: str | None = None,
 ) -> Robot:
-    """Load any URDF as a :class:`Robot`.
+    """Load any URDF as a :class:`Robot`: the chain from the root (or ``base``) to ``frame``.
 
     Args:
         path: URDF file.
         frame: Control-point (end-effector) frame name.
         sensor_frame: Wrist force-sensor frame; defaults to ``frame``.
-        lock_joints: Joints fixed at their home/neutral value (e.g. a gripper, or the paper's
-            fixed shoulder joint).
-        q_home: Home configuration after locking, ``(nq,)``; defaults to the neutral one.
-        torque_limit: Per-joint torque limit [N·m]; required where the URDF gives no effort.
+        base: Link the arm starts from (it must lie between the root and ``frame``); the joints
+            before it are locked. ``None``: the root.
+        lock: Joints locked at a given value instead of the neutral one, ``{"name": value}``:
+            an angle [rad] or position [m] for one-DOF joints (an angle for continuous ones),
+            the nv tangent values from the neutral configuration for a multi-DOF joint (a
+            free-flyer's 6: translation [m], rotation vector [rad]). A chain joint named here
+            is locked too (e.g. the paper's fixed shoulder yaw).
+        lock_joints: More joints to lock at their neutral value.
+        chain: ``False``: every joint of the tree is the arm (only ``lock``/``lock_joints``
+            are locked), as before issue 11.
+        home: The home as joint values after locking, (nv,) [rad or m] (integrated from the
+            neutral configuration, so an angle for a continuous joint), e.g. the CLI's
+            ``--home q1,q2,...``; ``"neutral"``: the neutral configuration; ``None``: automatic
+            (:func:`controller.home.automatic_home`). It must lie within the joint limits.
+        q_home: The home as a configuration vector (nq,) instead (exclusive with ``home``).
+        home_seed: Seed of the automatic home's search.
+        root_joint: A Pinocchio root joint to add (``pin.JointModelFreeFlyer()``: the model of
+            a floating-base robot); fixed or refused as ``floating`` says.
+        floating: ``"fix"`` (default) or ``"refuse"`` a floating or planar joint (and any other
+            multi-DOF joint) on the chain; fixing it keeps its neutral placement (identity) or
+            its ``lock`` value, with a note.
+        mimic: Load mimic joints as such (default). A mimic joint on the chain is refused
+            (module docstring), one off the chain is locked. ``False``: independent joints.
+        torque_limit: Per-joint torque limit [N·m] of the arm (after locking); required where
+            the URDF gives no effort.
         name: Name to report (defaults to the file stem).
 
     The file is checked before Pinocchio parses it (:mod:`controller.urdf_check`: one tree, no
@@ -312,48 +396,121 @@ def load_urdf(
 
     Raises:
         UrdfError: missing, hostile, malformed or physically invalid file.
-        FrameNotFoundError: unknown frame (the message lists the frames that exist).
-        ConfigError: bad ``lock_joints``, ``q_home`` or torque limits.
+        FrameNotFoundError: unknown frame or base (the message lists the frames that exist).
+        ConfigError: a base off the chain, bad ``lock``/``lock_joints``, a floating joint with
+            ``floating="refuse"``, a mimic joint on the chain, an arm left with no joint, a bad
+            home or torque limits.
     """
     path = Path(path)
     _check_urdf_text(path)
+    if floating not in FLOATING_POLICIES:
+        raise ConfigError(path, f"floating={floating!r}; valid: {', '.join(FLOATING_POLICIES)}")
+    if home is not None and q_home is not None:
+        raise ConfigError(path, "give home (joint values) or q_home (a configuration), not both")
     try:
-        full = pin.buildModelFromUrdf(str(path))
+        if root_joint is None:
+            full = pin.buildModelFromUrdf(str(path), mimic=bool(mimic))
+        else:
+            full = pin.buildModelFromUrdf(str(path), root_joint, mimic=bool(mimic))
     except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
         raise UrdfError(path, f"Pinocchio cannot parse it: {exc}") from None
     if full.nv == 0:
         raise UrdfError(path, "the model has no movable joint")
 
+    frames = [f.name for f in full.frames]
+    for fname in (frame, sensor_frame, base):
+        if fname is not None and not full.existFrame(fname):
+            raise FrameNotFoundError(fname, frames, source=str(path))
     joint_names = list(full.names)[1:]
-    unknown = [j for j in lock_joints if j not in joint_names]
+    lock = dict(lock or {})
+    unknown = [j for j in [*lock, *lock_joints] if j not in joint_names]
     if unknown:
         raise ConfigError(path, f"cannot lock unknown joints {unknown}; joints: {joint_names}")
-    if lock_joints:
-        ids = [full.getJointId(j) for j in lock_joints]
-        _disambiguate_joint_names(full, lock_joints)
-        q_ref = pin.neutral(full)
-        model = pin.buildReducedModel(full, ids, q_ref)
+
+    kinds = {j: full.joints[j].shortname() for j in range(1, full.njoints)}
+    mimics = {j for j, k in kinds.items() if k == "JointModelMimic"}
+    for jname in lock:
+        if full.getJointId(jname) in mimics:
+            raise ConfigError(path, f"joint {jname!r} is a mimic joint: it follows its primary "
+                                    "and has no value of its own to lock at")
+
+    # The arm: the joints supporting the control frame, after the base.
+    arm_ids = _chain_joints(path, full, frame, base) if chain else list(range(1, full.njoints))
+    asked = {full.getJointId(j) for j in [*lock, *lock_joints]}
+    notes: list[str] = []
+    for jid in arm_ids:
+        if jid in asked:
+            continue
+        if jid in mimics:
+            raise ConfigError(path, (
+                f"joint {full.names[jid]!r} mimics another joint and lies on the chain to "
+                f"{frame!r}: Pinocchio {pin.__version__} has no ABA nor computeMinverse for mimic "
+                "joints (the simulated plant, the QP allocation) and its Jacobians get nvExtended "
+                "columns; choose a frame before it, or load with mimic=False (independent "
+                "joints)"))
+        kind = kinds[jid]
+        if kind in _FLOATING_KINDS or full.joints[jid].nv > 1:
+            what = _FLOATING_KINDS.get(kind, "multi-DOF")
+            if floating == "refuse":
+                raise ConfigError(path, (
+                    f"joint {full.names[jid]!r} ({kind}) is a {what} joint on the chain to "
+                    f"{frame!r}: an unactuated base is not an arm; load with floating='fix' to "
+                    "fix it, or base=LINK to start the arm after it"))
+            asked.add(jid)
+            notes.append(f"{what} joint {full.names[jid]!r} ({kind}) fixed at "
+                         f"{'its lock value' if full.names[jid] in lock else 'the world origin'}"
+                         ": the arm is validated on a fixed base")
+    arm = set(arm_ids) - asked
+    locked_ids = sorted(set(range(1, full.njoints)) - arm)
+
+    q_ref = pin.neutral(full)
+    for jname, value in lock.items():
+        q_ref = _lock_value(path, full, q_ref, jname, value)
+    locked_names = tuple(full.names[j] for j in locked_ids)
+    locked_values = {full.names[j]: tuple(float(x) for x in q_ref[
+        full.idx_qs[j]:full.idx_qs[j] + full.nqs[j]]) for j in locked_ids}
+    locked_mimics = [full.names[j] for j in locked_ids if j in mimics]
+    if locked_mimics:
+        notes.append(f"mimic joints {locked_mimics} locked (off the chain; their placement "
+                     "follows their locked primary)")
+    if not arm:
+        raise ConfigError(path, f"no joint left to move between {base or 'the root'!r} and "
+                                f"{frame!r} (locked: {list(locked_names)})")
+    if locked_ids:
+        _disambiguate_joint_names(full, locked_names)
+        model = pin.buildReducedModel(full, locked_ids, q_ref)
     else:
         model = full
     _check_inertias(path, model)
 
-    frames = [f.name for f in model.frames]
-    for fname in (frame, sensor_frame):
-        if fname is not None and not model.existFrame(fname):
-            raise FrameNotFoundError(fname, frames, source=str(path))
     frame_id = _frame_id(model, frame)
     sensor_name = sensor_frame or frame
     sensor_id = _frame_id(model, sensor_name)
-
     limit = _torque_limit(path, model, torque_limit)
-    if q_home is None:
-        home = pin.neutral(model)
-    else:
-        home = np.asarray(q_home, dtype=float)
-        if home.shape != (model.nq,) or not np.all(np.isfinite(home)):
-            raise ConfigError(path, f"q_home must be {model.nq} finite values, got {q_home!r}")
     model.name = name or path.stem
-    return Robot(
+
+    if q_home is not None:
+        q = np.asarray(q_home, dtype=float)
+        if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
+            raise ConfigError(path, f"q_home must be {model.nq} finite values, got {q_home!r}")
+        source = "given"
+        notes.append("home given (q_home)")
+    elif isinstance(home, str):
+        if home != "neutral":
+            raise ConfigError(path, f"home={home!r}; valid: joint values, 'neutral' or None")
+        q, source = pin.neutral(model), "neutral"
+        notes.append("home: the neutral configuration")
+    elif home is not None:
+        q = _home_from_values(path, model, home)
+        source = "given"
+        notes.append("home given")
+    else:
+        from controller.home import automatic_home  # noqa: PLC0415 (home imports checks, not us)
+
+        found = automatic_home(model, frame_id, limit, seed=home_seed)
+        q, source = found.q, "automatic"
+        notes.append(found.note)
+    robot = Robot(
         name=name or path.stem,
         model=model,
         frame=frame,
@@ -361,9 +518,80 @@ def load_urdf(
         sensor_frame=sensor_name,
         sensor_frame_id=sensor_id,
         torque_limit=limit,
-        q_home=home,
+        q_home=q,
         urdf_path=path,
+        locked=locked_names,
+        locked_values=types.MappingProxyType(locked_values),
+        notes=tuple(notes),
+        base=base,
+        home_source=source,
     )
+    from controller.home import gravity_load  # noqa: PLC0415
+
+    load = gravity_load(robot)
+    if not load.feasible:
+        robot = dataclasses.replace(robot, notes=(*robot.notes, load.message))
+    return robot
+
+
+def _chain_joints(path: Path, model: pin.Model, frame: str, base: str | None) -> list[int]:
+    """Ids of the joints from the root (or after ``base``'s joint) to ``frame``, root first."""
+    jf = int(model.frames[_frame_id(model, frame)].parentJoint)
+    support = [int(j) for j in model.supports[jf] if j > 0]
+    if base is None:
+        return support
+    jb = int(model.frames[_frame_id(model, base)].parentJoint)
+    if jb != 0 and jb not in support:
+        raise ConfigError(path, (
+            f"base link {base!r} is not between the root and {frame!r}: it hangs on joint "
+            f"{model.names[jb]!r}, off the chain {[model.names[j] for j in support]}"))
+    return support[support.index(jb) + 1:] if jb else support
+
+
+def _lock_value(path: Path, model: pin.Model, q: np.ndarray, name: str,
+                value: float | Sequence[float]) -> np.ndarray:
+    """``q`` with joint ``name`` moved to ``value`` (tangent values from neutral, nv_j)."""
+    jid = model.getJointId(name)
+    nv_j, iv = int(model.nvs[jid]), int(model.idx_vs[jid])
+    vals = np.atleast_1d(np.asarray(value, dtype=float))
+    if vals.shape != (nv_j,) or not np.all(np.isfinite(vals)):
+        raise ConfigError(path, f"lock[{name!r}] must be {nv_j} finite value(s), got {value!r}")
+    dv = np.zeros(model.nv)
+    dv[iv:iv + nv_j] = vals
+    iq, nq_j = int(model.idx_qs[jid]), int(model.nqs[jid])
+    moved = pin.integrate(model, pin.neutral(model), dv)
+    out = q.copy()
+    out[iq:iq + nq_j] = moved[iq:iq + nq_j]
+    if nq_j == nv_j == 1:
+        low, up = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
+        if _limited(low, up) and not low - 1e-9 <= out[iq] <= up + 1e-9:
+            raise ConfigError(path, f"lock[{name!r}] = {out[iq]:g} is beyond the joint's limits "
+                                    f"[{low:g}, {up:g}]")
+    return out
+
+
+def _limited(low: float, up: float) -> bool:
+    """Whether a one-DOF joint has position limits (a URDF without them gives [0, 0] or ±∞)."""
+    return bool(up > low and abs(low) < 1e10 and abs(up) < 1e10)
+
+
+def _home_from_values(path: Path, model: pin.Model, home: Sequence[float] | np.ndarray) -> np.ndarray:
+    """A configuration from joint values (nv,), checked against the position limits."""
+    values = np.asarray(home, dtype=float)
+    if values.shape != (model.nv,) or not np.all(np.isfinite(values)):
+        raise ConfigError(path, f"home must be {model.nv} finite joint values "
+                                f"({', '.join(model.names[1:])}), got {home!r}")
+    q = pin.integrate(model, pin.neutral(model), values)
+    out = []
+    for j in range(1, model.njoints):
+        if model.nqs[j] == 1 and model.nvs[j] == 1:
+            iq = model.idx_qs[j]
+            low, up = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
+            if _limited(low, up) and not low - 1e-9 <= q[iq] <= up + 1e-9:
+                out.append(f"{model.names[j]} = {q[iq]:g} not in [{low:g}, {up:g}]")
+    if out:
+        raise ConfigError(path, f"home is beyond the joint limits: {'; '.join(out)}")
+    return q
 
 
 def _disambiguate_joint_names(model: pin.Model, lock_joints: Sequence[str]) -> None:
