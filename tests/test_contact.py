@@ -1,4 +1,5 @@
-"""Tests of bench/contact.py: the linearised contact-stability analysis (SPEC §5, Fig. 7)."""
+"""Tests of controller/contact.py (the linearised contact-stability analysis, SPEC §5, Fig. 7)
+and of the ``impedance contact`` sub-command (bench/contact.py)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from bench.contact import (
+from bench.contact import add_parser
+from controller.contact import (
     ContactAxis,
     Environment,
-    add_parser,
     closed_loop_poles,
     critical_gain_curve,
     critical_gain_scale,
@@ -178,7 +179,7 @@ def test_root_locus_follows_branches_continuously() -> None:
     scales = np.geomspace(0.01, 100.0, 400)
     locus = root_locus(ax, env, scales)
     assert locus.shape[0] == scales.size
-    n = state_space(ax, env).a0.shape[0]
+    n = state_space(ax, env).A.shape[0]
     assert locus.shape[1] <= n
     jumps = np.abs(np.diff(locus, axis=0)).max(axis=0)
     assert np.all(jumps < 0.2 * np.abs(locus).max(axis=0) + 1.0)
@@ -223,3 +224,68 @@ def test_contact_subcommand_prints_writes_json_and_plots(tmp_path: Path, capsys:
     assert data["setup"]["mass_source"].startswith("artra2")
     assert (tmp_path / "fig" / "contact_root_locus.png").stat().st_size > 0
     assert (tmp_path / "fig" / "contact_critical_gain.png").stat().st_size > 0
+
+
+#: Figures of the hand-written numerics (Taylor expm, greedy locus, polynomial zeros, bisection)
+#: before the switch to scipy, from ``impedance contact --json`` (default axis and
+#: ``--mode pid --sensor-hz 50``, artra2 at q_home). Stored, so that the switch is checked.
+STORED_S_STAR = {
+    "pd": {1e3: 104.11847603461243, 1e4: 103.31115527657454, 1e5: 84.44250364630282},
+    "pid": {1e3: 83.41452189153307, 1e4: 10.496916398618657, 1e5: 16.708313862803674},
+}
+STORED_RHP_ZERO_PID_1E5 = 32.760338227114964 + 199.1649480051118j  # [rad/s]
+
+
+def _cli_axis(mode: str) -> ContactAxis:
+    """The axis ``impedance contact`` builds (artra2 at q_home, z, armature 0.04 kg·m²)."""
+    robot = load_robot("artra2")
+    plant = robot.copy_model()
+    plant.armature[:] = 0.04
+    u = [0.0, 0.0, 1.0]
+    m = effective_mass(plant, plant.createData(), robot.q_home, robot.frame_id, u)
+    m_hat = effective_mass(robot.model, robot.model.createData(), robot.q_home, robot.frame_id, u)
+    return ContactAxis.from_design(m, mode=mode, model_mass=m_hat,
+                                   sensor_bandwidth_hz=50.0 if mode == "pid" else None)
+
+
+@pytest.mark.parametrize("mode", ["pd", "pid"])
+def test_critical_gain_unchanged_by_the_switch_to_scipy(mode: str) -> None:
+    ax = _cli_axis(mode)
+    for k_e, s_star in STORED_S_STAR[mode].items():
+        assert critical_gain_scale(k_e, ax) == pytest.approx(s_star, rel=2e-6)
+    if mode == "pid":
+        zeros = loop_zeros(ax, Environment.with_damping_ratio(1e5, 0.05, ax.mass))
+        rhp = zeros[zeros.real > 0]
+        np.testing.assert_allclose(sorted(rhp, key=lambda z: z.imag),
+                                   [STORED_RHP_ZERO_PID_1E5.conjugate(), STORED_RHP_ZERO_PID_1E5],
+                                   rtol=1e-6)
+
+
+@pytest.mark.parametrize("k_e", [1e3, 1e5])
+def test_loop_zeros_are_the_closed_form_zero_dynamics(k_e: float) -> None:
+    """Continuous PD axis with a 100 Hz sensor: U_c ≡ 0 leaves e = X_m − X decaying at
+    −K_p/K_v, the free estimator pole −ω_a, and X = X_m driven by the wall through the sensor,
+    (M_o λ² + B_o λ + K_o)(1 + λ/ω_s) + b_e λ + k_e = 0: those five, and only those, are zeros."""
+    ax = ContactAxis.from_design(MASS, model_mass=1.185, sensor_bandwidth_hz=100.0,
+                                 sample_period_s=None)
+    env = Environment.with_damping_ratio(k_e, 0.05, ax.mass)
+    w_s = 2 * math.pi * 100.0
+    cubic = np.polyadd(np.polymul([ax.inertia, ax.damping, ax.stiffness], [1 / w_s, 1.0]),
+                       [env.damping, env.stiffness])
+    expected = np.concatenate([np.roots(cubic), [-ax.kp / ax.kv, -2 * math.pi * 40.0]])
+    zeros = loop_zeros(ax, env)
+    assert zeros.size == expected.size
+    for z in expected:
+        assert np.min(np.abs(zeros - z)) < 1e-8 * abs(z)
+
+
+def test_root_locus_rows_are_the_closed_loop_poles() -> None:
+    ax = ContactAxis.from_design(MASS, mode="pid", sensor_bandwidth_hz=50.0)
+    env = Environment.with_damping_ratio(1e4, 0.05, MASS)
+    scales = np.array([0.5, 5.0, 50.0])
+    locus = root_locus(ax, env, scales)
+    for row, s in zip(locus, scales, strict=True):
+        poles = closed_loop_poles(ax, env, float(s))
+        assert row.size == poles.size
+        for p in poles:
+            assert np.min(np.abs(row - p)) < 1e-9 * max(1.0, abs(p))

@@ -5,16 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.contact import (
+from bench.contact_sim import (
     ContactSim,
     allocation_comparison,
     contact_configuration,
-    growth_rate,
-    identify_modes,
     matched_axis,
     schedule_comparison,
     simulated_boundary,
 )
+from controller.contact import critical_gain_scale, growth_rate, identify_modes
 from rt.environment import Wall
 
 
@@ -68,8 +67,6 @@ def test_simulated_growth_rate_matches_the_linear_poles_on_the_contact_branch(bo
 
 
 def test_critical_gain_falls_from_soft_to_rigid() -> None:
-    from bench.contact import critical_gain_scale
-
     ax = matched_axis()
     assert critical_gain_scale(1e5, ax) < 0.5 * critical_gain_scale(1e3, ax)
 
