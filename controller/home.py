@@ -59,6 +59,7 @@ class GravityLoad:
 
     Attributes:
         torque: ĝ(q) [N·m], (nv,).
+        limit: The ratings [N·m], (nv,).
         ratio: |ĝ_i| / τ_max,i per joint, (nv,).
         joint: Name of the most loaded joint.
         worst: Its ratio (1.03: 103 % of its rating).
@@ -66,6 +67,7 @@ class GravityLoad:
     """
 
     torque: np.ndarray
+    limit: np.ndarray
     ratio: np.ndarray
     joint: str
     worst: float
@@ -75,9 +77,8 @@ class GravityLoad:
     def message(self) -> str:
         """``gravity at home needs 103 % of shoulder_pitch's rating (51.5 of 50.0 N·m)``."""
         k = int(np.argmax(self.ratio))
-        limit = abs(self.torque[k]) / self.ratio[k] if self.ratio[k] > 0 else float("inf")
         return (f"gravity at home needs {100 * self.worst:.0f} % of {self.joint}'s rating "
-                f"({abs(self.torque[k]):.1f} of {limit:.1f} N·m)")
+                f"({abs(self.torque[k]):.3g} of {self.limit[k]:.3g} N·m)")
 
 
 def gravity_load(robot: Robot, q: np.ndarray | None = None) -> GravityLoad:
@@ -89,9 +90,10 @@ def gravity_load(robot: Robot, q: np.ndarray | None = None) -> GravityLoad:
     model = robot.model
     q = robot.q_home if q is None else np.asarray(q, dtype=float)
     g = np.array(pin.computeGeneralizedGravity(model, model.createData(), q))
-    ratio = np.abs(g) / np.asarray(robot.torque_limit, dtype=float)
+    limit = np.array(robot.torque_limit, dtype=float)
+    ratio = np.abs(g) / limit
     k = int(np.argmax(ratio))
-    return GravityLoad(torque=g, ratio=ratio, joint=_dof_names(model)[k], worst=float(ratio[k]),
+    return GravityLoad(torque=g, limit=limit, ratio=ratio, joint=_dof_names(model)[k], worst=float(ratio[k]),
                        feasible=bool(ratio[k] <= 1.0))
 
 

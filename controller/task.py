@@ -1,12 +1,20 @@
-"""Task spaces: which world-aligned coordinates of the control point the law acts on."""
+"""Task spaces: which world-aligned coordinates of the control point the law acts on.
+
+:func:`task_fit` / :func:`task_for` choose the task a chain can do: a 6-D pose only where it
+can hold one (nv ≥ 6, rank 6 at home), else the position axes it moves, with a sentence why.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controller.errors import ConfigError
+
+if TYPE_CHECKING:
+    from controller.robots import Robot
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
 
@@ -88,3 +96,75 @@ class TaskSpace:
 
     def __str__(self) -> str:
         return "pose" if self.orientation else "".join(self.labels)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskFit:
+    """The task a chain can do at a configuration, and why (:func:`task_fit`).
+
+    Attributes:
+        task: A 6-D pose where the chain can hold one, else position on the axes it moves.
+        reason: One sentence for a report.
+        singular_values: Of the 6-D Jacobian with its angular rows × ``length`` [m/rad], (≤ 6,).
+        position_singular_values: Of its position rows [m/rad], (≤ 3,).
+        length: The chain's reach L scaling the angular rows [m].
+    """
+
+    task: TaskSpace
+    reason: str
+    singular_values: tuple[float, ...]
+    position_singular_values: tuple[float, ...]
+    length: float
+
+
+def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
+    """The task that fits the chain at ``q`` (default: its home).
+
+    Rule: a 6-D pose where the chain has nv ≥ 6 joints and its 6-D ``LOCAL_WORLD_ALIGNED``
+    Jacobian (angular rows × the reach L, so both halves are in m/rad) has rank 6; otherwise a
+    position task on the world axes the chain moves: r = rank of the position rows J_p, the axes
+    the first r pivots of a column-pivoted QR of J_pᵀ (the best-conditioned r rows), in x, y, z
+    order. Rank counts singular values above ``RANK_TOL`` × L (:mod:`controller.home`).
+    """
+    import pinocchio as pin  # noqa: PLC0415 (task.py stays importable without a model)
+    import scipy.linalg  # noqa: PLC0415
+
+    from controller.checks import chain_reach  # noqa: PLC0415
+    from controller.home import RANK_TOL  # noqa: PLC0415
+
+    model = robot.model
+    q = robot.q_home if q is None else np.asarray(q, dtype=float)
+    J = pin.computeFrameJacobian(model, model.createData(), q, robot.frame_id,
+                                 pin.LOCAL_WORLD_ALIGNED)
+    _, reach = chain_reach(model, robot.frame_id)
+    length = reach if np.isfinite(reach) and reach > 0 else 1.0
+    tol = RANK_TOL * length
+    sv6 = np.linalg.svd(np.vstack([J[:3], length * J[3:]]), compute_uv=False)
+    svp = np.linalg.svd(J[:3], compute_uv=False)
+    rank6 = int(np.sum(sv6 > tol))
+    rankp = int(np.sum(svp > tol))
+    fit = dict(singular_values=tuple(float(x) for x in sv6),
+               position_singular_values=tuple(float(x) for x in svp), length=float(length))
+    nv = model.nv
+    if nv >= 6 and rank6 == 6:
+        return TaskFit(TaskSpace.pose(), (
+            f"pose: the chain's {nv} joints span the 6 directions at home (σ_min "
+            f"{sv6[5]:.3g} m/rad, angular rows × {length:.2f} m)"), **fit)
+    if rankp == 0:
+        raise ConfigError(robot.name, f"the chain cannot move frame {robot.frame!r} at home "
+                                      f"(position Jacobian σ {np.round(svp, 6).tolist()} m/rad)")
+    _, _, piv = scipy.linalg.qr(J[:3].T, pivoting=True, mode="economic")
+    axes = tuple(sorted(int(a) for a in piv[:rankp]))
+    task = TaskSpace(axes)
+    why = (f"{nv} joints cannot hold a pose (it needs 6)" if nv < 6 else
+           f"the 6-D Jacobian has rank {rank6} at home (σ_6 {sv6[5]:.3g} m/rad): a pose task "
+           "would be singular")
+    moved = ("along x, y and z" if rankp == 3 else
+             f"along {rankp} world axes only ({', '.join('xyz'[a] for a in axes)}; position "
+             f"rows rank {rankp})")
+    return TaskFit(task, f"position {task}: {why}; the chain moves the frame {moved}", **fit)
+
+
+def task_for(robot: Robot, q: np.ndarray | None = None) -> TaskSpace:
+    """The task of :func:`task_fit` (its reason: ``task_fit(robot).reason``)."""
+    return task_fit(robot, q).task
