@@ -478,7 +478,12 @@ def load_urdf(
                                 f"{frame!r} (locked: {list(locked_names)})")
     if locked_ids:
         _disambiguate_joint_names(full, locked_names)
-        model = pin.buildReducedModel(full, locked_ids, q_ref)
+        renamed = _unique_frame_names(full)
+        try:
+            model = pin.buildReducedModel(full, locked_ids, q_ref)
+        except (ValueError, RuntimeError) as exc:
+            raise ConfigError(path, f"Pinocchio cannot lock {list(locked_names)}: {exc}") from None
+        _restore_frame_names(model, renamed)
     else:
         model = full
     _check_inertias(path, model)
@@ -595,12 +600,13 @@ def _home_from_values(path: Path, model: pin.Model, home: Sequence[float] | np.n
 
 
 def _disambiguate_joint_names(model: pin.Model, lock_joints: Sequence[str]) -> None:
-    """Rename a locked joint whose name is also a link's (SO-100: "gripper").
+    """Rename a locked joint whose name is also another frame's (SO-100's link "gripper",
+    anymal's fixed frame "RH_HAA").
 
     ``buildReducedModel`` looks its joints' frames up by name and refuses ambiguous ones.
     """
     for name in lock_joints:
-        if not model.existFrame(name, pin.FrameType.BODY):
+        if not any(fr.name == name and fr.type != pin.FrameType.JOINT for fr in model.frames):
             continue
         jid = model.getJointId(name)
         model.names[jid] = f"{name}_joint"
@@ -608,6 +614,41 @@ def _disambiguate_joint_names(model: pin.Model, lock_joints: Sequence[str]) -> N
             if fr.name == name and fr.type == pin.FrameType.JOINT:
                 fr.name = f"{name}_joint"
                 model.frames[i] = fr
+
+
+def _unique_frame_names(model: pin.Model) -> dict[str, str]:
+    """Give every non-body frame that shares its name a temporary unique one; the map back.
+
+    ``buildReducedModel`` finds each frame's parent by name and refuses ambiguous ones: ANYmal
+    C's joints are named as their links, B1-Z1 has a fixed joint and a link "gripperStator".
+    """
+    counts: dict[str, int] = {}
+    for fr in model.frames:
+        counts[fr.name] = counts.get(fr.name, 0) + 1
+    back: dict[str, str] = {}
+    for i, fr in enumerate(model.frames):
+        if counts[fr.name] < 2 or fr.type == pin.FrameType.BODY:
+            continue
+        new = f"{fr.name}#{int(fr.type)}"
+        back[new] = fr.name
+        if fr.type == pin.FrameType.JOINT and model.names[fr.parentJoint] == fr.name:
+            model.names[fr.parentJoint] = new
+        fr.name = new
+        model.frames[i] = fr
+    return back
+
+
+def _restore_frame_names(model: pin.Model, back: dict[str, str]) -> None:
+    """Undo :func:`_unique_frame_names` on the reduced model (joint and frame names)."""
+    if not back:
+        return
+    for j in range(model.njoints):
+        if model.names[j] in back:
+            model.names[j] = back[model.names[j]]
+    for i, fr in enumerate(model.frames):
+        if fr.name in back:
+            fr.name = back[fr.name]
+            model.frames[i] = fr
 
 
 def _frame_id(model: pin.Model, name: str) -> int:

@@ -300,3 +300,13 @@ def test_a_rank_deficient_six_joint_chain_gets_a_position_task():
     fit = task_fit(robot, q)
     assert not fit.task.orientation and re.search(r"6-D Jacobian has rank [1-5]", fit.reason)
     assert pytest.approx(fit.singular_values[5], abs=1e-9) == 0.0
+
+
+@pytest.mark.parametrize("path, frame", [
+    ("anymal_c_simple_description/urdf/anymal.urdf", "RH_FOOT"),  # joints named as their links
+    ("b1_description/urdf/b1-z1.urdf", "gripperMover"),  # a fixed joint named as a link
+])
+def test_frames_sharing_a_name_do_not_stop_the_locking(path, frame):
+    robot = load_urdf(ERD / path, frame=frame, home="neutral", torque_limit=100.0)  # [N·m]
+    assert robot.locked and all("#" not in n for n in robot.model.names)
+    assert all("#" not in f.name for f in robot.model.frames)
