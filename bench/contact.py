@@ -319,6 +319,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                      help="runs refining the simulated boundary after the ±20 %% bracket")
     sim.add_argument("--high-scale", type=scale, default=30.0,
                      help="fixed high gain scale of the scheduling comparison")
+    sim.add_argument("--plant", choices=("pinocchio", "mujoco"), default="pinocchio",
+                     help="the simulated arm: the project's (a spring-damper wall in Python) or "
+                          "MuJoCo's (a sphere on a plane, MuJoCo's contact solver)")
     out = p.add_argument_group("output")
     out.add_argument("--json", type=output_file(), default=None, metavar="PATH")
     out.add_argument("--plot", type=output_dir(), default=None, metavar="DIR")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,10 @@ __all__ = [
 # one that crosses (k_e below ≈ 6.5·10³ N/m) the simulated boundary lies 5–9 % above s*.
 
 
+#: The plants the simulated check runs on.
+PLANT_ENGINES = ("pinocchio", "mujoco")
+
+
 @dataclass(frozen=True)
 class ContactSim:
     """Parameters of the simulated contact experiment (defaults: see the comment above).
@@ -81,6 +86,10 @@ class ContactSim:
         observe_s: Observation time after the perturbation [s].
         kick: Unsensed force pulse on the endpoint that perturbs the equilibrium [N] (5 ms).
         dt: Control period [s].
+        plant_engine: ``"pinocchio"`` (``rt.sim.SimulatedArm`` with the spring-damper
+            :class:`rt.environment.Wall` evaluated in Python) or ``"mujoco"``
+            (``rt.mujoco_contact.MujocoWallArm``: a sphere at the control frame on a plane, on
+            MuJoCo's own contact solver, solref/solimp set from k_e and b_e).
     """
 
     robot: str = "artra2"
@@ -94,6 +103,12 @@ class ContactSim:
     observe_s: float = 0.6
     kick: float = 2.0
     dt: float = SAMPLE_PERIOD_S
+    plant_engine: str = "pinocchio"
+
+    def __post_init__(self) -> None:
+        if self.plant_engine not in PLANT_ENGINES:
+            raise ConfigError("plant_engine", f"= {self.plant_engine!r}: choose one of "
+                              + ", ".join(PLANT_ENGINES))
 
     def plant(self) -> Any:
         """The matched simulated plant (rt.sim.PlantConfig)."""
@@ -105,6 +120,34 @@ class ContactSim:
             PlantConfig.ideal(), torque_lag_hz=self.torque_lag_hz, armature=self.armature,
             force_filter_hz=self.sensor_hz,
         )
+
+
+def _arm(robot: Any, plant: Any, setup: ContactSim, seed: int = 0) -> Any:
+    """The simulated arm of ``setup.plant_engine`` (not reset)."""
+    if setup.plant_engine == "mujoco":
+        from rt.mujoco_contact import ContactWall, MujocoWallArm
+
+        return MujocoWallArm(robot, plant, seed, wall=ContactWall())
+    from rt.sim import SimulatedArm
+
+    return SimulatedArm(robot, plant, seed=seed)
+
+
+def _put_wall(arm: Any, point: Any, stiffness: float, setup: ContactSim,
+              mass: float) -> Callable[[], float]:
+    """A wall (normal +z) of stiffness k_e and b_e = 2 ζ_e √(k_e m) at ``point`` under the arm;
+    returns the getter of the normal force of the last physics step [N]."""
+    if setup.plant_engine == "mujoco":
+        from rt.mujoco_contact import ContactWall
+
+        arm.set_wall(ContactWall.with_damping_ratio(
+            [float(x) for x in point], (0.0, 0.0, 1.0), stiffness, setup.env_damping_ratio, mass))
+        return lambda: float(arm.last_force)
+    from rt.environment import Wall
+
+    wall = Wall.with_damping_ratio(point, [0.0, 0.0, 1.0], stiffness, setup.env_damping_ratio, mass)
+    arm.environment = wall
+    return lambda: wall.last_force
 
 
 def _impedance() -> Any:
@@ -197,21 +240,16 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
     from controller.law import ImpedanceController
     from controller.robots import load_robot
     from controller.task import TaskSpace
-    from rt.environment import Wall
-    from rt.sim import SimulatedArm
-
     robot = load_robot(setup.robot)
     q0 = contact_configuration(setup) if q0 is None else q0
     if mass is None:
         mass = matched_axis(setup, q0).mass
     imp = _impedance()
-    arm = SimulatedArm(robot, setup.plant())
+    arm = _arm(robot, setup.plant(), setup)
     arm.reset(q0)
     p0 = arm.endpoint_position()
     F = setup.force
-    wall = Wall.with_damping_ratio(p0 + [0.0, 0.0, F / stiffness], [0.0, 0.0, 1.0],
-                                   stiffness, setup.env_damping_ratio, mass)
-    arm.environment = wall
+    wall_force = _put_wall(arm, p0 + [0.0, 0.0, F / stiffness], stiffness, setup, mass)
     ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, _scaled_gains(gain_scale),
                                mode="conventional")
     r = arm.read()
@@ -229,7 +267,7 @@ def simulate_contact(stiffness: float, gain_scale: float, setup: ContactSim = Co
         r = arm.read()
         tau = ctrl.update(r.q, r.v, r.wrench, dt if i else 0.0)
         arm.step(tau, dt)
-        fz[i] = wall.last_force
+        fz[i] = wall_force()
     w = fz[n_kick + 5:]
     out_of_range = np.flatnonzero(np.abs(w - F) >= 0.5 * F)
     rec = w if out_of_range.size == 0 else w[: max(40, int(out_of_range[0]))]
@@ -342,9 +380,6 @@ def schedule_comparison(
     from controller.robots import load_robot
     from controller.schedule import GainSchedule
     from controller.task import TaskSpace
-    from rt.environment import Wall
-    from rt.sim import SimulatedArm
-
     robot = load_robot(setup.robot)
     q0 = contact_configuration(setup) if q0 is None else q0
     axis = matched_axis(setup, q0) if axis is None else axis
@@ -363,13 +398,11 @@ def schedule_comparison(
     out: dict[str, Any] = {"stiffness": stiffness, "commanded_force": F, "predicted_s_star": s_star,
                            "high_scale": high_scale, "contact_scale": c_scale}
     for name, sched in schedules.items():
-        arm = SimulatedArm(robot, plant, seed=3)
+        arm = _arm(robot, plant, setup, seed=3)
         arm.reset(q0)
         p0 = arm.endpoint_position()
         wall_z = p0[2] - 0.005
-        wall = Wall.with_damping_ratio([p0[0], p0[1], wall_z], [0.0, 0.0, 1.0],
-                                       stiffness, setup.env_damping_ratio, axis.mass)
-        arm.environment = wall
+        wall_force = _put_wall(arm, [p0[0], p0[1], wall_z], stiffness, setup, axis.mass)
         ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, _scaled_gains(1.0),
                                    mode="pid", schedule=sched)
         r = arm.read()
@@ -391,7 +424,7 @@ def schedule_comparison(
             taus[i] = tau
             s[i] = ctrl.gain_scale
             arm.step(tau, dt)
-            f[i] = wall.last_force
+            f[i] = wall_force()
         last = f[-int(round(1.0 / dt)):]
         win = int(round(0.05 / dt))
         tail = f[int(round(2.0 / dt)):]
@@ -474,10 +507,10 @@ def allocation_comparison(duration_s: float = 0.4, step_m: float = 0.2,
 
 def run_sim(args: argparse.Namespace, result: dict[str, Any]) -> None:
     """The nonlinear check, the scheduling and the allocation comparisons into ``result``."""
-    setup = ContactSim()
+    setup = ContactSim(plant_engine=getattr(args, "plant", "pinocchio"))
     q0 = contact_configuration(setup)
     axis = matched_axis(setup, q0)
-    print(f"\nsimulated contact (matched plant, q = {np.round(q0, 4).tolist()} rad): {axis!r}")
+    print(f"\nsimulated contact on {setup.plant_engine} (matched plant, q = {np.round(q0, 4).tolist()} rad): {axis!r}")
     print(f"{'k_e [N/m]':>12}  {'s* linear':>10}  {'s* sim':>8}  {'sim/lin':>7}  "
           f"{'σ sim|lin at 0.8 s*':>19}  {'σ sim|lin at 1.2 s*':>19}  {'f [Hz]':>6}")
     rows = []

@@ -224,6 +224,7 @@ class MujocoArm:
         self.data = pmodel.createData()
 
         self._spec = build_spec(robot, cfg)
+        self._extend_spec(self._spec)
         m = self._spec.compile()
         self.mj_model = m
         self.mj_data = mujoco.MjData(m)
@@ -298,6 +299,10 @@ class MujocoArm:
         self._brake_timer = 0.0
         self._fresh = False  # mj_data's derived quantities (sensors, kinematics) match its state
         self.reset()
+
+    def _extend_spec(self, spec: mujoco.MjSpec) -> None:
+        """Hook for subclasses: add to the spec before it is compiled (geometry for contact,
+        ``rt.mujoco_contact``). Nothing here."""
 
     # ------------------------------------------------------------------------------------------
     def _set_qpos(self, d: mujoco.MjData, q: np.ndarray) -> None:

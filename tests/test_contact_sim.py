@@ -85,3 +85,67 @@ def test_qp_keeps_endpoint_acceleration_direction_better_than_clipping() -> None
     r = allocation_comparison(duration_s=0.3)
     assert r["qp"]["saturated_cycles"] > 50 and r["clip"]["saturated_cycles"] > 50
     assert r["qp"]["median_angle_deg"] < 0.5 * r["clip"]["median_angle_deg"]
+
+
+# --- the wall on MuJoCo's own contact solver (rt/mujoco_contact.py) --------------------------
+
+MUJOCO = ContactSim(plant_engine="mujoco")
+
+
+@pytest.mark.parametrize("k_e", [1e3, 1e5])
+def test_mujoco_wall_pushes_back_with_k_e_times_the_penetration(k_e: float) -> None:
+    """A static push: gravity held by the plant's own gravity torque, 10 N unsensed push into
+    the wall (x held by a Cartesian spring that exerts nothing along z). At rest the contact
+    force is 10 N and F / penetration is k_e (solref from k_e, ``rt.mujoco_contact``)."""
+    import pinocchio as pin
+
+    from controller.robots import load_robot
+    from rt.mujoco_contact import ContactWall, MujocoWallArm
+
+    q0 = contact_configuration(MUJOCO)
+    robot = load_robot("artra2")
+    arm = MujocoWallArm(robot, MUJOCO.plant(), wall=ContactWall(stiffness=k_e))
+    arm.reset(q0)
+    p0 = arm.endpoint_position()
+    arm.set_wall(ContactWall.with_damping_ratio(p0, (0.0, 0.0, 1.0), k_e, 0.7, 0.78))
+    arm.disturbance_force[:] = (0.0, 0.0, -10.0)  # [N]
+    model, data = robot.model, robot.model.createData()
+    for _ in range(2500):
+        q, v = arm.q, arm.v
+        J = pin.computeFrameJacobian(model, data, q, robot.frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+        fx = 2000.0 * (p0[0] - arm.endpoint_position()[0]) - 50.0 * float((J @ v)[0])
+        arm.step(arm.gravity_torque() + J.T @ np.array([fx, 0.0, 0.0]), 1e-3)
+    depth = arm.penetration()
+    assert np.abs(arm.v).max() < 1e-4  # at rest [rad/s]
+    assert arm.last_force == pytest.approx(10.0, rel=1e-4)
+    assert arm.last_force / depth == pytest.approx(k_e, rel=1e-3)
+    # The wrist sensor reads the contact force (MuJoCo's constraint force on the tool body).
+    assert np.linalg.norm(arm.true_wrench()[:3]) == pytest.approx(10.0, rel=1e-3)
+    # Off the wall: no force.
+    arm.place_wall(p0 - [0.0, 0.0, 0.05])
+    arm.disturbance_force[:] = 0.0
+    arm.step(arm.gravity_torque(), 1e-3)
+    assert arm.last_force == 0.0 and not arm.contact
+
+
+@pytest.fixture(scope="module")
+def mujoco_boundaries() -> dict[float, dict]:
+    q0 = contact_configuration(MUJOCO)
+    axis = matched_axis(MUJOCO, q0)
+    return {k: simulated_boundary(k, MUJOCO, refinements=0, q0=q0, axis=axis) for k in (1e3, 1e5)}
+
+
+def test_mujoco_contact_boundary_matches_the_prediction_and_falls_to_the_rigid_wall(
+        mujoco_boundaries) -> None:
+    for b in mujoco_boundaries.values():
+        assert b["below"]["stable"] and not b["above"]["stable"], b["runs"]
+        assert 0.8 < b["ratio"] < 1.2
+    assert mujoco_boundaries[1e5]["simulated"] < 0.5 * mujoco_boundaries[1e3]["simulated"]
+
+
+def test_mujoco_scheduled_gains_hold_rigid_contact_where_fixed_high_gains_do_not() -> None:
+    r = schedule_comparison(1e5, high_scale=30.0, duration_s=3.5, setup=MUJOCO)
+    fixed, sched = r["fixed"], r["scheduled"]
+    assert not fixed["steady_contact"]
+    assert sched["steady_contact"] and not sched["lost_contact_last_s"]
+    assert sched["force_error"] < 0.02
