@@ -116,10 +116,13 @@ class Arm:
     Attributes:
         name: Short name for ``controller.load_robot``.
         stop_category: The watchdog's declared stop category.
+        plant_engine: ``"pinocchio"`` (``rt.sim.SimulatedArm``) or ``"mujoco"``
+            (``rt.mujoco_sim.MujocoArm``, the same :class:`rt.sim.PlantConfig`).
     """
 
     name: str = "artra2"
     stop_category: int = 1
+    plant_engine: str = "pinocchio"
 
     def robot(self) -> Any:
         from controller import load_robot
@@ -150,6 +153,10 @@ class Arm:
             from controller.validation import design, plant_for
 
             arm = plant_for(robot, design(robot), "nominal", seed)
+        if self.plant_engine == "mujoco":
+            from rt.mujoco_sim import MujocoArm
+
+            arm = MujocoArm(arm.robot, arm.config, seed=seed)  # the same plant arm and config
         arm.reset()
         return arm
 
@@ -568,7 +575,7 @@ def format_table(rows: list[Row]) -> str:
 def main(args: argparse.Namespace) -> int:
     """Run the campaign; print the table; write JSON if asked. Exit 1 if any row fails."""
     names = args.only or list(FAULTS)
-    arm = Arm(args.robot, args.stop_category)
+    arm = Arm(args.robot, args.stop_category, args.plant)
     rows = []
     for name in names:
         t0 = time.monotonic()
@@ -579,7 +586,8 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump({"rows": [r.as_dict() for r in rows],
-                       "settings": {"robot": args.robot, "mode": "pid", "period_s": DT,
+                       "settings": {"robot": args.robot, "plant": args.plant, "mode": "pid",
+                                    "period_s": DT,
                                     "t_inject_s": T_INJECT, "after_s": args.after,
                                     "payload_kg": PAYLOAD_KG,
                                     "stop_category": args.stop_category,
@@ -609,5 +617,7 @@ def add_parser(subparsers: Any) -> None:
                    help="write the rows as JSON")
     p.add_argument("--only", nargs="+", choices=FAULTS, metavar="FAULT",
                    help=f"run only these scenarios ({', '.join(FAULTS)})")
+    p.add_argument("--plant", choices=("pinocchio", "mujoco"), default="pinocchio",
+                   help="the simulated arm: the project's (rt/sim.py) or MuJoCo's (rt/mujoco_sim.py)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=main)

@@ -35,18 +35,25 @@ from typing import Any
 import numpy as np
 
 
-def make_arm(robot_name: str, mass_scale: float, seed: int) -> Any:
+def make_arm(robot_name: str, mass_scale: float, seed: int, plant: str = "pinocchio") -> Any:
     """Build and reset the simulated arm (runs in the arm-server process; picklable by name).
 
     Args:
         robot_name: Short name for ``controller.load_robot``.
         mass_scale: The plant's link masses relative to the controller's model.
         seed: Sensor-noise seed.
+        plant: ``"pinocchio"`` (``rt.sim.SimulatedArm``) or ``"mujoco"``
+            (``rt.mujoco_sim.MujocoArm``, the same :class:`rt.sim.PlantConfig`).
     """
     from controller import load_robot
     from rt.sim import PlantConfig, SimulatedArm
 
-    arm = SimulatedArm(load_robot(robot_name), PlantConfig(mass_scale=mass_scale), seed=seed)
+    if plant == "mujoco":
+        from rt.mujoco_sim import MujocoArm
+
+        arm: Any = MujocoArm(load_robot(robot_name), PlantConfig(mass_scale=mass_scale), seed=seed)
+    else:
+        arm = SimulatedArm(load_robot(robot_name), PlantConfig(mass_scale=mass_scale), seed=seed)
     arm.reset()
     return arm
 
@@ -145,7 +152,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     server_cfg = ArmServerConfig(period_s=period, max_missed_commands=args.max_missed_commands,
                                  torque_limit=tuple(float(x) for x in robot.torque_limit),
                                  payload_events=events, realtime=server_rt)
-    factory = functools.partial(make_arm, args.robot, args.mass_scale, args.seed)
+    factory = functools.partial(make_arm, args.robot, args.mass_scale, args.seed,
+                                getattr(args, "plant", "pinocchio"))
     clock = MonotonicClock(busy_wait_s=args.busy_wait_us * 1e-6)
     # The watchdog with the sensor plausibility monitors (force range and rate of change,
     # encoder jumps, a stuck sensor) and the declared stop.
@@ -227,7 +235,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "response": response,
         "server": {"pid": server_pid, "missed_deadlines": server_misses,
                    "max_missed_commands": args.max_missed_commands},
-        "settings": {"robot": args.robot, "mode": args.mode, "zeta": args.zeta,
+        "settings": {"robot": args.robot, "plant": getattr(args, "plant", "pinocchio"),
+                     "mode": args.mode, "zeta": args.zeta,
                      "duration_s": args.duration, "load_kg": args.load,
                      "load_at_s": args.load_at, "overrun_policy": args.overrun,
                      "mass_scale": args.mass_scale, "busy_wait_us": args.busy_wait_us,
@@ -312,6 +321,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--mass-scale", type=bounded_float(0.1, 10.0), default=1.1,
                    help="plant link masses relative to the controller's model")
     p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=1, help="sensor-noise seed")
+    p.add_argument("--plant", choices=("pinocchio", "mujoco"), default="pinocchio",
+                   help="the arm server's simulated arm: the project's (rt/sim.py) or MuJoCo's")
     p.add_argument("--overrun", default="skip", choices=("skip", "catch_up"),
                    help="overrun policy of the control loop")
     p.add_argument("--busy-wait-us", type=nonnegative_float(10_000.0, unit="µs"), default=0.0,

@@ -90,6 +90,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--sim-stiffness": (*FLOATS, *NEG, "0", "1e12"),
         "--sim-refinements": (*INTS, "21"),
         "--high-scale": (*FLOATS, *NEG, "0", "1e9"),
+        "--plant": ("bullet",),
         "--json": ("@proc", "@under_file", "@dir"),
         "--plot": ("@proc", "@file"),
     },
@@ -103,6 +104,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--load-at": (*FLOATS, *NEG, "1e9"),
         "--mass-scale": (*FLOATS, *NEG, "0", "1e9"),
         "--seed": (*INTS, str(2**32)),
+        "--plant": ("bullet",),
         "--overrun": ("later",),
         "--busy-wait-us": (*FLOATS, *NEG, "1e9"),
         "--fifo": (*INTS, "0", "100"),
@@ -122,6 +124,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--after": (*FLOATS, *NEG, "0", "1", "1e9"),
         "--json": ("@proc", "@under_file", "@dir"),
         "--only": ("no_such_fault",),
+        "--plant": ("bullet",),
     },
 }
 #: Values at the edge that stay valid (0 where 0 means "none", "ideal" or "continuous").

@@ -195,3 +195,23 @@ def test_a_single_huge_wrench_sample_latches_with_the_default_monitors(force_n):
     assert not wd.check_state(_state(1, f=(0.0, 0.0, force_n)), 1)
     assert wd.first_fault.reason is MonitorReason.FORCE_RANGE
     assert "beyond the sensor range 500 N" in wd.first_fault.detail
+
+
+def test_stop_holds_on_the_mujoco_plant():
+    """``faults --plant mujoco``: the same lock-step scenario on MuJoCo's physics (its dry
+    friction creeps where the project's sticks; the stop's hold and brakes must not)."""
+    row = faults.run_fault("encoder_glitch", faults.Arm("artra2", plant_engine="mujoco"),
+                           after_s=AFTER_S)
+    assert row.detected and row.safe_state_reached and row.torques_finite, row.as_dict()
+    _assert_stop_held(row)
+    assert row.stop["stop_category"] == 1
+    assert any("brakes engaged" in e for e in row.stop["stop_events"]), row.stop
+
+
+def test_faults_parser_takes_the_plant():
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    faults.add_parser(parser.add_subparsers())
+    assert parser.parse_args(["faults"]).plant == "pinocchio"
+    assert parser.parse_args(["faults", "--plant", "mujoco"]).plant == "mujoco"
