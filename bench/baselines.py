@@ -653,7 +653,7 @@ class _LeanArm:
         self.lever_on = p.pose and p.sensor_frame_id != p.frame_id
         self.fw, self.lever = np.zeros(6), np.zeros(3)
         m = p.m
-        self.x_dot, self.x_ddot, self.f_e, self.J = np.zeros(m), np.zeros(m), np.zeros(m), None
+        self.x_dot, self.x_ddot, self.f_e = np.zeros(m), np.zeros(m), np.zeros(m)
 
     def _estimate(self, v: np.ndarray, dt: float) -> float:
         """â ← â + α ((v − v_prev)/dt − â), α = 1 − exp(−2π f_c dt); returns h = min(dt, max_dt)."""
