@@ -78,8 +78,8 @@ def test_sensors_are_quantised_and_noisy_but_unbiased(artra2):
 # Any arm a user brings (issue 11): every example-robot-data URDF the loader accepts stays bounded
 # with zero torque. A stiff URDF damper on a light joint (TIAGo: 1 N·m·s/rad on a 4e-6 kg·m²
 # wrist, h·D/I = 25 at 1e-4 s) diverged within milliseconds while the viscous term was explicit.
-# Simulated: every robot with <dynamics damping> > 0 (up to nv = 60), plus the zero-damping ones
-# of arm size (nv ≤ 7); URDFs with the same dynamics as one already simulated are simulated once.
+# Simulated: every robot the loaders take; URDFs with the same dynamics as one already simulated
+# are simulated once.
 # ----------------------------------------------------------------------------------------------
 def _erd_urdfs() -> list:
     try:
@@ -91,30 +91,33 @@ def _erd_urdfs() -> list:
 
 
 _ERD_URDFS = _erd_urdfs()
-_SIMULATED: dict[bytes, str] = {}  # dynamics fingerprint -> first URDF simulated with it
 _BOUNDED_SECONDS = 0.2  # [s] of zero torque
 _SANE_SPEED = 100.0  # [rad/s] (or m/s): a free fall of 0.2 s reaches a few tens at most
 
 
 def _load_with_last_joint_frame(path):
-    """``load_urdf`` with a leaf frame of the last joint; torque limits where the URDF has none."""
+    """``load_urdf`` with a leaf frame of the last joint (torque limits where the URDF has none),
+    or the reason it cannot be loaded."""
     from controller.errors import ConfigError, UrdfError
     from controller.robots import load_urdf
 
     try:
         full = pin.buildModelFromUrdf(str(path))
     except Exception as exc:  # noqa: BLE001 (Pinocchio raises plain RuntimeError/ValueError)
-        pytest.skip(f"Pinocchio cannot load {path.name}: {str(exc)[:80]}")
+        return f"Pinocchio cannot load it: {str(exc)[:80]}"
     if full.nv == 0:
-        pytest.skip(f"{path.name} has no movable joint")
+        return "no movable joint"
     last = full.njoints - 1
     frame = [f.name for f in full.frames if f.parentJoint == last][-1]
+    # The whole tree (the plant's own dynamics, not one chain), mimic joints independent (the
+    # plant has no ABA for mimics), at the neutral configuration.
+    opts = {"chain": False, "home": "neutral", "mimic": False}
     try:
-        return load_urdf(path, frame)
+        return load_urdf(path, frame, **opts)
     except UrdfError as exc:
-        pytest.skip(f"load_urdf refuses {path.name}: {str(exc)[-80:]}")
+        return f"load_urdf refuses it: {str(exc)[-80:]}"
     except ConfigError:  # no effort limits in the URDF: the simulator needs a rating
-        return load_urdf(path, frame, torque_limit=100.0)  # [N·m]
+        return load_urdf(path, frame, torque_limit=100.0, **opts)  # [N·m]
 
 
 def _fingerprint(model: pin.Model) -> bytes:
@@ -129,19 +132,7 @@ def test_example_robot_data_is_found():
     assert len(_ERD_URDFS) >= 40, "example-robot-data's URDFs are missing"
 
 
-@pytest.mark.parametrize("path", _ERD_URDFS, ids=lambda p: f"{p.parent.parent.name}/{p.stem}")
-def test_any_example_robot_stays_bounded_with_zero_torque(path):
-    robot = _load_with_last_joint_frame(path)
-    model = robot.model
-    damped = bool(np.any(np.asarray(model.damping) > 0.0))
-    if not damped and robot.nv > 7:
-        pytest.skip(f"no viscous friction and nv = {robot.nv} > 7: not simulated (test time)")
-    if robot.nv > 60:  # TIAGo dual: TIAGo's joints twice, 6 s alone
-        pytest.skip(f"nv = {robot.nv} > 60: not simulated (test time)")
-    key = _fingerprint(model)
-    if key in _SIMULATED:
-        pytest.skip(f"same dynamics as {_SIMULATED[key]}")
-    _SIMULATED[key] = path.name
+def _stays_bounded(robot, name: str) -> None:
     # The stiffest plant: the URDF's own friction, no armature, an ideal noiseless actuator.
     cfg = PlantConfig(torque_lag_hz=None, armature=0.0, linearity_error=0.0,
                       encoder_resolution=0.0, velocity_noise=0.0, force_noise=0.0,
@@ -154,5 +145,25 @@ def test_any_example_robot_stays_bounded_with_zero_torque(path):
         arm.step(zero, 1e-3)  # [s]
         speed = float(np.max(np.abs(arm.v)))
         assert np.all(np.isfinite(arm.q)) and speed < _SANE_SPEED, (
-            f"{path.name}: |v| = {speed:.3g} at t = {(k + 1) * 1e-3:.3f} s "
-            f"(damping up to {np.max(model.damping):g} N·m·s/rad)")
+            f"{name}: |v| = {speed:.3g} at t = {(k + 1) * 1e-3:.3f} s "
+            f"(damping up to {np.max(robot.model.damping):g} N·m·s/rad)")
+
+
+def test_every_example_robot_stays_bounded_with_zero_torque():
+    """Every example-robot-data URDF Pinocchio and the loader accept, simulated (URDFs with the
+    same dynamics once); the ones that cannot be loaded are counted with their reason."""
+    simulated: dict[bytes, str] = {}
+    not_loadable: dict[str, str] = {}
+    for path in _ERD_URDFS:
+        robot = _load_with_last_joint_frame(path)
+        if isinstance(robot, str):
+            not_loadable[path.name] = robot
+            continue
+        key = _fingerprint(robot.model)
+        if key not in simulated:
+            simulated[key] = path.name
+            _stays_bounded(robot, path.name)
+    # What cannot be simulated is what no loader takes (an empty ur3.urdf, a base without
+    # joints, the romeo models refused by load_urdf's checks): a handful, never a silent many.
+    assert len(not_loadable) <= 6, not_loadable
+    assert len(simulated) >= 45, sorted(simulated.values())
