@@ -10,6 +10,8 @@ library code, :mod:`controller.validation` (:mod:`~controller.validation.design`
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import fnmatch
 import json
 import math
 import sys
@@ -20,10 +22,17 @@ from typing import Any
 
 import numpy as np
 
-from bench.args import UsageError, input_file, int_range, output_file, scheduler_address
+from bench.args import (
+    UsageError,
+    input_file,
+    int_range,
+    output_file,
+    scheduler_address,
+)
 from bench.pool import PoolInterrupted, run_pool
 from controller import robot_names
 from controller.analysis import _jacobian  # noqa: F401  (re-exported: tests use val._jacobian)
+from controller.errors import ConfigError
 from controller.validation.arms import ALL_ARMS, VARIANT_ARMS, ArmJob, all_jobs  # noqa: F401
 from controller.validation.battery import (  # noqa: F401  (the old names of bench.validate)
     FORCE_S,
@@ -61,6 +70,7 @@ from controller.validation.design import (  # noqa: F401  (the old names of benc
     FRICTION_MARGIN,
     PHYSICS_DT,
     PLANT_MASS_SCALE,
+    PLANTS,
     URDF_FRICTION_SCALE,
     Setup,
     _controller,
@@ -75,7 +85,21 @@ from controller.validation.design import (  # noqa: F401  (the old names of benc
     singular_configuration,
     task_for,
 )
+from controller.validation.discover import example_robot_data_jobs, urdf_dir_jobs
 from controller.variants import VARIANTS
+
+
+def input_dir() -> Any:
+    """argparse type: a directory that exists (``--urdf-dir``)."""
+
+    def parse(text: str) -> Path:
+        path = Path(text).expanduser()
+        if not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{text!r}: no such directory")
+        return path
+
+    parse.__name__ = "input directory"
+    return parse
 
 
 def _jsonable(obj: Any) -> Any:
@@ -178,22 +202,29 @@ def _num(value: float | None, digits: int) -> str:
 
 
 def format_table(results: Iterable[dict[str, Any]]) -> str:
-    """Arm, DOF, stable, stiffness error, steady-state error per mode, peak τ/limit, pass."""
+    """Arm, DOF, stable, stiffness error, steady-state error per mode, peak τ/limit, status."""
     head = (f"{'arm':<28}{'DOF':>4}{'task':>6}{'stable':>8}{'K err %':>9}"
             f"{'sse conv mm':>13}{'sse PD mm':>11}{'sse PID mm':>12}{'τ/limit':>9}{'pass':>6}")
     lines = [head, "-" * len(head)]
     for r in results:
         sse = r["sse_m"]
         k = r["stiffness_error_pct"]
+        status = r.get("status", "pass" if r["passed"] else "fail")
         lines.append(
             f"{r['name']:<28}{r['nv'] if r['nv'] is not None else '?':>4}"
             f"{r.get('task', '?'):>6}{str(r['stable']):>8}"
             f"{_num(k, 2):>9}"
             f"{_mm(sse['conventional']):>13}{_mm(sse['pd']):>11}{_mm(sse['pid']):>12}"
             f"{_num(r['peak_tau_ratio'], 2):>9}"
-            f"{'yes' if r['passed'] else 'NO':>6}"
+            f"{'yes' if r['passed'] else 'NO' if status == 'fail' else 'refused':>6}"
         )
     return "\n".join(lines)
+
+
+def format_reasons(results: Iterable[dict[str, Any]]) -> str:
+    """One line per arm that did not pass: ``STATUS name: reason``."""
+    return "\n".join(f"{r.get('status', 'fail').upper():<8} {r['name']}: {r.get('reason')}"
+                     for r in results if not r["passed"])
 
 
 def to_json(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -201,6 +232,8 @@ def to_json(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {
         "arms": [_jsonable(r) for r in results],
         "passed": all(r["passed"] for r in results),
+        "counts": {k: sum(r.get("status") == k for r in results)
+                   for k in ("pass", "fail", "refused")},
         "settings": {"control_dt_s": CONTROL_DT, "physics_dt_s": PHYSICS_DT,
                      "stiffness_tol_pct": STIFFNESS_TOL_PCT, "sse_ratio": SSE_RATIO},
     }
@@ -210,13 +243,32 @@ def jobs_from_args(args: argparse.Namespace) -> list[ArmJob]:
     """The sweep asked for on the command line.
 
     Raises:
-        bench.args.UsageError: ``--urdf`` without ``--frame``, or ``--frame`` without ``--urdf``.
+        bench.args.UsageError: ``--urdf`` without ``--frame``, or ``--frame`` without ``--urdf``;
+            ``--example-robot-data`` without the package.
     """
+    jobs = _jobs(args)
+    plant = getattr(args, "plant", "pinocchio")
+    jobs = [dataclasses.replace(j, plant=plant) for j in jobs]
+    if getattr(args, "match", None):
+        jobs = [j for j in jobs if any(fnmatch.fnmatchcase(j.label, p) for p in args.match)]
+        if not jobs:
+            raise UsageError(f"--match {' '.join(args.match)} selects no arm")
+    return jobs
+
+
+def _jobs(args: argparse.Namespace) -> list[ArmJob]:
     variants = args.plant_variant or ["nominal"]
     if args.frame and not args.urdf:
         raise UsageError("--frame is the control frame of --urdf PATH, which is missing")
     if args.all:
         return all_jobs(seed=args.seed)
+    if getattr(args, "urdf_dir", None):
+        return urdf_dir_jobs(args.urdf_dir, seed=args.seed)
+    if getattr(args, "example_robot_data", False):
+        try:
+            return example_robot_data_jobs(seed=args.seed)
+        except ConfigError as exc:
+            raise UsageError(f"--example-robot-data: {exc}") from None
     if args.urdf:
         if not args.frame:
             raise UsageError("--urdf needs --frame FRAME")
@@ -228,8 +280,9 @@ def jobs_from_args(args: argparse.Namespace) -> list[ArmJob]:
 
 def main(args: argparse.Namespace) -> int:
     jobs = jobs_from_args(args)
-    for job in {j.urdf: j for j in jobs if j.urdf}.values():
-        job.load()  # a bad URDF or frame is the user's: refused here (exit 2), not per worker
+    if args.urdf:  # one file the user named: a bad URDF or frame is refused here (exit 2)
+        for job in {j.urdf: j for j in jobs if j.urdf}.values():
+            job.load()  # (--urdf-dir and --example-robot-data record each refusal instead)
     try:
         if args.scheduler:
             results = run_dask(jobs, args.scheduler, progress=not args.quiet)
@@ -248,13 +301,16 @@ def main(args: argparse.Namespace) -> int:
         return 130
     print(f"Validation battery (hold, force step, slow trajectory, singular approach) x "
           f"(conventional, PD, PID); plant != model; control {1e3 * CONTROL_DT:g} ms, "
-          f"physics {1e3 * PHYSICS_DT:g} ms")
+          f"physics {1e3 * PHYSICS_DT:g} ms; plant {jobs[0].plant if jobs else '?'}")
     print(format_table(results))
     failures = [f for r in results for f in r["failures"]]
     for f in failures:
         print(f"FAIL {f}")
+    if not all(r["passed"] for r in results):
+        print(format_reasons(results))
     n_pass = sum(r["passed"] for r in results)
-    print(f"{n_pass}/{len(results)} arms passed")
+    n_ref = sum(r.get("status") == "refused" for r in results)
+    print(f"{n_pass}/{len(results)} arms passed" + (f", {n_ref} refused" if n_ref else ""))
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -273,6 +329,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"arm by short name (repeatable): {', '.join(robot_names())}")
     p.add_argument("--urdf", metavar="PATH", type=input_file(), help="any arm's URDF (with --frame)")
     p.add_argument("--frame", metavar="FRAME", help="control frame of --urdf")
+    p.add_argument("--urdf-dir", metavar="DIR", type=input_dir(),
+                   help="every URDF under DIR: one arm per chain ending in a moving leaf link, "
+                   "or as named in <stem>.toml next to it (frame, base, home)")
+    p.add_argument("--example-robot-data", action="store_true",
+                   help="every robot the example-robot-data package ships (as --urdf-dir)")
+    p.add_argument("--plant", choices=PLANTS, default="pinocchio",
+                   help="the simulated plant: the project's (pinocchio, default) or MuJoCo's")
+    p.add_argument("--match", action="append", metavar="GLOB",
+                   help="only the arms whose name matches GLOB (repeatable; fnmatch)")
     p.add_argument("--plant-variant", action="append", metavar="NAME", choices=list(VARIANTS),
                    help=f"plant variant (repeatable): {', '.join(VARIANTS)}")
     p.add_argument("--all", action="store_true",

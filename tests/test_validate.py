@@ -269,7 +269,8 @@ def test_a_failed_check_names_the_arm_and_the_check():
 
 def test_an_arm_that_cannot_load_is_reported_not_raised():
     rec = val._safe_validate(val.ArmJob(robot="no_such_arm"))
-    assert not rec["passed"] and rec["failures"][0].startswith("no_such_arm: battery raised")
+    assert not rec["passed"] and rec["status"] == "refused"
+    assert rec["failures"][0].startswith("no_such_arm: ") and "no_such_arm" in rec["reason"]
 
 
 # --- the command ---------------------------------------------------------------------------

@@ -10,14 +10,12 @@ import dataclasses
 from pathlib import Path
 
 from controller import Robot, load_robot, load_urdf, robot_names
-from controller.validation.design import _non_singular_home
 from controller.variants import VARIANTS
 
 #: Arms of ``--all`` (every registered arm except the 9-DOF Panda variant with its fingers, whose
 #: finger joints are prismatic grippers rather than arm joints) and the arms the variants apply to.
 ALL_ARMS = tuple(n for n in robot_names() if n != "panda_fingers")
 VARIANT_ARMS = ("artra3", "artra2")
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +28,14 @@ class ArmJob:
         frame: Control frame of ``urdf``.
         variant: Plant variant (:data:`controller.variants.VARIANTS`).
         seed: Seed of the plant's noise and torque non-linearity.
+        plant: ``"pinocchio"`` (:class:`rt.sim.SimulatedArm`) or ``"mujoco"``
+            (:class:`rt.mujoco_sim.MujocoArm`).
+        home: Home configuration of ``urdf`` (nv joint values); default: the loader's
+            automatic home (well-conditioned, gravity within the ratings).
+        name: Name to report (default: the short name or the URDF's stem).
+        base: The chain's base link (default: the URDF's root).
+        refused: Why this arm cannot be validated (found before loading: a floating base, no
+            movable chain, a file that is not a URDF): the battery does not run.
     """
 
     robot: str | None = None
@@ -37,21 +43,31 @@ class ArmJob:
     frame: str | None = None
     variant: str = "nominal"
     seed: int = 0
+    plant: str = "pinocchio"
+    home: tuple[float, ...] | None = None
+    name: str | None = None
+    base: str | None = None
+    refused: str | None = None
 
     @property
     def label(self) -> str:
-        base = self.robot or Path(self.urdf or "?").stem
+        base = self.name or self.robot or Path(self.urdf or "?").stem
         return base if self.variant == "nominal" else f"{base}+{self.variant}"
 
     def load(self) -> Robot:
-        """The controller's nominal model of this arm."""
+        """The controller's nominal model of this arm.
+
+        Raises:
+            controller.errors.ImpedanceError: the loader refuses the URDF, the frame or the home.
+        """
         if self.robot is not None:
             return load_robot(self.robot)
         if self.urdf is None or self.frame is None:
             raise ValueError("an ArmJob needs robot, or urdf and frame")
-        robot = load_urdf(self.urdf, frame=self.frame)
-        q_home = _non_singular_home(robot)
-        return dataclasses.replace(robot, q_home=q_home)
+        # The loader takes the chain from the root (or ``base``) to the frame, locks the rest
+        # and, without ``home``, picks a well-conditioned home (controller.robots.load_urdf).
+        return load_urdf(self.urdf, frame=self.frame, base=self.base, home=self.home,
+                         name=self.name)
 
 
 def all_jobs(seed: int = 0) -> list[ArmJob]:

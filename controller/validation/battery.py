@@ -37,8 +37,18 @@ import pinocchio as pin
 
 from controller import ImpedanceController, Robot
 from controller.analysis import _jacobian
+from controller.errors import ImpedanceError
 from controller.validation.arms import ArmJob
-from controller.validation.design import CONTROL_DT, Setup, controller_for, design, plant_for
+from controller.validation.design import (
+    CONTROL_DT,
+    PLANT_MASS_SCALE,
+    Setup,
+    controller_for,
+    design,
+    plant_for,
+    plant_robot,
+)
+from controller.variants import scale_link_masses
 from rt.sim import SimulatedArm
 
 _controller = controller_for
@@ -200,7 +210,7 @@ def _stable(tr: Trace, start: int = 0, stop: int | None = None,
 
 def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S."""
-    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
     arm.reset(robot.q_home)
     arm.disturbance_force = setup.hold_disturbance.copy()  # unsensed, the whole run
     ctrl = _controller(robot, setup, mode)
@@ -256,7 +266,7 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
 
 def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     """Battery item 3: X_d = X_0 + stroke (1 − cos ω t)/2, ω = 2π·0.25 Hz, for TRACK_S."""
-    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
     arm.reset(robot.q_home)
     ctrl = _controller(robot, setup, mode)
     w = 2.0 * math.pi * 0.25
@@ -313,7 +323,7 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
     """
     model = robot.model
     data = model.createData()
-    arm = plant_for(robot, setup, job.variant, job.seed)
+    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
     arm.reset(robot.q_home)
     ctrl = _controller(robot, setup, mode)
     t_move = SINGULAR_S * 2.0 / 3.0
@@ -358,74 +368,235 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
     return out
 
 
+#: Failure causes, most fundamental first: the one-line ``reason`` of a failing arm is the
+#: first failure of the first cause present (docs/VALIDATION.md, "Diagnoses").
+CAUSES = ("torque_infeasible", "plant_unstable", "error", "diverged", "singular", "saturated",
+          "friction_stuck", "performance")
+#: Home conditioning below which a stiffness or steady-state failure is blamed on a near-singular
+#: home: σ_min / σ_max of the task Jacobian (the stiffness seen along the weak direction is then
+#: that of the arm's kinematics, not of the law).
+HOME_COND_MIN = 0.02
+#: Static torque at home, as a fraction of the rating, above which the arm is not run (gravity of
+#: the plant alone) or a saturation is blamed on the load (gravity and the battery's forces).
+TORQUE_FEASIBLE_MAX = 1.0
+#: The battery's runs, in order.
+RUNS: dict[str, Callable[[Robot, Setup, ArmJob, str], dict[str, Any]]] = {}
+
+
+def _run_defaults(test: str) -> dict[str, Any]:
+    """The figures of a run that produced none (it raised): infinite errors, no motion."""
+    if test == "hold_force":
+        return {"sse_m": math.inf, "stiffness_error_pct": math.inf, "displacement_m": 0.0,
+                "peak_tau_ratio": 0.0, "saturation": 0.0, "null_drift_rad": math.inf,
+                "rot_sse_rad": math.inf}
+    if test == "track":
+        return {"rms_m": math.inf, "peak_tau_ratio": 0.0, "saturation": 0.0}
+    return {"final_error_m": math.inf, "peak_tau_ratio": 0.0, "saturation": 0.0,
+            "cond_end": math.nan}
+
+
+def run_safely(test: str, robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """One run of the battery; an exception inside it is a recorded failure with its message."""
+    try:
+        return RUNS[test](robot, setup, job, mode)
+    except Exception as exc:  # the battery goes on: the run failed, with this message
+        msg = " ".join(f"{type(exc).__name__}: {exc}".split())
+        return {**_run_defaults(test), "finite": False, "stable": False, "error": msg,
+                "unstable_reason": f"raised {msg}"}
+
+
+def torque_feasibility(robot: Robot, setup: Setup, variant: str = "nominal") -> dict[str, Any]:
+    """The static torque the plant needs at home, against the ratings, before any run.
+
+    ``gravity``: the plant's gravity torque (masses × PLANT_MASS_SCALE, the variant) as a fraction
+    of each joint's rating; ``loaded``: with the battery's endpoint forces (the unsensed hold
+    disturbance and the force step, ``g − Jᵀ (d + F)``). Returns the largest ratio of each, the
+    joint that sets it and the sentence of the report.
+    """
+    plant = scale_link_masses(plant_robot(robot, variant), PLANT_MASS_SCALE).model
+    q = robot.q_home
+    g = pin.computeGeneralizedGravity(plant, plant.createData(), q)
+    J = _jacobian(robot.model, robot.model.createData(), q, robot.frame_id)[:3]
+    loaded = g - J.T @ (setup.hold_disturbance + setup.force)
+    limit = np.asarray(robot.torque_limit, dtype=float)
+    names = [robot.model.names[j] for j in range(1, robot.model.njoints)
+             for _ in range(robot.model.nvs[j])]
+    out: dict[str, Any] = {}
+    for key, tau in (("gravity", g), ("loaded", loaded)):
+        ratio = np.abs(tau) / limit
+        i = int(np.argmax(ratio))
+        out[key] = float(ratio[i])
+        out[f"{key}_joint"] = names[i]
+        out[f"{key}_n_m"] = float(abs(tau[i]))
+        out[f"{key}_limit_n_m"] = float(limit[i])
+    out["gravity_text"] = (f"gravity at home needs {100 * out['gravity']:.0f} % of "
+                           f"{out['gravity_joint']}'s rating ({out['gravity_n_m']:.3g} of "
+                           f"{out['gravity_limit_n_m']:.3g} N·m)")
+    out["loaded_text"] = (f"gravity and the battery's forces at home need {100 * out['loaded']:.0f} "
+                          f"% of {out['loaded_joint']}'s rating ({out['loaded_n_m']:.3g} of "
+                          f"{out['loaded_limit_n_m']:.3g} N·m)")
+    return out
+
+
+def plant_alone(robot: Robot, setup: Setup, job: ArmJob, seconds: float) -> str:
+    """Whether the plant diverges with zero torque, no controller (``""`` if it stays bounded).
+
+    Run when a closed-loop run went non-finite: a plant that blows up on its own is
+    ``plant_unstable``, not the law's divergence.
+    """
+    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+    arm.reset(robot.q_home)
+    zero = np.zeros(robot.nv)
+    n = int(round(seconds / CONTROL_DT))
+    try:
+        for k in range(n):
+            arm.step(zero, CONTROL_DT)
+            if not (np.all(np.isfinite(arm.q)) and float(np.max(np.abs(arm.v))) < 1e3):
+                return (f"the plant diverges with zero torque, no controller, within "
+                        f"{1e3 * (k + 1) * CONTROL_DT:.0f} ms")
+    except Exception as exc:
+        return f"the plant raised with zero torque: {type(exc).__name__}: {exc}"
+    return ""
+
+
 def validate_arm(job: ArmJob) -> dict[str, Any]:
-    """The full battery on one arm, in the three modes; the checks and the verdict."""
+    """The full battery on one arm, in the three modes; the checks and the verdict.
+
+    Never raises for what a run does: an exception inside a run is that run's failure
+    (:func:`run_safely`), a plant that diverges with no controller is ``plant_unstable``
+    (:func:`plant_alone`), and an arm whose gravity at home exceeds a joint's rating is
+    ``torque_infeasible`` without running (:func:`torque_feasibility`). The loader's refusal
+    and an exception of the design are :func:`_safe_validate`'s.
+    """
     t0 = time.perf_counter()
     robot = job.load()
     setup = design(robot, job.variant)
+    feasible = torque_feasibility(robot, setup, job.variant)
+    if feasible["gravity"] > TORQUE_FEASIBLE_MAX:
+        rec = _failed_record(job, None, "torque_infeasible", feasible["gravity_text"],
+                             robot=robot)
+        rec["torque"] = {k: v for k, v in feasible.items() if not k.endswith("_text")}
+        rec["wall_s"] = time.perf_counter() - t0
+        return rec
+    if job.plant == "mujoco":  # refused by the MuJoCo plant before any run (its model check)
+        try:
+            plant_for(robot, setup, job.variant, job.seed, plant="mujoco")
+        except Exception as exc:
+            return _failed_record(job, None, "refused", f"mujoco plant: {exc}", robot=robot,
+                                  status="refused")
     runs: dict[str, dict[str, Any]] = {}
     for mode in MODES:
-        runs[mode] = {
-            "hold_force": hold_and_force_step(robot, setup, job, mode),
-            "track": track(robot, setup, job, mode),
-            "singular": approach_singular(robot, setup, job, mode),
-        }
-    return summarise(job, robot, setup, runs, time.perf_counter() - t0)
+        runs[mode] = {test: run_safely(test, robot, setup, job, mode) for test in RUNS}
+    blowup = ""
+    if any(not m.get("finite", True) and "error" not in m for r in runs.values()
+           for m in r.values()):
+        blowup = plant_alone(robot, setup, job, HOLD_S + FORCE_S)
+    return summarise(job, robot, setup, runs, time.perf_counter() - t0, plant_unstable=blowup,
+                     torque=feasible)
+
+
+def _run_cause(test: str, m: dict[str, Any], plant_unstable: str) -> str:
+    if "error" in m:
+        return "error"
+    if not m.get("finite", True) and plant_unstable:
+        return "plant_unstable"
+    if test == "singular":
+        return "singular"
+    return "diverged"
 
 
 def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, Any]],
-              wall_s: float) -> dict[str, Any]:
-    """Checks (each failure names the arm and the check) and the JSON record of one arm."""
+              wall_s: float, plant_unstable: str = "", torque: dict[str, Any] | None = None
+              ) -> dict[str, Any]:
+    """Checks (each failure names the arm and the check) and the JSON record of one arm.
+
+    Each failure is classified (``diagnoses``: ``cause`` in :data:`CAUSES`, ``text``); the
+    figures of a run that was not stable are not judged (an infinite error after a divergence
+    is the divergence, not a friction or stiffness failure).
+    """
     label = job.label
-    failures: list[str] = []
+    diagnoses: list[dict[str, str]] = []
+
+    def fail(cause: str, text: str) -> None:
+        diagnoses.append({"cause": cause, "text": f"{label}: {text}"})
+
     stable = True
     for mode, r in runs.items():
         for test, m in r.items():
             if not m["stable"]:
                 stable = False
                 why = m.get("unstable_reason")
-                failures.append(f"{label}: {test} ({mode}) not stable" + (f": {why}" if why else ""))
+                cause = _run_cause(test, m, plant_unstable)
+                text = f"{test} ({mode}) not stable" + (f": {why}" if why else "")
+                if cause == "plant_unstable":
+                    text += f" ({plant_unstable})"
+                fail(cause, text)
+    ok = {mode: {test: bool(m["stable"]) for test, m in r.items()} for mode, r in runs.items()}
     pid, conv = runs["pid"], runs["conventional"]
+    J = _jacobian(robot.model, robot.model.createData(), robot.q_home, robot.frame_id)
+    sv = np.linalg.svd(J[setup.task.rows], compute_uv=False)
+    home_cond = float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
+    near_singular = home_cond < HOME_COND_MIN
+    loaded = torque is not None and torque["loaded"] > TORQUE_FEASIBLE_MAX
     # Battery validity: a check that cannot move the arm measures nothing (friction holds the
-    # joints); that is a failure of the battery, never a 0.000 mm pass.
+    # joints); that is a failure of the battery, never a 0.000 mm pass. Judged on stable runs
+    # only: a run that diverged did not measure friction.
     k_o = float(setup.impedance.stiffness[setup.force_axis])
     d = float(np.linalg.norm(setup.hold_disturbance))
     sse_conv = conv["hold_force"]["sse_m"]
-    if not sse_conv >= MOVE_FRACTION * d / k_o:
-        failures.append(
-            f"{label}: battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
-            f"under the unsensed {d:.3g} N (|d|/K_o = {1e3 * d / k_o:.2f} mm): friction holds the "
-            "joints, the hold check measures nothing")
+    if ok["conventional"]["hold_force"] and not sse_conv >= MOVE_FRACTION * d / k_o:
+        fail("friction_stuck",
+             f"battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
+             f"under the unsensed {d:.3g} N (|d|/K_o = {1e3 * d / k_o:.2f} mm): friction holds the "
+             "joints, the hold check measures nothing")
     f = float(np.linalg.norm(setup.force))
     for mode in MODES:
         moved = runs[mode]["hold_force"].get("displacement_m", 0.0)
-        if not moved >= MOVE_FRACTION * f / k_o:
-            failures.append(
-                f"{label}: battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
-                f"under {f:.3g} N (|F|/K_o = {1e3 * f / k_o:.2f} mm): friction holds the joints, "
-                "the stiffness check measures nothing")
+        if ok[mode]["hold_force"] and not moved >= MOVE_FRACTION * f / k_o:
+            fail("friction_stuck",
+                 f"battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
+                 f"under {f:.3g} N (|F|/K_o = {1e3 * f / k_o:.2f} mm): friction holds the joints, "
+                 "the stiffness check measures nothing")
+    # Saturation over the PID runs that stayed stable (a diverged run records 1.0: that is the
+    # divergence, already reported).
+    sat = max((pid[t]["saturation"] for t in pid if ok["pid"][t]), default=0.0)
+    saturated = sat > SATURATION_MAX
+    figure_cause = ("singular" if near_singular else
+                    "torque_infeasible" if loaded and saturated else
+                    "saturated" if saturated else "performance")
+    singular_note = (f" (home near-singular: σ_min/σ_max {home_cond:.3g} of the task Jacobian)"
+                     if near_singular else "")
     stiff = pid["hold_force"]["stiffness_error_pct"]
-    if not stiff <= STIFFNESS_TOL_PCT:
-        failures.append(f"{label}: stiffness (pid) realised {stiff:.2f} % off K_o "
-                        f"(limit {STIFFNESS_TOL_PCT} %)")
+    if ok["pid"]["hold_force"] and not stiff <= STIFFNESS_TOL_PCT:
+        fail(figure_cause, f"stiffness (pid) realised {stiff:.2f} % off K_o "
+                           f"(limit {STIFFNESS_TOL_PCT} %)" + singular_note)
     sse = {m: runs[m]["hold_force"]["sse_m"] for m in MODES}
-    if not (sse["pid"] <= SSE_RATIO * sse["conventional"] or sse["pid"] <= SSE_FLOOR_M):
-        failures.append(f"{label}: steady-state error (pid) {1e3 * sse['pid']:.3f} mm not far "
-                        f"below conventional's {1e3 * sse['conventional']:.3f} mm")
-    sat = max(pid[t]["saturation"] for t in pid)
-    if sat > SATURATION_MAX:
-        failures.append(f"{label}: torque (pid) saturated on {100 * sat:.1f} % of cycles")
-    if not pid["track"]["rms_m"] <= max(conv["track"]["rms_m"], SSE_FLOOR_M) * 1.05:
-        failures.append(f"{label}: tracking (pid) rms {1e3 * pid['track']['rms_m']:.2f} mm worse "
-                        f"than conventional's {1e3 * conv['track']['rms_m']:.2f} mm")
+    if (ok["pid"]["hold_force"] and ok["conventional"]["hold_force"]
+            and not (sse["pid"] <= SSE_RATIO * sse["conventional"] or sse["pid"] <= SSE_FLOOR_M)):
+        fail(figure_cause, f"steady-state error (pid) {1e3 * sse['pid']:.3f} mm not far "
+                           f"below conventional's {1e3 * sse['conventional']:.3f} mm" + singular_note)
+    if saturated:
+        fail("torque_infeasible" if loaded else "saturated",
+             f"torque (pid) saturated on {100 * sat:.1f} % of cycles"
+             + (f": {torque['loaded_text']}" if loaded and torque else ""))
+    if (ok["pid"]["track"] and ok["conventional"]["track"]
+            and not pid["track"]["rms_m"] <= max(conv["track"]["rms_m"], SSE_FLOOR_M) * 1.05):
+        fail(figure_cause, f"tracking (pid) rms {1e3 * pid['track']['rms_m']:.2f} mm worse "
+                           f"than conventional's {1e3 * conv['track']['rms_m']:.2f} mm")
     redundant = robot.nv > setup.task.dim
     drift = pid["hold_force"]["null_drift_rad"]
-    if redundant and not drift <= NULL_DRIFT_MAX_RAD:
-        failures.append(f"{label}: null space (pid) drifted {drift:.3f} rad while holding "
-                        f"(limit {NULL_DRIFT_MAX_RAD})")
+    if ok["pid"]["hold_force"] and redundant and not drift <= NULL_DRIFT_MAX_RAD:
+        fail("saturated" if saturated else "performance",
+             f"null space (pid) drifted {drift:.3f} rad while holding "
+             f"(limit {NULL_DRIFT_MAX_RAD})")
     peak = max(m["peak_tau_ratio"] for r in runs.values() for m in r.values())
+    failures = [dg["text"] for dg in diagnoses]
+    cause, reason = _reason(diagnoses)
     return {
-        "name": label,
+        **_identity(job, robot),
+        "status": "pass" if not failures else "fail",
+        "cause": cause,
+        "reason": reason,
         "nv": robot.nv,
         "task_dim": setup.task.dim,
         "task": str(setup.task),
@@ -433,10 +604,15 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
         "stiffness_error_pct": stiff,
         "stiffness_error_true_pct": pid["hold_force"].get("stiffness_error_true_pct"),
         "sse_m": sse,
+        "sse_ratio": {m: (sse[m] / sse["conventional"] if sse["conventional"] > 0 else None)
+                      for m in ("pd", "pid")},
         "tracking_rms_m": {m: runs[m]["track"]["rms_m"] for m in MODES},
         "peak_tau_ratio": peak,
         "passed": not failures,
         "failures": failures,
+        "diagnoses": diagnoses,
+        "home_cond": home_cond,
+        "torque": {k: v for k, v in (torque or {}).items() if not k.endswith("_text")},
         "design": {
             "inertia": setup.impedance.inertia.tolist(),
             "stiffness": setup.impedance.stiffness.tolist(),
@@ -455,17 +631,61 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
     }
 
 
-def _failed_record(job: ArmJob, exc: BaseException) -> dict[str, Any]:
-    return {"name": job.label, "nv": None, "task_dim": None, "stable": False,
+def _reason(diagnoses: list[dict[str, str]]) -> tuple[str | None, str | None]:
+    """The most fundamental failure: ``(cause, "cause: text")``, or ``(None, None)``."""
+    for cause in CAUSES:
+        for dg in diagnoses:
+            if dg["cause"] == cause:
+                return cause, f"{cause}: {dg['text'].split(': ', 1)[1]}"
+    return None, None
+
+
+def _identity(job: ArmJob, robot: Robot | None) -> dict[str, Any]:
+    """The arm as the JSON names it: name, urdf, frame, locked joints, home, plant, variant."""
+    return {
+        "name": job.label,
+        "urdf": str(robot.urdf_path) if robot is not None else job.urdf,
+        "frame": robot.frame if robot is not None else job.frame,
+        "locked": list(getattr(robot, "locked", ())) if robot is not None else [],
+        "notes": list(getattr(robot, "notes", ())) if robot is not None else [],
+        "home": robot.q_home.tolist() if robot is not None else
+        (list(job.home) if job.home is not None else None),
+        "base": job.base,
+        "plant": job.plant,
+        "variant": job.variant,
+    }
+
+
+def _failed_record(job: ArmJob, exc: BaseException | None, cause: str = "error",
+                   text: str | None = None, robot: Robot | None = None,
+                   status: str = "fail") -> dict[str, Any]:
+    """The record of an arm the battery did not run (refused, infeasible, or it raised)."""
+    if text is None:
+        text = f"battery raised {type(exc).__name__}: {exc}"
+    text = " ".join(text.split())
+    line = f"{job.label}: {text}"
+    return {**_identity(job, robot), "status": status, "cause": cause,
+            "reason": text if status == "refused" else f"{cause}: {text}",
+            "nv": robot.nv if robot is not None else None, "task_dim": None, "stable": False,
             "stiffness_error_pct": None, "sse_m": {m: None for m in MODES},
-            "peak_tau_ratio": None, "passed": False,
-            "failures": [f"{job.label}: battery raised {type(exc).__name__}: {exc}"]}
+            "sse_ratio": {m: None for m in ("pd", "pid")}, "peak_tau_ratio": None,
+            "passed": False, "failures": [line], "diagnoses": [{"cause": cause, "text": line}]}
 
 
 def _safe_validate(job: ArmJob) -> dict[str, Any]:
+    """:func:`validate_arm`, never raising: a URDF, frame or home the loader refuses (or a
+    ``job.refused`` found before) is ``refused`` with its one-line reason; an exception of the
+    design or of the battery's plumbing is a ``fail`` of cause ``error`` naming the arm."""
+    if job.refused is not None:
+        return _failed_record(job, None, "refused", job.refused, status="refused")
+    try:
+        job.load()
+    except (ImpedanceError, ValueError, KeyError, OSError) as exc:
+        return _failed_record(job, None, "refused", str(exc), status="refused")
     try:
         return validate_arm(job)
     except Exception as exc:  # a failure names the arm; the sweep goes on
         return _failed_record(job, exc)
 
 
+RUNS.update(hold_force=hold_and_force_step, track=track, singular=approach_singular)

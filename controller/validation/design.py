@@ -24,12 +24,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from controller import CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace
 from controller.analysis import _jacobian, mass_matrix, stable_target_inertia, task_inertia
+from controller.errors import ConfigError
 from controller.robots import URDF_DIR
 from controller.variants import apply_variant, scale_link_masses
 from rt.sim import PlantConfig, SimulatedArm
@@ -39,6 +41,8 @@ CONTROL_DT = 1e-3
 PHYSICS_DT = 5e-4
 #: Link masses and inertias of every plant relative to the model (PlantConfig.mass_scale).
 PLANT_MASS_SCALE = 1.1
+#: The plants :func:`plant_for` builds.
+PLANTS = ("pinocchio", "mujoco")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -316,9 +320,24 @@ def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
     return -unit if along < 0.0 else unit.copy()
 
 
-def plant_for(robot: Robot, setup: Setup, variant: str, seed: int) -> SimulatedArm:
-    """The simulated arm: friction, the variant, masses +10 %, armature, lag, noise."""
-    plant = plant_robot(robot, variant)
+def plant_for(robot: Robot, setup: Setup, variant: str, seed: int, plant: str = "pinocchio"
+              ) -> Any:
+    """The simulated arm: friction, the variant, masses +10 %, armature, lag, noise.
+
+    Args:
+        plant: ``"pinocchio"``: :class:`rt.sim.SimulatedArm` (the project's plant, Karnopp
+            friction); ``"mujoco"``: :class:`rt.mujoco_sim.MujocoArm`, the same
+            :class:`~rt.sim.PlantConfig` on MuJoCo's physics (its dry friction is a soft
+            constraint: a joint held by friction creeps), built from the plant arm's URDF.
+
+    Raises:
+        controller.errors.ConfigError: ``plant`` is unknown, or the MuJoCo plant refuses the
+            arm (a joint type it does not map, a model that disagrees with Pinocchio's:
+            :class:`rt.mujoco_sim.ModelMismatchError`).
+    """
+    if plant not in PLANTS:
+        raise ConfigError("plant", f"{plant!r} is not one of {', '.join(PLANTS)}")
+    arm_model = plant_robot(robot, variant)
     # Force sensor noise/resolution relative to the force step (a small arm carries a small
     # sensor): 0.05 N / 0.02 N at a 1.6 N step (the paper's arm), proportionally less below.
     scale = min(1.0, float(np.linalg.norm(setup.force)) / 1.6)
@@ -326,7 +345,11 @@ def plant_for(robot: Robot, setup: Setup, variant: str, seed: int) -> SimulatedA
         physics_dt=PHYSICS_DT, armature=setup.armature, mass_scale=PLANT_MASS_SCALE,
         friction_scale=1.0, force_noise=0.05 * scale, force_resolution=0.02 * scale,
     )
-    return SimulatedArm(plant, cfg, seed=seed)
+    if plant == "mujoco":
+        from rt.mujoco_sim import MujocoArm  # MuJoCo is an optional extra
+
+        return MujocoArm(arm_model, cfg, seed=seed)
+    return SimulatedArm(arm_model, cfg, seed=seed)
 
 
 def controller_for(robot: Robot, setup: Setup, mode: str) -> ImpedanceController:

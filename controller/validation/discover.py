@@ -1,0 +1,149 @@
+"""The arms in a directory of URDFs: what ``impedance validate --urdf-dir DIR`` validates.
+
+Every ``*.urdf`` under DIR (recursively, sorted) gives one :class:`ArmJob` per arm:
+
+* by default one arm per *chain*: each link with no child joint (a leaf) that at least one
+  revolute, continuous or prismatic joint moves is a control frame; leaves moved by the same
+  joints (a camera and a tool on one link) are one arm, the deepest leaf named first;
+* or the arms named in a small TOML file next to the URDF (``<stem>.toml``), read with
+  :mod:`tomllib`: ``frame = "tool0"`` (required), ``base = "link"`` (recorded), ``home = [q1,
+  ...]`` at the top level for one arm, or one ``[[arm]]`` table per arm.
+
+A file that cannot be an arm is a job with ``refused`` set and a one-line reason (not XML, no
+``<robot>``, a floating or planar root joint, no movable chain, a bad TOML): the sweep records
+it and goes on. What the loader itself refuses (:func:`controller.load_urdf`) is found in the
+worker, and recorded the same way (:func:`controller.validation.battery.validate_arm`).
+"""
+
+from __future__ import annotations
+
+import tomllib
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from controller.robots import example_robot_data_dir
+from controller.validation.arms import ArmJob
+
+MOVING = ("revolute", "continuous", "prismatic")
+#: Root joints that make the base move: refused (the chain-locking work may fix them instead).
+FLOATING = ("floating", "planar")
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def chains(root: ET.Element) -> list[tuple[str, tuple[str, ...]]]:
+    """``(leaf link, moving joints from the root to it)`` per arm of a URDF's tree.
+
+    One entry per distinct set of moving joints (the deepest leaf, then by name), leaving out
+    the chains another chain continues.
+    """
+    parent_of: dict[str, tuple[str, str, str]] = {}  # child link -> (parent link, joint, type)
+    parents = set()
+    for j in root.findall("joint"):
+        p, c = j.find("parent"), j.find("child")
+        if p is None or c is None:
+            continue
+        parent_of[c.get("link", "")] = (p.get("link", ""), j.get("name", ""), j.get("type", ""))
+        parents.add(p.get("link", ""))
+    leaves = sorted(link.get("name", "") for link in root.findall("link")
+                    if link.get("name", "") not in parents)
+    best: dict[tuple[str, ...], tuple[int, str]] = {}
+    for leaf in leaves:
+        moving: list[str] = []
+        depth, link, seen = 0, leaf, set()
+        while link in parent_of and link not in seen:
+            seen.add(link)
+            link, joint, kind = parent_of[link]
+            depth += 1
+            if kind in MOVING:
+                moving.append(joint)
+        if not moving:
+            continue
+        key = tuple(reversed(moving))
+        if key not in best or depth > best[key][0]:
+            best[key] = (depth, leaf)
+    # A chain that another one continues (a visual frame or a camera half-way up an arm, a
+    # rotor link on a leg) does not end an arm.
+    ends = [key for key in best if not any(len(o) > len(key) and o[:len(key)] == key
+                                           for o in best)]
+    return sorted(((best[key][1], key) for key in ends), key=lambda e: e[0])
+
+
+def _refused(path: Path, name: str, reason: str) -> ArmJob:
+    return ArmJob(urdf=str(path), name=name, refused=_one_line(reason))
+
+
+def _from_toml(path: Path, toml: Path, name: str) -> list[ArmJob]:
+    try:
+        doc = tomllib.loads(toml.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        return [_refused(path, name, f"{toml.name}: {exc}")]
+    arms = doc.get("arm", [doc])
+    if not isinstance(arms, list) or not arms:
+        return [_refused(path, name, f"{toml.name}: [[arm]] must be a list of tables")]
+    jobs = []
+    for i, arm in enumerate(arms):
+        label = name if len(arms) == 1 else f"{name}:{arm.get('frame', i)}"
+        frame, base, home = arm.get("frame"), arm.get("base"), arm.get("home")
+        if not isinstance(frame, str) or not frame:
+            jobs.append(_refused(path, label, f"{toml.name}: 'frame' (a string) is required"))
+            continue
+        if base is not None and not isinstance(base, str):
+            jobs.append(_refused(path, label, f"{toml.name}: 'base' must be a link name"))
+            continue
+        if home is not None:
+            if not (isinstance(home, list)
+                    and all(isinstance(x, int | float) and not isinstance(x, bool) for x in home)):
+                jobs.append(_refused(path, label, f"{toml.name}: 'home' must be a list of numbers"))
+                continue
+            home = tuple(float(x) for x in home)
+        jobs.append(ArmJob(urdf=str(path), frame=frame, name=label, base=base, home=home))
+    return jobs
+
+
+def jobs_for_urdf(path: Path, name: str | None = None) -> list[ArmJob]:
+    """The arms of one URDF file (see the module docstring); never raises for a bad file."""
+    name = name or path.stem
+    toml = path.with_suffix(".toml")
+    try:
+        root = ET.fromstring(path.read_bytes())
+    except (OSError, ET.ParseError) as exc:
+        return [_refused(path, name, f"not a readable XML file: {exc}")]
+    if root.tag != "robot":
+        return [_refused(path, name, f"no <robot> root element (found <{root.tag}>): not a URDF")]
+    for j in root.findall("joint"):
+        if j.get("type") in FLOATING:
+            return [_refused(path, name, f"floating base: joint {j.get('name')!r} is "
+                             f"{j.get('type')} (a moving root); give the arm a fixed base")]
+    if toml.is_file():
+        return _from_toml(path, toml, name)
+    found = chains(root)
+    if not found:
+        return [_refused(path, name, "no movable chain: no link below a revolute, continuous "
+                         "or prismatic joint")]
+    if len(found) == 1:
+        return [ArmJob(urdf=str(path), frame=found[0][0], name=name)]
+    return [ArmJob(urdf=str(path), frame=leaf, name=f"{name}:{leaf}") for leaf, _ in found]
+
+
+def urdf_dir_jobs(directory: str | Path, seed: int = 0, plant: str = "pinocchio"
+                  ) -> list[ArmJob]:
+    """Every arm of every ``*.urdf`` under ``directory``, named by the file's stem (with its
+    first directory under ``directory`` where two files share a stem)."""
+    directory = Path(directory)
+    jobs: list[ArmJob] = []
+    paths = sorted(directory.rglob("*.urdf"))
+    stems = [p.stem for p in paths]
+    for path in paths:
+        rel = path.relative_to(directory)
+        name = path.stem if stems.count(path.stem) == 1 else f"{rel.parts[0]}/{path.stem}"
+        for job in jobs_for_urdf(path, name=name):
+            jobs.append(ArmJob(**{**job.__dict__, "seed": seed, "plant": plant}))
+    return jobs
+
+
+def example_robot_data_jobs(seed: int = 0, plant: str = "pinocchio") -> list[ArmJob]:
+    """Every arm of every robot ``example-robot-data`` ships (its ``robots/`` directory)."""
+    return urdf_dir_jobs(example_robot_data_dir(), seed=seed, plant=plant)

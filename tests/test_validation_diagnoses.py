@@ -1,0 +1,275 @@
+"""controller.validation: the split from bench/validate.py, diagnoses, --urdf-dir, the MuJoCo plant.
+
+The battery is cut to a fraction of a second per phase (module constants of
+controller.validation.battery, read at call time); the figures asserted are either pinned from
+the code before the split or the diagnoses themselves, never the full battery's pass/fail.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bench.validate as val
+from controller import load_robot
+from controller.robots import URDF_DIR
+from controller.validation import ArmJob, battery, design, plant_for
+from controller.validation.discover import jobs_for_urdf, urdf_dir_jobs
+
+TINY = {"HOLD_S": 0.6, "FORCE_S": 0.6, "TRACK_S": 0.3, "TRACK_REST_S": 0.3, "SINGULAR_S": 0.3}
+
+
+@pytest.fixture
+def tiny_battery(monkeypatch):
+    for name, value in TINY.items():
+        monkeypatch.setattr(battery, name, value)
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return load_robot("double_pendulum")
+
+
+# --- the split keeps the names and the figures ------------------------------------------------
+
+def test_bench_validate_reexports_the_library_names_unchanged():
+    import importlib
+
+    design_mod = importlib.import_module("controller.validation.design")  # the package's
+    # ``design`` attribute is the function
+
+    assert val.design is design_mod.design and val.plant_for is design_mod.plant_for
+    assert val._controller is design_mod.controller_for
+    assert val.validate_arm is battery.validate_arm and val.summarise is battery.summarise
+    assert val.ArmJob is ArmJob and val.CONTROL_DT == 1e-3 and val.PHYSICS_DT == 5e-4
+
+
+def test_split_keeps_the_figures_of_the_code_before_it(tiny_battery, pendulum):
+    """Pinned from commit 564dd80 (bench/validate.py before the split), same tiny battery."""
+    setup = design(pendulum)
+    job = ArmJob(robot="double_pendulum")
+    pid = battery.hold_and_force_step(pendulum, setup, job, "pid")
+    conv = battery.track(pendulum, setup, job, "conventional")
+    assert pid["sse_m"] == pytest.approx(0.000763126998433982, rel=1e-9)
+    assert pid["stiffness_realised"] == pytest.approx(90.77120102018847, rel=1e-9)
+    assert pid["peak_tau_ratio"] == pytest.approx(0.6231591238992883, rel=1e-9)
+    assert conv["rms_m"] == pytest.approx(0.0009277166286158209, rel=1e-9)
+
+
+# --- diagnoses, never crashes ---------------------------------------------------------------
+
+class _BlowingUp:
+    """A plant that goes non-finite after a few steps whatever the torque (a plant blow-up)."""
+
+    def __init__(self, arm, steps=5):
+        self._arm, self._left = arm, steps
+
+    def __getattr__(self, name):
+        return getattr(self._arm, name)
+
+    def step(self, tau, dt):
+        self._arm.step(tau, dt)
+        self._left -= 1
+        if self._left <= 0:
+            self._arm.q[:] = np.nan
+
+
+def test_a_plant_that_blows_up_alone_is_plant_unstable_and_never_blamed_on_friction(
+        tiny_battery, monkeypatch):
+    real = battery.plant_for
+    monkeypatch.setattr(battery, "plant_for", lambda *a, **k: _BlowingUp(real(*a, **k)))
+    rec = battery.validate_arm(ArmJob(robot="double_pendulum"))
+    assert rec["status"] == "fail" and rec["cause"] == "plant_unstable"
+    assert rec["reason"].startswith("plant_unstable: ")
+    assert "diverges with zero torque" in rec["reason"]
+    assert {d["cause"] for d in rec["diagnoses"]} == {"plant_unstable"}
+    assert "friction" not in " ".join(rec["failures"])
+
+
+def test_a_diverging_run_is_diverged_and_its_figures_are_not_judged(tiny_battery, pendulum):
+    """A closed loop that diverges (the law's, the plant alone is fine): ``diverged``; the
+    infinite errors and zero motion of that run are not turned into friction or stiffness
+    failures."""
+    setup = design(pendulum)
+    ok = {"stable": True, "finite": True, "sse_m": 2e-3, "stiffness_error_pct": 1.0,
+          "displacement_m": 0.05, "peak_tau_ratio": 0.3, "saturation": 0.0,
+          "null_drift_rad": 0.0}
+    bad = {**battery._run_defaults("hold_force"), "stable": False, "finite": False,
+           "unstable_reason": "force step: non-finite state or torque"}
+    track = {"stable": True, "rms_m": 1e-3, "peak_tau_ratio": 0.3, "saturation": 0.0}
+    sing = {"stable": True, "peak_tau_ratio": 0.3, "saturation": 0.0, "cond_end": 1e-3}
+    runs = {m: {"hold_force": dict(bad if m == "pd" else ok), "track": dict(track),
+                "singular": dict(sing)} for m in battery.MODES}
+    runs["pid"]["hold_force"]["sse_m"] = 1e-5
+    rec = battery.summarise(ArmJob(robot="double_pendulum"), pendulum, setup, runs, 0.0)
+    assert rec["status"] == "fail" and rec["cause"] == "diverged"
+    assert rec["reason"] == ("diverged: hold_force (pd) not stable: force step: non-finite state "
+                             "or torque")
+    assert [d["cause"] for d in rec["diagnoses"]] == ["diverged"]
+    assert "friction" not in rec["reason"]
+
+
+def test_a_real_closed_loop_divergence_is_found(tiny_battery, pendulum):
+    """Target inertia far above twice the endpoint mass: the acceleration loop diverges."""
+    import dataclasses
+
+    from controller import TargetImpedance
+
+    setup = design(pendulum)
+    big = TargetImpedance.from_frequency(setup.impedance.inertia * 400.0, 1.0, 0.4)
+    setup = dataclasses.replace(setup, impedance=big)
+    out = battery.hold_and_force_step(pendulum, setup, ArmJob(robot="double_pendulum"), "pid")
+    assert not out["stable"]
+    assert battery._run_cause("hold_force", out, plant_unstable="") == "diverged"
+
+
+def test_an_exception_inside_a_run_is_a_recorded_failure_and_the_battery_goes_on(monkeypatch):
+    calls = []
+
+    def fake(test):
+        def run(robot, setup, job, mode):
+            calls.append((test, mode))
+            if test == "track" and mode == "pd":
+                raise RuntimeError("boom in the\ntracking run")
+            if test == "hold_force":
+                return {"stable": True, "finite": True, "sse_m": 1e-2 if mode == "conventional"
+                        else 1e-5, "stiffness_error_pct": 1.0, "displacement_m": 1.0,
+                        "peak_tau_ratio": 0.3, "saturation": 0.0, "null_drift_rad": 0.0}
+            if test == "track":
+                return {"stable": True, "finite": True, "rms_m": 1e-3, "peak_tau_ratio": 0.3,
+                        "saturation": 0.0}
+            return {"stable": True, "finite": True, "peak_tau_ratio": 0.3, "saturation": 0.0,
+                    "cond_end": 1e-3}
+        return run
+
+    monkeypatch.setattr(battery, "RUNS", {t: fake(t) for t in ("hold_force", "track",
+                                                               "singular")})
+    rec = battery._safe_validate(ArmJob(robot="double_pendulum"))
+    assert len(calls) == 9  # every run ran, the one that raised included
+    assert rec["status"] == "fail" and rec["cause"] == "error"
+    assert rec["reason"] == ("error: track (pd) not stable: raised RuntimeError: boom in the "
+                             "tracking run")
+    assert rec["runs"]["pd"]["track"]["error"] == "RuntimeError: boom in the tracking run"
+
+
+def test_torque_infeasibility_is_reported_before_any_run(monkeypatch, pendulum):
+    weak = pendulum.with_torque_limit(0.5 * np.max(np.abs(
+        __import__("pinocchio").computeGeneralizedGravity(
+            pendulum.model, pendulum.model.createData(), pendulum.q_home))))
+    monkeypatch.setattr(ArmJob, "load", lambda self: weak)
+    monkeypatch.setattr(battery, "RUNS", {})  # a run would fail the test: there is none
+    rec = battery.validate_arm(ArmJob(robot="double_pendulum"))
+    assert rec["status"] == "fail" and rec["cause"] == "torque_infeasible"
+    assert rec["reason"].startswith("torque_infeasible: gravity at home needs ")
+    assert "% of " in rec["reason"] and "'s rating (" in rec["reason"]
+    assert rec["torque"]["gravity"] > 1.0
+
+
+# --- --urdf-dir -------------------------------------------------------------------------------
+
+FLOATING = """<robot name="flyer">
+  <link name="world"/>
+  <link name="base"><inertial><mass value="1"/>
+    <inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="root" type="floating"><parent link="world"/><child link="base"/></joint>
+  <link name="tip"><inertial><mass value="1"/>
+    <inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="tip"/><axis xyz="0 0 1"/>
+    <limit effort="10" velocity="1" lower="-1" upper="1"/></joint>
+</robot>
+"""
+#: Well-formed, with a moving chain, but the loader refuses it: a moving body without mass.
+MASSLESS = FLOATING.replace('type="floating"', 'type="fixed"').replace(
+    '<inertial><mass value="1"/>\n    <inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" '
+    'iyz="0"/></inertial></link>\n  <joint name="j1"', '</link>\n  <joint name="j1"')
+
+
+@pytest.fixture
+def urdf_dir(tmp_path):
+    (tmp_path / "good.urdf").write_text((URDF_DIR / "artra2.urdf").read_text())
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "broken.urdf").write_text('<robot name="x"><link name="a"/>\n<joint ')
+    (tmp_path / "floating.urdf").write_text(FLOATING)
+    (tmp_path / "massless.urdf").write_text(MASSLESS)
+    return tmp_path
+
+
+def test_urdf_dir_finds_one_arm_per_chain_and_refuses_what_cannot_be_an_arm(urdf_dir):
+    jobs = {j.label: j for j in urdf_dir_jobs(urdf_dir)}
+    assert set(jobs) == {"good", "broken", "floating", "massless"}
+    assert jobs["good"].frame == "tool" and jobs["good"].refused is None
+    assert jobs["broken"].refused.startswith("not a readable XML file")
+    assert jobs["floating"].refused.startswith("floating base: joint 'root' is floating")
+    assert jobs["massless"].refused is None  # found by the loader, in the worker
+
+
+def test_a_toml_next_to_the_urdf_names_frame_and_home(tmp_path):
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((URDF_DIR / "artra2.urdf").read_text())
+    (tmp_path / "arm.toml").write_text('frame = "tool"\nbase = "base_link"\nhome = [0.3, 0.6]\n')
+    (job,) = jobs_for_urdf(urdf)
+    assert (job.frame, job.base, job.home) == ("tool", "base_link", (0.3, 0.6))
+    np.testing.assert_allclose(job.load().q_home, [0.3, 0.6])
+    (tmp_path / "arm.toml").write_text('home = "up"\n')
+    (bad,) = jobs_for_urdf(urdf)
+    assert bad.refused == "arm.toml: 'frame' (a string) is required"
+
+
+def test_cli_urdf_dir_records_pass_fail_and_refused_with_reasons(tiny_battery, urdf_dir,
+                                                                  tmp_path, capsys):
+    from bench.cli import main
+
+    out = tmp_path / "dir.json"
+    code = main(["validate", "--urdf-dir", str(urdf_dir), "--json", str(out), "--jobs", "1",
+                 "--quiet"])
+    doc = json.loads(out.read_text())
+    arms = {a["name"]: a for a in doc["arms"]}
+    for a in arms.values():
+        for key in ("name", "urdf", "frame", "locked", "home", "status", "reason",
+                    "stiffness_error_pct", "sse_m", "sse_ratio"):
+            assert key in a, (a["name"], key)
+        assert a["status"] in ("pass", "fail", "refused")
+        assert a["status"] == "pass" or (a["reason"] and "\n" not in a["reason"])
+        assert a["locked"] == []
+    assert arms["good"]["status"] in ("pass", "fail") and arms["good"]["frame"] == "tool"
+    assert arms["good"]["urdf"].endswith("good.urdf") and len(arms["good"]["home"]) == 2
+    assert arms["broken"]["status"] == "refused"
+    assert arms["floating"]["status"] == "refused" and "floating base" in arms["floating"]["reason"]
+    assert arms["massless"]["status"] == "refused" and "mass" in arms["massless"]["reason"]
+    assert doc["counts"]["refused"] == 3
+    printed = capsys.readouterr().out
+    assert "Traceback" not in printed and "REFUSED  floating: floating base" in printed
+    assert code == 1
+
+
+# --- the MuJoCo plant -------------------------------------------------------------------------
+
+def test_the_battery_runs_on_the_mujoco_plant_for_a_small_arm(tiny_battery, pendulum):
+    from rt.mujoco_sim import MujocoArm
+
+    setup = design(pendulum)
+    job = ArmJob(robot="double_pendulum", plant="mujoco")
+    assert isinstance(plant_for(pendulum, setup, "nominal", 0, plant="mujoco"), MujocoArm)
+    out = battery.hold_and_force_step(pendulum, setup, job, "pid")
+    assert out["finite"] and out["stable"], out.get("unstable_reason")
+    assert math.isfinite(out["stiffness_error_pct"]) and out["sse_m"] < 5e-3
+
+
+def test_a_variant_the_mujoco_plant_cannot_build_is_refused_on_that_plant():
+    rec = battery._safe_validate(ArmJob(robot="artra2", variant="payload_5kg", plant="mujoco"))
+    assert rec["status"] == "refused" and rec["plant"] == "mujoco"
+    assert rec["reason"].startswith("mujoco plant: ") and "disagrees with Pinocchio" in rec["reason"]
+
+
+def test_an_unknown_plant_is_refused_with_the_choices(pendulum):
+    from controller.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="pinocchio, mujoco"):
+        plant_for(pendulum, design(pendulum), "nominal", 0, plant="bullet")
+
+
+def test_readme_and_docs_name_the_library_home():
+    root = Path(__file__).resolve().parents[1]
+    assert "controller.validation" in (root / "docs" / "VALIDATION.md").read_text()
