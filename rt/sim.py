@@ -315,8 +315,9 @@ class SimulatedArm:
         if self.brake_requested:
             self._brake_timer += h
             if self.brake_engaged:  # a friction brake on every joint, on top of the gears'
-                coulomb = coulomb + self.brake_torque
-                static = static + self.brake_torque
+                self._braked_substep(h, tau_drive, coulomb + self.brake_torque,
+                                     static + self.brake_torque)
+                return
         if coulomb.any():
             stick = np.abs(v) < self.config.stick_velocity
             tau_f = np.where(stick, 0.0, -coulomb * np.sign(v))
@@ -331,10 +332,51 @@ class SimulatedArm:
                 tau_f = np.where(stick & ~held, coulomb * np.sign(needed), tau_f)
             tau_drive = tau_drive + tau_f
         self.a = pin.aba(model, data, q, v, tau_drive).copy()
-        v_new = v + h * self.a
-        if self.brake_requested and self.brake_engaged:
-            # A brake's friction stops a joint within the step rather than reversing it.
-            v_new[v * v_new < 0.0] = 0.0
+        self.v = v + h * self.a
+        self.q = pin.integrate(model, q, self.v * h)
+        self.t += h
+
+    def _braked_substep(self, h: float, tau_drive: np.ndarray, kinetic: np.ndarray,
+                        static: np.ndarray) -> None:
+        """A step with the brakes holding: stick-slip solved for all joints together.
+
+        The brake torques dwarf every other torque, so the per-joint Karnopp rule of
+        :meth:`_substep_dynamics` (stuck joints' torques from accelerations that assume the
+        moving joints' free motion) would let a braked arm chatter and creep. Here the stuck set
+        S (every joint whose stopping torque the brake can give) has its acceleration fixed at
+        -v/h and the sliding set its friction torque fixed at -kinetic·sign(v), and the mixed
+        problem M a = τ - n(q, v) is solved exactly; a joint whose stopping torque exceeds its
+        static friction slides, until the sets agree (at most nv rounds).
+        """
+        model, data = self.model, self.data
+        q, v = self.q, self.v
+        nv = model.nv
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        b = tau_drive - pin.nonLinearEffects(model, data, q, v)  # M a = b + τ_f
+        stuck = np.ones(nv, dtype=bool)
+        a = np.zeros(nv)
+        tau_f = np.zeros(nv)
+        for _ in range(nv + 1):
+            slide = ~stuck
+            # Friction opposes the motion; a joint at rest that breaks away slides the way its
+            # holding torque pointed (the friction gives what it can of it).
+            tau_f[slide] = kinetic[slide] * np.where(v[slide] != 0.0, -np.sign(v[slide]),
+                                                     np.sign(tau_f[slide]))
+            a[stuck] = -v[stuck] / h
+            if slide.any():
+                rhs = b[slide] + tau_f[slide] - M[np.ix_(slide, stuck)] @ a[stuck]
+                a[slide] = np.linalg.solve(M[np.ix_(slide, slide)], rhs)
+            tau_f[stuck] = M[stuck] @ a - b[stuck]  # the torque that stops them this step
+            over = stuck & (np.abs(tau_f) > static)
+            if not over.any():
+                break
+            stuck &= ~over  # the worst offenders slide; solve again
+        v_new = v + h * a
+        v_new[stuck] = 0.0
+        # A sliding joint is slowed, never reversed, by its brake within one step.
+        v_new[~stuck & (v * v_new < 0.0)] = 0.0
+        self.a = (v_new - v) / h
         self.v = v_new
         self.q = pin.integrate(model, q, self.v * h)
         self.t += h
