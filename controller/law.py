@@ -70,6 +70,8 @@ _ACC, _VEL, _POS, _EPOS, _EVEL, _EINT = range(6)
 # Blocks of the stacked cycle vector ``z`` (module docstring).
 _Z_ACC, _Z_VEL, _Z_POS, _Z_FEXT, _Z_DEL, _Z_DELV, _Z_INT, _Z_ACCD, _Z_VELD, _Z_POSD, _Z_CORR = range(11)
 _NZ = 11
+_BACKENDS = ("python", "native", "auto")
+_native_warned: set[str] = set()
 _Z_NAMES = ("Ẍ (measured task acceleration)", "Ẋ (measured task velocity)", "X (measured task "
             "position)", "F_e (wrench in world axes)", "δ = X_m − X_d", "δ̇", "∫e dt",
             "Ẍ_d (xdd_d)", "Ẋ_d (xd_d)", "X_d (x_d)", "log-map correction")
@@ -114,6 +116,13 @@ class ImpedanceController:
             told the commanded endpoint acceleration
             ``Ẍ_cmd = Ẍ + J M̂⁻¹ (τ_cmd − rnea(q, v, â) + Jᵀ F_e)`` so it keeps its direction.
             None (default): per-joint clipping to ``torque_limit``, allocation-free.
+        backend: ``"python"`` (default: this module's law, the reference), ``"native"`` or
+            ``"auto"``: the C++ cycle of :mod:`controller.native` (built on first use, cached)
+            where it is built and supports the options; the same checks, errors, state and
+            read-only torque view, torques equal to the Python law's within 1e-12 N·m
+            (tests/test_native.py). Where it cannot run (no compiler, a failed build, a
+            ``schedule`` or an ``allocation``, not ported) the Python law runs and a warning
+            says why, once per reason. :attr:`backend` tells which one runs.
     """
 
     def __init__(
@@ -133,7 +142,10 @@ class ImpedanceController:
         torque_limit: ArrayLike | None = None,
         schedule: GainSchedule | None = None,
         allocation: AllocationConfig | None = None,
+        backend: str = "python",
     ) -> None:
+        if backend not in _BACKENDS:
+            raise InvalidGainError("backend", backend, f"must be one of {', '.join(_BACKENDS)}")
         model = robot.model
         self.robot = robot
         self.model = model
@@ -268,6 +280,10 @@ class ImpedanceController:
         self.cycles = 0
         self._ready = False
         self._apply_mode_gains(mode, immediate=True)
+        self.backend = "python"
+        self._native: typing.Any = None
+        if backend != "python":
+            self._attach_native()
 
     # ------------------------------------------------------------------------------------------
     # lifecycle
@@ -646,6 +662,75 @@ class ImpedanceController:
             f"ImpedanceController({self.robot.name!r}, task={self.task}, mode={self.mode!r}, "
             f"{self.impedance}, {self.compensator})"
         )
+
+    # ------------------------------------------------------------------------------------------
+    # the native cycle (controller/native): same buffers, same checks, same errors
+    # ------------------------------------------------------------------------------------------
+    def _attach_native(self) -> None:
+        """Run ``update`` on the C++ cycle, on this object's own buffers; else say why once."""
+        import tempfile
+        import warnings
+        from pathlib import Path
+
+        from controller import native
+
+        reason = native.unsupported(self)
+        module = None
+        if reason is None:
+            try:
+                module = native.load()
+            except native.NativeUnavailable as exc:
+                reason = str(exc)
+        if module is None:
+            if reason not in _native_warned:
+                _native_warned.add(str(reason))
+                warnings.warn(f"ImpedanceController: the Python law runs, not the native cycle: "
+                              f"{reason}", RuntimeWarning, stacklevel=3)
+            return
+        imp = self.impedance
+        with tempfile.TemporaryDirectory(prefix="impedance-native-") as tmp:
+            path = Path(tmp) / "model.bin"
+            self.model.saveToBinary(str(path))
+            self._native = module.Native(
+                str(path), self.task.dim, self.task.orientation,
+                list(self.task.position_axes), [int(r) for r in self.task.rows],
+                int(self.frame_id), int(self.sensor_frame_id), self._filter_rate, self.max_dt,
+                self.switch_time, [float(x) for x in imp.inertia],
+                [float(x) for x in imp.damping], [float(x) for x in imp.stiffness],
+                self._damping_on, self._posture_on, self._cycle, self._cycle_saved, self._gain,
+                self._gain_from, self._gain_to, self._integral_max, self._integral_min,
+                self._R_d, self._limit, self._neg_limit, self.joint_damping,
+                self.posture_stiffness, self._q_posture)
+        self.backend = "native"
+        self.update = self._update_native  # type: ignore[method-assign]
+
+    def _update_native(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray,
+                       dt: float) -> np.ndarray:
+        """:meth:`update` on the native cycle (the Python checks first, then one C++ call)."""
+        if not self._ready:
+            raise InvalidStateError("controller", "call reset(q, v) before update()")
+        self._state_check.check(q, v, wrench, dt)
+        blend0 = self._blend
+        status = self._native.update(q, v, wrench, dt, blend0, self.saturated)
+        if status > 1:
+            self._native_refused(status, blend0)
+        self.saturated = status == 1
+        if blend0 < 1.0:
+            self._blend = self._native.blend
+        self.cycles += 1
+        return self._tau_view
+
+    def _native_refused(self, status: int, blend0: float) -> typing.NoReturn:
+        """The native cycle found a non-finite z (2) or τ (3): the Python law's errors."""
+        if status == 2:
+            raise self._refuse(blend0, self._scale_now,
+                               nonfinite_block("update", self._zf, _Z_NAMES))
+        self._blend = self._native.blend  # the ramp may have moved: _refuse puts it back
+        rnea = np.asarray(self._native.rnea_tau())
+        raise self._refuse(blend0, self._scale_now, InvalidStateError(
+            "tau", f"non-finite torque {self._tau} from the task force F = {self._force} [N] and "
+            f"rnea = {rnea} [N·m]: the gains times the errors overflow; check the "
+            "impedance and compensator gains"))
 
     # ------------------------------------------------------------------------------------------
     # internals

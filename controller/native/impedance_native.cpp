@@ -1,0 +1,279 @@
+// Native cycle of controller.law.ImpedanceController.update (SPEC §2, eqs. 2-6), on the Pinocchio
+// of the `pin` wheel, bound with nanobind. Built on first use by controller/native/__init__.py.
+//
+// The native object owns nothing the Python object exposes: at construction it is handed the
+// controller's own numpy buffers (the cycle block [â, v_prev, τ, J, z, F], its saved copy, the gain
+// rows, the mode-ramp rows, the integral bounds, R_d, the torque limits, the joint-space gains and
+// q_posture) and works on them in place, so every Python property (x, x_d, x_m, error, integral,
+// task_force, task_jacobian, compensator_gains ...) and every Python lifecycle method (reset,
+// set_mode, set_target, set_torque_limit) stays right. It keeps its own pin::Data (the model comes
+// over by saveToBinary/loadFromBinary: there is no C++ access to a Python pin.Model).
+//
+// One cycle, in the order of ImpedanceController._step (comments there):
+//   â ← (1 − α) â + (α/dt)(v − v_prev); forwardKinematics(q, v, â); J = computeFrameJacobian(LWA);
+//   Ẍ, Ẋ = J v, X; F_e in world axes (pose: + lever arm); finite check of z; δ (semi-implicit
+//   Euler of eq. 6); log-map correction; mode ramp; ∫e (anti-windup: frozen while saturated,
+//   clamped); F = H z; τ = rnea + Jᵀ F − D v + K_q (q_posture ⊖ q); finite check; clip.
+// Status codes: 0 free, 1 saturated (τ clipped), 2 z non-finite, 3 τ non-finite (the caller
+// raises the named error and puts the saved cycle block back).
+
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/serialization.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
+#include <pinocchio/spatial.hpp>
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <vector>
+
+namespace nb = nanobind;
+namespace pin = pinocchio;
+using Eigen::Index;
+
+using Buf = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
+using In1 = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
+
+// z blocks (controller/law.py): [Ẍ, Ẋ, X, F_e, δ, δ̇, ∫e, Ẍ_d, Ẋ_d, X_d, c]
+enum { Z_ACC, Z_VEL, Z_POS, Z_FEXT, Z_DEL, Z_DELV, Z_INT, Z_ACCD, Z_VELD, Z_POSD, Z_CORR, NZ };
+
+struct Native {
+  pin::Model model;
+  pin::Data data;
+  int nq = 0, nv = 0, n = 0, npos = 0;
+  bool pose = false, damping_on = false, posture_on = false;
+  std::vector<int> pos_axes, rows;
+  pin::FrameIndex fid = 0, sid = 0;
+  double filter_rate = 0.0, max_dt = 0.0, switch_time = 0.0, blend = 1.0;
+  std::vector<double> m, b, k;  // M_o, B_o, K_o per task axis
+  // shared numpy buffers (owned by the Python controller; the handles keep them alive)
+  Buf cycle_b, saved_b, gain_b, from_b, to_b, imax_b, imin_b, Rd_b, lim_b, nlim_b, damp_b, kq_b,
+      qpost_b;
+  double *cycle = nullptr, *saved = nullptr, *a_hat, *v_prev, *tau, *J, *z, *force;
+  size_t cycle_size = 0;
+  // own buffers
+  Eigen::VectorXd q, v, tmp;
+  pin::Data::Matrix6x J6;
+  Eigen::Matrix<double, 6, 1> w;
+
+  Native(const std::string& model_path, int n_, bool pose_, std::vector<int> pos_axes_,
+         std::vector<int> rows_, int fid_, int sid_, double filter_rate_, double max_dt_,
+         double switch_time_, std::vector<double> m_, std::vector<double> b_,
+         std::vector<double> k_, bool damping_on_, bool posture_on_, Buf cycle_, Buf saved_,
+         Buf gain_, Buf from_, Buf to_, Buf imax_, Buf imin_, Buf Rd_, Buf lim_, Buf nlim_,
+         Buf damp_, Buf kq_, Buf qpost_)
+      : n(n_), pose(pose_), damping_on(damping_on_), posture_on(posture_on_),
+        pos_axes(std::move(pos_axes_)), rows(std::move(rows_)), fid(fid_), sid(sid_),
+        filter_rate(filter_rate_), max_dt(max_dt_), switch_time(switch_time_), m(std::move(m_)),
+        b(std::move(b_)), k(std::move(k_)), cycle_b(cycle_), saved_b(saved_), gain_b(gain_),
+        from_b(from_), to_b(to_), imax_b(imax_), imin_b(imin_), Rd_b(Rd_), lim_b(lim_),
+        nlim_b(nlim_), damp_b(damp_), kq_b(kq_), qpost_b(qpost_) {
+    model.loadFromBinary(model_path);
+    data = pin::Data(model);
+    nq = model.nq;
+    nv = model.nv;
+    npos = static_cast<int>(pos_axes.size());
+    const size_t want = static_cast<size_t>(3 * nv + n * nv + NZ * n + n);
+    if (cycle_b.size() != want || saved_b.size() != want || gain_b.size() != size_t(6 * n) ||
+        from_b.size() != size_t(3 * n) || to_b.size() != size_t(3 * n) ||
+        imax_b.size() != size_t(n) || imin_b.size() != size_t(n) || Rd_b.size() != 9 ||
+        lim_b.size() != size_t(nv) || nlim_b.size() != size_t(nv) ||
+        damp_b.size() != size_t(nv) || kq_b.size() != size_t(nv) || qpost_b.size() != size_t(nq) ||
+        int(rows.size()) != n || m.size() != size_t(n) || b.size() != size_t(n) ||
+        k.size() != size_t(n))
+      throw std::invalid_argument("impedance_native: buffer sizes do not match the model/task");
+    cycle_size = want;
+    cycle = cycle_b.data();
+    saved = saved_b.data();
+    a_hat = cycle;
+    v_prev = a_hat + nv;
+    tau = v_prev + nv;
+    J = tau + nv;  // (n, nv) row-major
+    z = J + n * nv;
+    force = z + NZ * n;
+    q = Eigen::VectorXd::Zero(nq);
+    v = Eigen::VectorXd::Zero(nv);
+    tmp = Eigen::VectorXd::Zero(nv);
+    J6 = pin::Data::Matrix6x::Zero(6, nv);
+  }
+
+  double* zb(int block) { return z + block * n; }
+
+  static void read(const In1& a, Eigen::VectorXd& out) {
+    const double* p = a.data();
+    const int64_t s = a.stride(0);
+    for (Index i = 0; i < out.size(); ++i) out[i] = p[i * s];
+  }
+
+  int update(const In1& q_in, const In1& v_in, const In1& w_in, double dt, double blend_in,
+             bool saturated) {
+    if (q_in.shape(0) != size_t(nq) || v_in.shape(0) != size_t(nv) || w_in.shape(0) != 6)
+      throw std::invalid_argument("impedance_native: q, v, wrench sizes");
+    read(q_in, q);
+    read(v_in, v);
+    {
+      const double* p = w_in.data();
+      const int64_t s = w_in.stride(0);
+      for (int i = 0; i < 6; ++i) w[i] = p[i * s];
+    }
+    blend = blend_in;
+    std::memcpy(saved, cycle, cycle_size * sizeof(double));
+    double* gain = gain_b.data();
+
+    double h = 0.0;
+    if (dt > 0.0) {
+      h = dt < max_dt ? dt : max_dt;
+      const double alpha = 1.0 - std::exp(filter_rate * dt);
+      const double c = alpha / dt, keep = 1.0 - alpha;
+      for (int i = 0; i < nv; ++i) a_hat[i] = a_hat[i] * keep + (v[i] - v_prev[i]) * c;
+    }
+    for (int i = 0; i < nv; ++i) v_prev[i] = v[i];
+
+    Eigen::Map<Eigen::VectorXd> a_map(a_hat, nv);
+    pin::forwardKinematics(model, data, q, v, a_map);
+    J6.setZero();
+    pin::computeFrameJacobian(model, data, q, fid, pin::LOCAL_WORLD_ALIGNED, J6);
+    if (sid != fid) pin::updateFramePlacement(model, data, sid);
+    const pin::Motion acc =
+        pin::getFrameClassicalAcceleration(model, data, fid, pin::LOCAL_WORLD_ALIGNED);
+    const pin::SE3& oMf = data.oMf[fid];
+    const pin::SE3& oMs = data.oMf[sid];
+    double *zacc = zb(Z_ACC), *zvel = zb(Z_VEL), *zpos = zb(Z_POS), *fext = zb(Z_FEXT);
+    for (int i = 0; i < n; ++i) {
+      const int r = rows[i];
+      for (int j = 0; j < nv; ++j) J[i * nv + j] = J6(r, j);
+      zacc[i] = r < 3 ? acc.linear()[r] : acc.angular()[r - 3];
+    }
+    for (int i = 0; i < npos; ++i) zpos[i] = oMf.translation()[pos_axes[i]];
+    for (int i = 0; i < n; ++i) {
+      double s = 0.0;
+      for (int j = 0; j < nv; ++j) s += J[i * nv + j] * v[j];
+      zvel[i] = s;
+    }
+    const Eigen::Matrix3d& Rs = oMs.rotation();
+    Eigen::Matrix<double, 6, 1> ww;
+    ww.head<3>().noalias() = Rs * w.head<3>();
+    Eigen::Matrix3d R_err;
+    Eigen::Vector3d eps;
+    if (pose) {
+      ww.tail<3>().noalias() = Rs * w.tail<3>();
+      if (sid != fid) {
+        const Eigen::Vector3d r = oMs.translation() - oMf.translation();
+        const double fx = ww[0], fy = ww[1], fz = ww[2];
+        ww[3] += r[1] * fz - r[2] * fy;
+        ww[4] += r[2] * fx - r[0] * fz;
+        ww[5] += r[0] * fy - r[1] * fx;
+      }
+      for (int i = 0; i < 6; ++i) fext[i] = ww[i];
+      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R_d(Rd_b.data());
+      R_err.noalias() = R_d * oMf.rotation().transpose();
+      eps = pin::log3(R_err);
+      for (int i = 0; i < 3; ++i) zpos[3 + i] = -eps[i];
+    } else {
+      for (int i = 0; i < npos; ++i) fext[i] = ww[pos_axes[i]];
+    }
+    for (int i = 0; i < NZ * n; ++i)
+      if (!std::isfinite(z[i])) return 2;
+
+    double *del = zb(Z_DEL), *delv = zb(Z_DELV), *integ = zb(Z_INT), *corr = zb(Z_CORR);
+    const double *accd = zb(Z_ACCD), *veld = zb(Z_VELD), *posd = zb(Z_POSD);
+    if (h > 0.0) {
+      for (int i = 0; i < n; ++i) {
+        const double dd = fext[i] * (1.0 / m[i]) + del[i] * (-k[i] / m[i]) + delv[i] * (-b[i] / m[i]);
+        delv[i] += dd * h;
+        del[i] += delv[i] * h;
+      }
+    }
+    if (pose) {
+      const Eigen::Vector3d d_rot(del[3], del[4], del[5]);
+      const Eigen::Matrix3d Rm = pin::exp3(d_rot) * R_err;
+      const Eigen::Vector3d c = pin::log3(Rm);
+      for (int i = 0; i < 3; ++i) corr[3 + i] = (c[i] - d_rot[i]) - eps[i];
+    }
+    double* gc = gain + 3 * n;  // K_p, K_v, K_i rows (no schedule: the gain rows themselves)
+    if (h > 0.0) {
+      if (blend < 1.0) {
+        const double s = std::min(1.0, blend + h / switch_time);
+        blend = s;
+        const double *from = from_b.data(), *to = to_b.data();
+        for (int i = 0; i < 3 * n; ++i) gc[i] = (to[i] - from[i]) * s + from[i];
+        if (s >= 1.0) {
+          bool any_ki = false;
+          for (int i = 0; i < n; ++i) any_ki |= to[2 * n + i] > 0.0;
+          if (!any_ki)
+            for (int i = 0; i < n; ++i) integ[i] = 0.0;
+        }
+      }
+      bool ki_on = false;
+      for (int i = 0; i < n; ++i) ki_on |= gain[5 * n + i] != 0.0;
+      if (ki_on && !saturated) {
+        const double *imax = imax_b.data(), *imin = imin_b.data();
+        for (int i = 0; i < n; ++i) {
+          const double e = ((-zpos[i] + del[i]) + posd[i]) + corr[i];
+          double x = integ[i] + e * h;
+          x = std::min(x, imax[i]);
+          integ[i] = std::max(x, imin[i]);
+        }
+      }
+    }
+    const double *kp = gain + 3 * n, *kv = gain + 4 * n, *ki = gain + 5 * n;
+    for (int i = 0; i < n; ++i) {
+      force[i] = (-m[i]) * zacc[i] + (-b[i] - kv[i]) * zvel[i] + (-k[i] - kp[i]) * zpos[i] +
+                 kp[i] * del[i] + kv[i] * delv[i] + ki[i] * integ[i] + m[i] * accd[i] +
+                 (b[i] + kv[i]) * veld[i] + (k[i] + kp[i]) * posd[i] + kp[i] * corr[i];
+    }
+    pin::rnea(model, data, q, v, a_map);
+    for (int j = 0; j < nv; ++j) {
+      double s = 0.0;
+      for (int i = 0; i < n; ++i) s += force[i] * J[i * nv + j];
+      tau[j] = s + data.tau[j];
+    }
+    if (damping_on) {
+      const double* d = damp_b.data();
+      for (int j = 0; j < nv; ++j) tau[j] -= d[j] * v[j];
+    }
+    if (posture_on) {
+      Eigen::Map<const Eigen::VectorXd> qp(qpost_b.data(), nq);
+      pin::difference(model, q, qp, tmp);
+      const double* kq = kq_b.data();
+      for (int j = 0; j < nv; ++j) tau[j] += tmp[j] * kq[j];
+    }
+    double ss = 0.0;
+    for (int j = 0; j < nv; ++j) ss += tau[j] * tau[j];
+    if (!std::isfinite(ss)) return 3;
+    const double *lim = lim_b.data(), *nlim = nlim_b.data();
+    bool sat = false;
+    for (int j = 0; j < nv; ++j) sat |= std::abs(tau[j]) - lim[j] > 0.0;
+    if (sat)
+      for (int j = 0; j < nv; ++j) tau[j] = std::max(std::min(tau[j], lim[j]), nlim[j]);
+    return sat ? 1 : 0;
+  }
+
+  std::vector<double> rnea_tau() const {
+    return std::vector<double>(data.tau.data(), data.tau.data() + nv);
+  }
+};
+
+NB_MODULE(_impedance_native, mod) {
+  mod.doc() = "Native cycle of controller.law.ImpedanceController (built on first use).";
+  nb::class_<Native>(mod, "Native")
+      .def(nb::init<const std::string&, int, bool, std::vector<int>, std::vector<int>, int, int,
+                    double, double, double, std::vector<double>, std::vector<double>,
+                    std::vector<double>, bool, bool, Buf, Buf, Buf, Buf, Buf, Buf, Buf, Buf, Buf,
+                    Buf, Buf, Buf, Buf>())
+      .def("update", &Native::update)
+      .def("rnea_tau", &Native::rnea_tau)
+      .def_ro("blend", &Native::blend)
+      .def_ro("nq", &Native::nq)
+      .def_ro("nv", &Native::nv);
+}
