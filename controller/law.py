@@ -33,6 +33,7 @@ log(R_d Rᵀ)`` corrects the first-order composition, so both errors are the exa
 from __future__ import annotations
 
 import math
+import os
 import typing
 
 import numpy as np
@@ -116,9 +117,10 @@ class ImpedanceController:
             told the commanded endpoint acceleration
             ``Ẍ_cmd = Ẍ + J M̂⁻¹ (τ_cmd − rnea(q, v, â) + Jᵀ F_e)`` so it keeps its direction.
             None (default): per-joint clipping to ``torque_limit``, allocation-free.
-        backend: ``"python"`` (default: this module's law, the reference), ``"native"`` or
-            ``"auto"``: the C++ cycle of :mod:`controller.native` (built on first use, cached)
-            where it is built and supports the options; the same checks, errors, state and
+        backend: ``"auto"`` (default; ``$IMPEDANCE_PID_BACKEND`` overrides it) or ``"native"``:
+            the C++ cycle of :mod:`controller.native` (built on first use, cached) where it is
+            built and supports the options; ``"python"``: this module's law, the reference.
+            The native cycle has the same checks, errors, state and
             read-only torque view, torques equal to the Python law's within 1e-12 N·m
             (tests/test_native.py). Where it cannot run (no compiler, a failed build, a
             ``schedule`` or an ``allocation``, not ported) the Python law runs and a warning
@@ -142,8 +144,10 @@ class ImpedanceController:
         torque_limit: ArrayLike | None = None,
         schedule: GainSchedule | None = None,
         allocation: AllocationConfig | None = None,
-        backend: str = "python",
+        backend: str | None = None,
     ) -> None:
+        if backend is None:
+            backend = os.environ.get("IMPEDANCE_PID_BACKEND", "auto")
         if backend not in _BACKENDS:
             raise InvalidGainError("backend", backend, f"must be one of {', '.join(_BACKENDS)}")
         model = robot.model
@@ -685,7 +689,7 @@ class ImpedanceController:
             if reason not in _native_warned:
                 _native_warned.add(str(reason))
                 warnings.warn(f"ImpedanceController: the Python law runs, not the native cycle: "
-                              f"{reason}", RuntimeWarning, stacklevel=3)
+                              f"{reason}", native.NativeFallbackWarning, stacklevel=3)
             return
         imp = self.impedance
         with tempfile.TemporaryDirectory(prefix="impedance-native-") as tmp:

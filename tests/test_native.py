@@ -241,7 +241,7 @@ def test_unported_options_keep_the_python_law_and_say_why(robots):
     from controller import law
 
     law._native_warned.clear()
-    with pytest.warns(RuntimeWarning, match="gain schedule"):
+    with pytest.warns(native.NativeFallbackWarning, match="gain schedule"):
         ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, backend="auto",
                                    schedule=GainSchedule())
     assert ctrl.backend == "python"

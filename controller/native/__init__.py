@@ -10,7 +10,7 @@ a second process wait for the first one's build instead of compiling the same th
 :func:`load` returns the extension module, or raises :class:`NativeUnavailable` with the reason
 (no compiler, missing headers, a failed build); :func:`unsupported` names the options of a
 controller the native cycle does not implement. The controller falls back on the Python law and
-says why once (``warnings.warn``).
+says why once per reason (:class:`NativeFallbackWarning`).
 """
 
 from __future__ import annotations
@@ -48,6 +48,10 @@ LIBS = ["-lpinocchio_default", "-lboost_serialization"]
 
 class NativeUnavailable(RuntimeError):
     """The native cycle cannot be built or loaded here (the message says why)."""
+
+
+class NativeFallbackWarning(UserWarning):
+    """A controller asked for the native cycle runs the Python law (the message says why)."""
 
 
 _module: types.ModuleType | None = None
