@@ -70,6 +70,8 @@ LABELS = {
     "mujoco_first_attempt": "first attempt on MuJoCo: mj_fwdPosition/Velocity, mj_fullM, vstack, "
                             "np.diag gains (MujocoLaw)",
     "cpp_floor": "the same law in C++ against Pinocchio (bench/cpp/law.cpp, g++ -O3)",
+    "ours_native": "ImpedanceController.update with backend='native' (controller/native: the same "
+                   "Python input checks, then the cycle in C++ on the pin wheel's Pinocchio)",
     "python_pin_calls": "ours's Pinocchio calls alone from Python, no law (not cross-checked)",
     "ours_qp_allocation": "ours with the proxsuite QP torque allocation under tight limits",
     "ours_clip_tight": "ours with per-joint clipping under the same tight limits",
@@ -197,7 +199,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     from controller import load_robot
 
     robot = load_robot(name)
-    ctrl = make_controller(robot)
+    ctrl = make_controller(robot, backend="python")  # ours: the reference law
     params = params_from_controller(ctrl)
     inputs = make_inputs(robot.model, robot.q_home)
     laws: dict[str, Any] = {
@@ -213,6 +215,11 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
             laws[key] = cls(robot.model, params)
         else:
             skipped[key] = Skipped(mj_reason)
+    native_ctrl = make_controller(robot, backend="auto")
+    if native_ctrl.backend == "native":
+        laws["ours_native"] = native_ctrl
+    else:
+        skipped["ours_native"] = Skipped("the native cycle is not built here (see the warning)")
     laws["naive_first_attempt"] = NaivePinocchioLaw(robot.model, params)
     if mj_reason is None:
         laws["mujoco_first_attempt"] = MujocoLaw(robot.model, params)
@@ -235,10 +242,10 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     from controller.allocation import AllocationConfig
 
     tight = np.maximum(0.5 * np.abs(ref).max(axis=0), 1e-3)
-    qp_ctrl = make_controller(robot, torque_limit=tight,
+    qp_ctrl = make_controller(robot, torque_limit=tight, backend="python",
                               allocation=AllocationConfig(torque_limit=tight, policy="qp"))
     timed_only["ours_qp_allocation"] = qp_ctrl
-    timed_only["ours_clip_tight"] = make_controller(robot, torque_limit=tight)
+    timed_only["ours_clip_tight"] = make_controller(robot, torque_limit=tight, backend="python")
     qp_sat = []
     qp_ctrl.reset(inputs.q[0], inputs.v[0])
     for k in range(len(inputs)):
