@@ -288,8 +288,14 @@ def format_report(report: dict[str, Any]) -> str:
 def main(args: argparse.Namespace) -> int:
     """Entry point of ``impedance run``; returns 0 if the run was stable and fault-free (the
     flags were checked at parse time)."""
-    report = run(args)
-    print(format_report(report))
+    if getattr(args, "franka", None):  # a Franka through pylibfranka: bench/franka_run.py
+        from bench.franka_run import format_franka, run_franka
+
+        report = run_franka(args)
+        print(format_franka(report))
+    else:
+        report = run(args)
+        print(format_report(report))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(report, fh, indent=2)
@@ -297,9 +303,16 @@ def main(args: argparse.Namespace) -> int:
     return 0 if report["stable"] else 1
 
 
+def _franka_host(text: str) -> str:
+    """A Franka's host name or address (refuses what cannot be one)."""
+    if not text or len(text) > 253 or any(c.isspace() or c in "/:@" for c in text):
+        raise argparse.ArgumentTypeError(f"not a host name or IPv4 address: {text!r}")
+    return text
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``impedance run`` (every valued flag checked at parse time: bench.args)."""
-    from bench.args import bounded_float, int_range, nonnegative_float, output_file
+    from bench.args import bounded_float, input_file, int_range, nonnegative_float, output_file
     from controller.robots import robot_names
 
     p = subparsers.add_parser(
@@ -354,4 +367,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--npz", metavar="PATH", type=output_file((".npz",)),
                    help="write the raw timing records (.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--franka", metavar="HOST", type=_franka_host, default=None,
+                   help="run the PID impedance law on the Franka (or franka-sim) at HOST "
+                        "through pylibfranka instead of the simulated arm (README: Franka)")
+    p.add_argument("--franka-config", metavar="PATH", type=input_file(), default=None,
+                   help="the Franka's settings: a TOML file's [franka] table (rt/franka.py)")
     p.set_defaults(func=main)
