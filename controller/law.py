@@ -44,6 +44,7 @@ from controller.checks import (  # noqa: F401  (the bounds are re-exported: cont
     MAX_JOINT_POSITION,
     MAX_JOINT_VELOCITY,
     MAX_WRENCH,
+    UNIT_NORM_TOLERANCE,
     StateCheck,
     all_finite,
     as_vector,
@@ -705,6 +706,9 @@ class ImpedanceController:
                 self._gain_from, self._gain_to, self._integral_max, self._integral_min,
                 self._R_d, self._limit, self._neg_limit, self.joint_damping,
                 self.posture_stiffness, self._q_posture)
+        check = self._state_check
+        self._native.set_checks(np.ndarray, MAX_JOINT_POSITION, MAX_JOINT_VELOCITY, MAX_WRENCH,
+                                bool(check.unit_parts), UNIT_NORM_TOLERANCE)
         self.backend = "native"
         self.update = self._update_native  # type: ignore[method-assign]
 
@@ -713,9 +717,13 @@ class ImpedanceController:
         """:meth:`update` on the native cycle (the Python checks first, then one C++ call)."""
         if not self._ready:
             raise InvalidStateError("controller", "call reset(q, v) before update()")
-        self._state_check.check(q, v, wrench, dt)
         blend0 = self._blend
-        status = self._native.update(q, v, wrench, dt, blend0, self.saturated)
+        # The checks of StateCheck.check in C++; anything they do not pass (status 4) goes
+        # through the Python checks, which raise naming the field or accept (np.float64 dt ...).
+        status = self._native.checked_update(q, v, wrench, dt, blend0, self.saturated)
+        if status == 4:
+            self._state_check.check(q, v, wrench, dt)
+            status = self._native.update(q, v, wrench, dt, blend0, self.saturated)
         if status > 1:
             self._native_refused(status, blend0)
         self.saturated = status == 1

@@ -261,3 +261,34 @@ def test_build_is_cached_by_source_and_versions():
     d = native.cache_dir()
     assert d.is_dir() and any(p.name.startswith(native.MODULE) for p in d.iterdir())
     assert math.isfinite(len(str(d)))
+
+
+class _Sub(np.ndarray):
+    pass
+
+
+def test_native_checks_accept_and_refuse_what_the_python_checks_do(robots):
+    robot = robots["artra3"]
+    py, nat = pair(robot, "xyz")
+    rng = np.random.default_rng(21)
+    seq = list(inputs(robot, rng, 40, stalls=False))
+    for c in (py, nat):
+        c.reset(seq[0][1], seq[0][2])
+    # (np.float32 periods are accepted by both, but the Python law then computes h and α in
+    # float32 under NumPy 2's promotion rules, the native cycle in double: not compared here.)
+    kinds = [float, np.float64, lambda x: 0 if x == 0 else 1e-3, int]
+    for k, q, v, w, dt in seq:
+        as_dt = kinds[k % len(kinds)]
+        ro = v.copy()
+        ro.flags.writeable = False
+        d = as_dt(dt) if as_dt is not int else int(dt > 0)  # int periods: 0 or 1 s (max_dt)
+        assert np.max(np.abs(py.update(q, v, w, d) - nat.update(q, ro, w, d))) <= TOL
+    _, q, v, w, dt = seq[-1]
+    for args in [(q, v, w, True), (q, v, w, math.nan), (q, v, w, "0.001"), (q, v * 1e4, w, dt),
+                 (q, v, w * 1e7, dt), (q.reshape(1, -1), v, w, dt), (q, v.astype(int), w, dt),
+                 (q.view(_Sub), v, w, dt)]:
+        with pytest.raises(InvalidStateError) as ep:
+            py.update(*args)
+        with pytest.raises(InvalidStateError) as en:
+            nat.update(*args)
+        assert ep.value.field == en.value.field and str(ep.value) == str(en.value)

@@ -15,7 +15,8 @@
 //   Euler of eq. 6); log-map correction; mode ramp; ∫e (anti-windup: frozen while saturated,
 //   clamped); F = H z; τ = rnea + Jᵀ F − D v + K_q (q_posture ⊖ q); finite check; clip.
 // Status codes: 0 free, 1 saturated (τ clipped), 2 z non-finite, 3 τ non-finite (the caller
-// raises the named error and puts the saved cycle block back).
+// raises the named error and puts the saved cycle block back), 4 (checked_update) an input the
+// fast checks do not pass: nothing changed, the caller runs the Python checks.
 
 #include <pinocchio/multibody.hpp>
 #include <pinocchio/serialization.hpp>
@@ -61,8 +62,12 @@ struct Native {
       qpost_b;
   double *cycle = nullptr, *saved = nullptr, *a_hat, *v_prev, *tau, *J, *z, *force;
   size_t cycle_size = 0;
+  // the input checks of controller.checks.StateCheck.check (the fast path; any doubt: status 4)
+  nb::object ndarray_type;
+  double max_q2 = 0.0, max_v2 = 0.0, max_w2 = 0.0, unit_tol = 0.0;
+  bool unit_parts = false;
   // own buffers
-  Eigen::VectorXd q, v, tmp;
+  Eigen::VectorXd q, v, tmp, qs, vs, ws;
   pin::Data::Matrix6x J6;
   Eigen::Matrix<double, 6, 1> w;
 
@@ -104,6 +109,9 @@ struct Native {
     q = Eigen::VectorXd::Zero(nq);
     v = Eigen::VectorXd::Zero(nv);
     tmp = Eigen::VectorXd::Zero(nv);
+    qs = Eigen::VectorXd::Zero(nq);
+    vs = Eigen::VectorXd::Zero(nv);
+    ws = Eigen::VectorXd::Zero(6);
     J6 = pin::Data::Matrix6x::Zero(6, nv);
   }
 
@@ -113,6 +121,51 @@ struct Native {
     const double* p = a.data();
     const int64_t s = a.stride(0);
     for (Index i = 0; i < out.size(); ++i) out[i] = p[i * s];
+  }
+
+  void set_checks(nb::object ndarray, double max_q, double max_v, double max_w, bool unit,
+                  double tol) {
+    ndarray_type = std::move(ndarray);
+    max_q2 = max_q * max_q;
+    max_v2 = max_v * max_v;
+    max_w2 = max_w * max_w;
+    unit_parts = unit;
+    unit_tol = tol;
+  }
+
+  static double norm2(const Eigen::VectorXd& x) { return x.squaredNorm(); }
+
+  // StateCheck.check, then the cycle. Status 4: something the fast check does not accept (a
+  // wrong type, dtype, shape, bound, a non-float dt ...): nothing has changed, and the caller
+  // runs the Python check, which raises naming the field (or accepts: then `update` runs).
+  int checked_update(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h,
+                     double blend_in, bool saturated) {
+    PyObject* t = ndarray_type.ptr();
+    if (Py_TYPE(q_h.ptr()) != (PyTypeObject*)t || Py_TYPE(v_h.ptr()) != (PyTypeObject*)t ||
+        Py_TYPE(w_h.ptr()) != (PyTypeObject*)t)
+      return 4;
+    PyObject* d = dt_h.ptr();
+    if (!(PyFloat_CheckExact(d) || PyLong_CheckExact(d))) return 4;
+    const double dt = PyFloat_AsDouble(d);
+    if (dt == -1.0 && PyErr_Occurred()) {
+      PyErr_Clear();
+      return 4;
+    }
+    if (!(std::isfinite(dt) && dt >= 0.0)) return 4;
+    In1 qa, va, wa;
+    if (!nb::try_cast<In1>(q_h, qa, false) || !nb::try_cast<In1>(v_h, va, false) ||
+        !nb::try_cast<In1>(w_h, wa, false))
+      return 4;
+    if (qa.dtype() != nb::dtype<double>() || va.dtype() != nb::dtype<double>() ||
+        wa.dtype() != nb::dtype<double>())
+      return 4;
+    if (qa.shape(0) != size_t(nq) || va.shape(0) != size_t(nv) || wa.shape(0) != 6) return 4;
+    read(qa, qs);
+    read(va, vs);
+    read(wa, ws);
+    if (!(norm2(qs) <= max_q2 && norm2(vs) <= max_v2 && norm2(ws) <= max_w2)) return 4;
+    if (unit_parts && !pin::isNormalized(model, qs, unit_tol)) return 4;
+    return update(qa, va, wa, dt, blend_in, saturated);
   }
 
   int update(const In1& q_in, const In1& v_in, const In1& w_in, double dt, double blend_in,
@@ -272,6 +325,8 @@ NB_MODULE(_impedance_native, mod) {
                     std::vector<double>, bool, bool, Buf, Buf, Buf, Buf, Buf, Buf, Buf, Buf, Buf,
                     Buf, Buf, Buf, Buf>())
       .def("update", &Native::update)
+      .def("checked_update", &Native::checked_update)
+      .def("set_checks", &Native::set_checks)
       .def("rnea_tau", &Native::rnea_tau)
       .def_ro("blend", &Native::blend)
       .def_ro("nq", &Native::nq)
