@@ -681,7 +681,10 @@ def _safe_validate(job: ArmJob) -> dict[str, Any]:
     try:
         job.load()
     except (ImpedanceError, ValueError, KeyError, OSError) as exc:
-        return _failed_record(job, None, "refused", str(exc), status="refused")
+        text = str(exc)
+        if job.urdf and text.startswith(f"{job.urdf}: "):  # the record names the file already
+            text = text[len(job.urdf) + 2:]
+        return _failed_record(job, None, "refused", text, status="refused")
     try:
         return validate_arm(job)
     except Exception as exc:  # a failure names the arm; the sweep goes on
