@@ -3,7 +3,7 @@
 ``impedance_native.cpp`` (shipped beside this file) is compiled with the system C++17 compiler
 against the Pinocchio of the ``pin`` wheel (its headers, ``cmeel-eigen``'s Eigen, the wheel's
 precompiled ``libpinocchio_default``) and nanobind, into a cache directory keyed by a hash of the
-source, the compile command, the compiler's version and Pinocchio's version:
+source, the compile command, the compiler's version, Pinocchio's, NumPy's and Python's versions:
 ``$IMPEDANCE_NATIVE_CACHE`` or ``~/.cache/impedance-pid/native-<hash>/``. A file lock there makes
 a second process wait for the first one's build instead of compiling the same thing twice.
 
@@ -72,6 +72,7 @@ def _compiler() -> str | None:
 def _commands(cxx: str, work: Path, out: Path) -> list[list[str]]:
     """The compile commands (module, nanobind's runtime) and the link command."""
     import nanobind
+    import numpy
 
     prefix = _prefix()
     nb_dir = Path(nanobind.__file__).parent
@@ -79,6 +80,7 @@ def _commands(cxx: str, work: Path, out: Path) -> list[list[str]]:
         f"-I{sysconfig.get_paths()['include']}", f"-I{nanobind.include_dir()}",
         f"-I{nb_dir / 'ext' / 'robin_map' / 'include'}",
         f"-I{prefix / 'include'}", f"-I{prefix / 'include' / 'eigen3'}",
+        f"-I{numpy.get_include()}",
     ]
     mod_o, nb_o = work / "module.o", work / "nb_combined.o"
     return [
@@ -124,6 +126,9 @@ def cache_dir() -> Path:
         key.update(" ".join(cmd).encode())
     key.update(version.encode())
     key.update(pin.__version__.encode())
+    import numpy
+
+    key.update(numpy.__version__.encode())
     key.update(sys.version.encode())
     root = os.environ.get("IMPEDANCE_NATIVE_CACHE")
     base = Path(root) if root else Path.home() / ".cache" / "impedance-pid"

@@ -27,6 +27,9 @@
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/spatial.hpp>
 
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
@@ -138,12 +141,25 @@ struct Native {
   // StateCheck.check, then the cycle. Status 4: something the fast check does not accept (a
   // wrong type, dtype, shape, bound, a non-float dt ...): nothing has changed, and the caller
   // runs the Python check, which raises naming the field (or accepts: then `update` runs).
+  // A 1-D native-endian aligned float64 ndarray (exactly np.ndarray) of size n, read into out
+  // through NumPy's C API (a few ns; nanobind's ndarray caster costs far more per argument).
+  static bool take(PyObject* o, Eigen::VectorXd& out) {
+    if (Py_TYPE(o) != &PyArray_Type) return false;
+    PyArrayObject* a = reinterpret_cast<PyArrayObject*>(o);
+    if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != 1 || !PyArray_ISNOTSWAPPED(a) ||
+        !PyArray_ISALIGNED(a) || PyArray_DIM(a, 0) != out.size())
+      return false;
+    const npy_intp stride = PyArray_STRIDE(a, 0);
+    if (stride % npy_intp(sizeof(double)) != 0) return false;
+    const double* p = static_cast<const double*>(PyArray_DATA(a));
+    const npy_intp s = stride / npy_intp(sizeof(double));
+    for (Index i = 0; i < out.size(); ++i) out[i] = p[i * s];
+    return true;
+  }
+
   int checked_update(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h,
                      double blend_in, bool saturated) {
-    PyObject* t = ndarray_type.ptr();
-    if (Py_TYPE(q_h.ptr()) != (PyTypeObject*)t || Py_TYPE(v_h.ptr()) != (PyTypeObject*)t ||
-        Py_TYPE(w_h.ptr()) != (PyTypeObject*)t)
-      return 4;
+    if (!take(q_h.ptr(), q) || !take(v_h.ptr(), v) || !take(w_h.ptr(), ws)) return 4;
     PyObject* d = dt_h.ptr();
     if (!(PyFloat_CheckExact(d) || PyLong_CheckExact(d))) return 4;
     const double dt = PyFloat_AsDouble(d);
@@ -152,20 +168,10 @@ struct Native {
       return 4;
     }
     if (!(std::isfinite(dt) && dt >= 0.0)) return 4;
-    In1 qa, va, wa;
-    if (!nb::try_cast<In1>(q_h, qa, false) || !nb::try_cast<In1>(v_h, va, false) ||
-        !nb::try_cast<In1>(w_h, wa, false))
-      return 4;
-    if (qa.dtype() != nb::dtype<double>() || va.dtype() != nb::dtype<double>() ||
-        wa.dtype() != nb::dtype<double>())
-      return 4;
-    if (qa.shape(0) != size_t(nq) || va.shape(0) != size_t(nv) || wa.shape(0) != 6) return 4;
-    read(qa, qs);
-    read(va, vs);
-    read(wa, ws);
-    if (!(norm2(qs) <= max_q2 && norm2(vs) <= max_v2 && norm2(ws) <= max_w2)) return 4;
-    if (unit_parts && !pin::isNormalized(model, qs, unit_tol)) return 4;
-    return update(qa, va, wa, dt, blend_in, saturated);
+    if (!(norm2(q) <= max_q2 && norm2(v) <= max_v2 && norm2(ws) <= max_w2)) return 4;
+    if (unit_parts && !pin::isNormalized(model, q, unit_tol)) return 4;
+    for (int i = 0; i < 6; ++i) w[i] = ws[i];
+    return cycle_on_inputs(dt, blend_in, saturated);
   }
 
   int update(const In1& q_in, const In1& v_in, const In1& w_in, double dt, double blend_in,
@@ -179,6 +185,11 @@ struct Native {
       const int64_t s = w_in.stride(0);
       for (int i = 0; i < 6; ++i) w[i] = p[i * s];
     }
+    return cycle_on_inputs(dt, blend_in, saturated);
+  }
+
+  // The cycle on q, v, w (already read and checked).
+  int cycle_on_inputs(double dt, double blend_in, bool saturated) {
     blend = blend_in;
     std::memcpy(saved, cycle, cycle_size * sizeof(double));
     double* gain = gain_b.data();
@@ -317,7 +328,10 @@ struct Native {
   }
 };
 
+static int numpy_api() { return _import_array(); }
+
 NB_MODULE(_impedance_native, mod) {
+  if (numpy_api() < 0) throw nb::python_error();
   mod.doc() = "Native cycle of controller.law.ImpedanceController (built on first use).";
   nb::class_<Native>(mod, "Native")
       .def(nb::init<const std::string&, int, bool, std::vector<int>, std::vector<int>, int, int,
