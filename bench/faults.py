@@ -227,7 +227,26 @@ def stop_passes(stop: dict[str, Any]) -> bool:
         and stop["max_joint_drift_rad"] <= MAX_JOINT_DRIFT_RAD)
 
 
-class FaultyDriver(Driver):
+class _WrappedDriver(Driver):
+    """A driver around another one: writes and brake requests go through unchanged."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.nq, self.nv = inner.nq, inner.nv
+        self.has_brakes = inner.has_brakes
+        self.k = 0  # reads so far
+
+    def new_state(self) -> Any:
+        return self.inner.new_state()
+
+    def write(self, tau: np.ndarray) -> None:
+        self.inner.write(tau)
+
+    def set_brake(self, engage: bool) -> None:
+        self.inner.set_brake(engage)
+
+
+class FaultyDriver(_WrappedDriver):
     """A lock-step driver whose samples a scenario corrupts (wraps ``rt.driver.LockstepDriver``).
 
     Args:
@@ -237,15 +256,9 @@ class FaultyDriver(Driver):
     """
 
     def __init__(self, inner: Any, corrupt: Any) -> None:
-        self.inner = inner
-        self.nq, self.nv = inner.nq, inner.nv
+        super().__init__(inner)
         self.corrupt = corrupt
-        self.k = 0
         self._last = inner.new_state()
-        self.has_brakes = inner.has_brakes
-
-    def new_state(self) -> Any:
-        return self.inner.new_state()
 
     def read(self, state: Any) -> bool:
         ok = self.inner.read(state)
@@ -254,23 +267,14 @@ class FaultyDriver(Driver):
         self.k += 1
         return ok
 
-    def write(self, tau: np.ndarray) -> None:
-        self.inner.write(tau)
 
-    def set_brake(self, engage: bool) -> None:
-        self.inner.set_brake(engage)
-
-
-class RecordingDriver(Driver):
+class RecordingDriver(_WrappedDriver):
     """A driver that logs, at every read, the arm's published endpoint and the sample's q
     (wraps ``rt.shm_driver.ShmDriver``; the rows past the arrays' end are not logged)."""
 
     def __init__(self, inner: Any, p: np.ndarray, q: np.ndarray) -> None:
-        self.inner = inner
-        self.nq, self.nv = inner.nq, inner.nv
-        self.has_brakes = inner.has_brakes
+        super().__init__(inner)
         self.p, self.q = p, q
-        self.k = 0
 
     def read(self, state: Any) -> bool:
         ok = self.inner.read(state)
@@ -279,12 +283,6 @@ class RecordingDriver(Driver):
             self.q[self.k] = state.q
         self.k += 1
         return ok
-
-    def write(self, tau: np.ndarray) -> None:
-        self.inner.write(tau)
-
-    def set_brake(self, engage: bool) -> None:
-        self.inner.set_brake(engage)
 
 
 def _lockstep(fault: str, arm_spec: Arm, after_s: float = AFTER_S, seed: int = 0) -> Row:

@@ -63,7 +63,7 @@ import pinocchio as pin
 
 from controller.errors import ConfigError, InvalidStateError
 from controller.robots import Robot
-from rt.sim import ForceField, PlantConfig, SensorReading
+from rt.sim import ForceField, PlantConfig, SensorReading, add_sensor_errors
 
 __all__ = ["AGREEMENT_TOLERANCE", "ModelMismatchError", "MujocoArm", "build_spec", "stripped_urdf"]
 
@@ -536,16 +536,8 @@ class MujocoArm:
             np.round(r.q / cfg.encoder_resolution, out=r.q)
             r.q *= cfg.encoder_resolution
         r.v[:] = d.qvel[self._dof]
-        if cfg.velocity_noise > 0.0:
-            r.v += rng.normal(0.0, cfg.velocity_noise, self.model.nv)
         r.wrench[:] = self.true_wrench() if cfg.force_filter_hz is None else self._wrench_filtered
-        if cfg.force_noise > 0.0:
-            r.wrench[:3] += rng.normal(0.0, cfg.force_noise, 3)
-            r.wrench[3:] += rng.normal(0.0, 0.1 * cfg.force_noise, 3)
-        if cfg.force_resolution > 0.0:
-            r.wrench[:3] = np.round(r.wrench[:3] / cfg.force_resolution) * cfg.force_resolution
-            res_m = 0.1 * cfg.force_resolution
-            r.wrench[3:] = np.round(r.wrench[3:] / res_m) * res_m
+        add_sensor_errors(cfg, rng, r)
         r.t = float(d.time)
         r.seq = self.seq
         return r

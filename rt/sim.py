@@ -115,6 +115,21 @@ class PlantConfig:
         )
 
 
+def add_sensor_errors(cfg: PlantConfig, rng: np.random.Generator, reading: SensorReading) -> None:
+    """The velocity noise, force noise and force quantisation of ``cfg``, on ``reading`` in place
+    (its v and wrench set to the true values first; moments: the force figures × 0.1 m)."""
+    if cfg.velocity_noise > 0.0:
+        reading.v += rng.normal(0.0, cfg.velocity_noise, reading.v.shape[0])
+    w = reading.wrench
+    if cfg.force_noise > 0.0:
+        w[:3] += rng.normal(0.0, cfg.force_noise, 3)
+        w[3:] += rng.normal(0.0, 0.1 * cfg.force_noise, 3)
+    if cfg.force_resolution > 0.0:
+        w[:3] = np.round(w[:3] / cfg.force_resolution) * cfg.force_resolution
+        res_m = 0.1 * cfg.force_resolution
+        w[3:] = np.round(w[3:] / res_m) * res_m
+
+
 @dataclasses.dataclass
 class SensorReading:
     """What the motor drivers and the force sensor report (the controller's only input).
@@ -392,16 +407,8 @@ class SimulatedArm:
         else:
             r.q[:] = self.q
         r.v[:] = self.v
-        if cfg.velocity_noise > 0.0:
-            r.v += rng.normal(0.0, cfg.velocity_noise, self.model.nv)
         r.wrench[:] = self.true_wrench() if cfg.force_filter_hz is None else self._wrench_filtered
-        if cfg.force_noise > 0.0:
-            r.wrench[:3] += rng.normal(0.0, cfg.force_noise, 3)
-            r.wrench[3:] += rng.normal(0.0, 0.1 * cfg.force_noise, 3)
-        if cfg.force_resolution > 0.0:
-            r.wrench[:3] = np.round(r.wrench[:3] / cfg.force_resolution) * cfg.force_resolution
-            res_m = 0.1 * cfg.force_resolution
-            r.wrench[3:] = np.round(r.wrench[3:] / res_m) * res_m
+        add_sensor_errors(cfg, rng, r)
         r.t = self.t
         r.seq = self.seq
         return r
