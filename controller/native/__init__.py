@@ -42,7 +42,7 @@ DEFINES = [
     "-DNDEBUG",
 ]
 # -ffp-contract=off: no fused multiply-adds, so the arithmetic rounds as numpy's does.
-FLAGS = ["-O2", "-std=c++17", "-fPIC", "-ffp-contract=off", "-fvisibility=hidden"]
+FLAGS = ["-O3", "-std=c++17", "-fPIC", "-ffp-contract=off", "-fvisibility=hidden"]
 LIBS = ["-lpinocchio_default", "-lboost_serialization"]
 
 
@@ -85,7 +85,7 @@ def _commands(cxx: str, work: Path, out: Path) -> list[list[str]]:
     mod_o, nb_o = work / "module.o", work / "nb_combined.o"
     return [
         [cxx, *FLAGS, *DEFINES, *inc, "-c", str(SOURCE), "-o", str(mod_o)],
-        [cxx, *FLAGS, "-DNB_DOMAIN=impedance_pid", "-DNDEBUG", *inc, "-c",
+        [cxx, "-O2", *FLAGS[1:], "-DNB_DOMAIN=impedance_pid", "-DNDEBUG", *inc, "-c",
          str(Path(nanobind.source_dir()) / "nb_combined.cpp"), "-o", str(nb_o)],
         [cxx, "-shared", str(mod_o), str(nb_o), "-o", str(out), f"-L{prefix / 'lib'}", *LIBS,
          f"-Wl,-rpath,{prefix / 'lib'}"],

@@ -10,7 +10,8 @@
 // over by saveToBinary/loadFromBinary: there is no C++ access to a Python pin.Model).
 //
 // One cycle, in the order of ImpedanceController._step (comments there):
-//   â ← (1 − α) â + (α/dt)(v − v_prev); forwardKinematics(q, v, â); J = computeFrameJacobian(LWA);
+//   â ← (1 − α) â + (α/dt)(v − v_prev); forwardKinematics(q, v, â); computeJointJacobians;
+//   J = getFrameJacobian(LWA);
 //   Ẍ, Ẋ = J v, X; F_e in world axes (pose: + lever arm); finite check of z; δ (semi-implicit
 //   Euler of eq. 6); log-map correction; mode ramp; ∫e (anti-windup: frozen while saturated,
 //   clamped); F = H z; τ = rnea + Jᵀ F − D v + K_q (q_posture ⊖ q); finite check; clip.
@@ -205,8 +206,11 @@ struct Native {
 
     Eigen::Map<Eigen::VectorXd> a_map(a_hat, nv);
     pin::forwardKinematics(model, data, q, v, a_map);
-    J6.setZero();
-    pin::computeFrameJacobian(model, data, q, fid, pin::LOCAL_WORLD_ALIGNED, J6);
+    // As the C++ floor: the joint Jacobians from forwardKinematics' placements (no second pass
+    // over the chain), then the frame's (J6 is fully written: no reset needed).
+    pin::computeJointJacobians(model, data);
+    pin::updateFramePlacement(model, data, fid);
+    pin::getFrameJacobian(model, data, fid, pin::LOCAL_WORLD_ALIGNED, J6);
     if (sid != fid) pin::updateFramePlacement(model, data, sid);
     const pin::Motion acc =
         pin::getFrameClassicalAcceleration(model, data, fid, pin::LOCAL_WORLD_ALIGNED);
