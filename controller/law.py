@@ -707,7 +707,7 @@ class ImpedanceController:
                 self._R_d, self._limit, self._neg_limit, self.joint_damping,
                 self.posture_stiffness, self._q_posture)
         check = self._state_check
-        self._native.set_checks(np.ndarray, MAX_JOINT_POSITION, MAX_JOINT_VELOCITY, MAX_WRENCH,
+        self._native.set_checks(MAX_JOINT_POSITION, MAX_JOINT_VELOCITY, MAX_WRENCH,
                                 bool(check.unit_parts), UNIT_NORM_TOLERANCE)
         self.backend = "native"
         self.update = self._update_native  # type: ignore[method-assign]

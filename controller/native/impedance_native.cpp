@@ -67,11 +67,10 @@ struct Native {
   double *cycle = nullptr, *saved = nullptr, *a_hat, *v_prev, *tau, *J, *z, *force;
   size_t cycle_size = 0;
   // the input checks of controller.checks.StateCheck.check (the fast path; any doubt: status 4)
-  nb::object ndarray_type;
   double max_q2 = 0.0, max_v2 = 0.0, max_w2 = 0.0, unit_tol = 0.0;
   bool unit_parts = false;
   // own buffers
-  Eigen::VectorXd q, v, tmp, qs, vs, ws;
+  Eigen::VectorXd q, v, tmp, ws;
   pin::Data::Matrix6x J6;
   Eigen::Matrix<double, 6, 1> w;
 
@@ -113,8 +112,6 @@ struct Native {
     q = Eigen::VectorXd::Zero(nq);
     v = Eigen::VectorXd::Zero(nv);
     tmp = Eigen::VectorXd::Zero(nv);
-    qs = Eigen::VectorXd::Zero(nq);
-    vs = Eigen::VectorXd::Zero(nv);
     ws = Eigen::VectorXd::Zero(6);
     J6 = pin::Data::Matrix6x::Zero(6, nv);
   }
@@ -127,9 +124,7 @@ struct Native {
     for (Index i = 0; i < out.size(); ++i) out[i] = p[i * s];
   }
 
-  void set_checks(nb::object ndarray, double max_q, double max_v, double max_w, bool unit,
-                  double tol) {
-    ndarray_type = std::move(ndarray);
+  void set_checks(double max_q, double max_v, double max_w, bool unit, double tol) {
     max_q2 = max_q * max_q;
     max_v2 = max_v * max_v;
     max_w2 = max_w * max_w;
