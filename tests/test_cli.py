@@ -56,6 +56,8 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
     "validate": {
         "--robot": ("no_such_arm", ""),
         "--urdf": ("@missing", "@dir"),
+        "--urdf-dir": ("@missing", "@file"),
+        "--plant": ("bullet",),
         "--plant-variant": ("heavier",),
         "--json": ("@proc", "@under_file", "@dir"),
         "--scheduler": ("localhost", "tcp://host", "tcp://host:99999", "http://host:8786", ""),
@@ -117,6 +119,8 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--stop-category": ("3", "-1", "nan", "one"),
         "--json": ("@proc", "@under_file", "@dir"),
         "--npz": ("@proc", "@under_file", "@dir"),
+        "--franka": ("", "a b", "http://10.0.0.2", "10.0.0.2:1337", "a" * 254),
+        "--franka-config": ("@missing", "@dir"),
     },
     "faults": {
         "--robot": ("no_such_arm",),
@@ -138,7 +142,7 @@ GOOD: dict[str, dict[str, tuple[str, ...]]] = {
                 "--env-damping-ratio": ("0",), "--k-max": ("1e9",), "--sim-refinements": ("0",)},
 }
 #: Flags only the library can check (a frame exists only in its URDF): see the library tests.
-CHECKED_AFTER_PARSING = {"validate": {"--frame"}}
+CHECKED_AFTER_PARSING = {"validate": {"--frame", "--match"}}  # --match: no arm matched
 CASES = [(cmd, flag, value) for cmd, flags in BAD.items() for flag, values in flags.items()
          for value in values]
 GOOD_CASES = [(cmd, flag, value) for cmd, flags in GOOD.items() for flag, values in flags.items()
