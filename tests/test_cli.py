@@ -119,6 +119,8 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--stop-category": ("3", "-1", "nan", "one"),
         "--json": ("@proc", "@under_file", "@dir"),
         "--npz": ("@proc", "@under_file", "@dir"),
+        "--franka": ("", "a b", "http://10.0.0.2", "10.0.0.2:1337", "a" * 254),
+        "--franka-config": ("@missing", "@dir"),
     },
     "faults": {
         "--robot": ("no_such_arm",),
