@@ -130,6 +130,10 @@ class FrankaConfig:
         return cls(**table)
 
 
+#: Commands over which libfranka computes ``control_command_success_rate``.
+SUCCESS_WINDOW = 100
+
+
 def limit_rate(tau: np.ndarray, tau_last: np.ndarray, max_rate: float, out: np.ndarray,
                delta_t: float = DELTA_T) -> np.ndarray:
     """libfranka's ``limitRate`` for torques: ``out = tau_last + clip(tau - tau_last, ±max_rate·Δt)``.
@@ -218,7 +222,7 @@ class FrankaDriver(Driver):
         self._tau_out = np.zeros(7)
         self._raw = np.zeros(6)
         self._X = np.eye(6)  # K wrench -> flange wrench (dual action of F_T_K)
-        self._sent = False
+        self._sent = 0  # commands written
 
     def __repr__(self) -> str:
         return (f"FrankaDriver(host={self.config.host!r}, active={self.active}, "
@@ -323,7 +327,9 @@ class FrankaDriver(Driver):
         state.t = self._t
         st = self.stats
         st.samples += 1
-        if self._sent:  # before the first command the rate is not defined (the sim says 0)
+        # libfranka's rate is over the last 100 commands: before 100 have been written its window
+        # is not full (the sim reports 0 before the first, a fraction after), so it says nothing.
+        if self._sent >= SUCCESS_WINDOW:
             rate = float(s.control_command_success_rate)
             if rate < st.success_rate_min:
                 st.success_rate_min = rate
@@ -353,7 +359,7 @@ class FrankaDriver(Driver):
         except Exception as exc:  # noqa: BLE001
             self._fail(exc)
             return
-        self._sent = True
+        self._sent += 1
 
     def set_brake(self, engage: bool) -> None:
         """True: end torque control, so the robot stops and holds itself (its brakes)."""
