@@ -49,6 +49,7 @@ holding or braked). Such a row passes with at most 10 mm, 1 mm and 0.05 rad and 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import sys
@@ -173,9 +174,20 @@ class Arm:
             stop=JointStop(robot), monitor=MonitorConfig(period_s=DT), clock=clock)
 
 
+#: Physics step of the arm server's plant [s]: it must keep up with wall time on a core it shares.
+#: At the lock-step runs' 1e-4 s artra2's step costs 0.8 ms of every 1 ms period, and a stall of
+#: the host then starves its samples (stale_state before the injection); the viscous friction is
+#: implicit, so 2.5e-4 s is stable on every arm.
+SERVER_PHYSICS_DT = 2.5e-4
+
+
 def _served_arm(arm: Arm, seed: int) -> Any:
     """The arm server's factory (module-level, so that it pickles)."""
+    from rt.sim import SimulatedArm
+
     plant = arm.plant(seed)
+    if type(plant) is SimulatedArm:  # MuJoCo's step is compiled into its model: left as built
+        plant.config = dataclasses.replace(plant.config, physics_dt=SERVER_PHYSICS_DT)
     plant.attach_payload(PAYLOAD_KG)
     return plant
 

@@ -36,6 +36,7 @@ def run_franka(args: argparse.Namespace) -> dict[str, Any]:
     """Run the law on the Franka at ``args.franka`` for ``args.duration``; return the report."""
     import pinocchio as pin
 
+    from bench.run_cmd import loop_report
     from controller.stop import JointStop
     from rt.franka import FrankaConfig, FrankaDriver, PacedClock
     from rt.loop import ControlLoop
@@ -76,24 +77,11 @@ def run_franka(args: argparse.Namespace) -> dict[str, Any]:
         stats = drv.stats.as_dict()
     p = pos[:min(k[0], n)]
     excursion = float(np.max(np.linalg.norm(p - p[0], axis=1))) * 1e3 if len(p) else float("nan")
-    timing = result.timing
     held = bool(np.isfinite(excursion) and excursion <= HOLD_TOLERANCE_MM)
     stable = held and not result.faults and stats["reflexes"] == 0
     return {
         "rate_hz": 1000,
-        "cycles": timing["cycles"],
-        "missed_deadlines": timing["missed_deadlines"],
-        "faults": [f.as_dict() for f in result.faults],
-        "wake_latency_us": {q: timing["wake_latency_us"][q] for q in ("p50", "p99", "p999", "max")},
-        "compute_us": {q: timing["compute_us"][q] for q in ("p50", "p99", "p999", "max")},
-        "realtime": {"sched_fifo": result.realtime.sched_fifo,
-                     "mlockall": result.realtime.mlockall,
-                     "affinity": result.realtime.affinity,
-                     "gc_frozen": result.realtime.gc_frozen,
-                     "timer_slack_ns": result.realtime.timer_slack_ns,
-                     "messages": result.realtime.messages},
-        "skipped_periods": timing["skipped_periods"],
-        "stop_reason": result.stop_reason,
+        **loop_report(result),
         "stable": stable,
         "response": {"max_excursion_mm": excursion, "hold_tolerance_mm": HOLD_TOLERANCE_MM},
         "franka": stats,

@@ -53,7 +53,12 @@ def make_arm(robot_name: str, mass_scale: float, seed: int, plant: str = "pinocc
 
         arm: Any = MujocoArm(load_robot(robot_name), PlantConfig(mass_scale=mass_scale), seed=seed)
     else:
-        arm = SimulatedArm(load_robot(robot_name), PlantConfig(mass_scale=mass_scale), seed=seed)
+        # The arm server must keep up with wall time on a core it shares: see bench.faults'
+        # SERVER_PHYSICS_DT (the viscous friction is implicit, so the coarser step is stable).
+        from bench.faults import SERVER_PHYSICS_DT
+
+        arm = SimulatedArm(load_robot(robot_name), PlantConfig(
+            mass_scale=mass_scale, physics_dt=SERVER_PHYSICS_DT), seed=seed)
     arm.reset()
     return arm
 
@@ -187,7 +192,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.quiet and sys.stderr.isatty():
         out.write("\n")
 
-    timing = result.timing
     t, z, x = cb.t[:cb.k], cb.z[:cb.k], cb.x[:cb.k]
     response: dict[str, Any] = {}
     finite = bool(np.all(np.isfinite(z)) and np.all(np.isfinite(x))) and cb.k > 0
@@ -217,20 +221,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         response["final_speed_mm_s"] = 1e3 * float(np.max(tail_v))
     report: dict[str, Any] = {
         "rate_hz": int(args.rate) if float(args.rate).is_integer() else args.rate,
-        "cycles": timing["cycles"],
-        "missed_deadlines": timing["missed_deadlines"],
-        "faults": [f.as_dict() for f in result.faults],
-        "wake_latency_us": {k: timing["wake_latency_us"][k] for k in ("p50", "p99", "p999",
-                                                                      "max")},
-        "compute_us": {k: timing["compute_us"][k] for k in ("p50", "p99", "p999", "max")},
-        "realtime": {"sched_fifo": result.realtime.sched_fifo,
-                     "mlockall": result.realtime.mlockall,
-                     "affinity": result.realtime.affinity,
-                     "gc_frozen": result.realtime.gc_frozen,
-                     "timer_slack_ns": result.realtime.timer_slack_ns,
-                     "messages": result.realtime.messages},
-        "skipped_periods": timing["skipped_periods"],
-        "stop_reason": result.stop_reason,
+        **loop_report(result),
         "stable": bool(stable),
         "response": response,
         "server": {"pid": server_pid, "missed_deadlines": server_misses,
@@ -247,6 +238,26 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.npz:
         loop.recorder.save_npz(args.npz)
     return report
+
+
+def loop_report(result: Any) -> dict[str, Any]:
+    """What every ``impedance run`` report says of the loop: cycles, misses, faults, the
+    wake-up latency and compute time percentiles [µs], the real-time settings achieved."""
+    timing = result.timing
+    rt = result.realtime
+    pct = ("p50", "p99", "p999", "max")
+    return {
+        "cycles": timing["cycles"],
+        "missed_deadlines": timing["missed_deadlines"],
+        "faults": [f.as_dict() for f in result.faults],
+        "wake_latency_us": {k: timing["wake_latency_us"][k] for k in pct},
+        "compute_us": {k: timing["compute_us"][k] for k in pct},
+        "realtime": {"sched_fifo": rt.sched_fifo, "mlockall": rt.mlockall,
+                     "affinity": rt.affinity, "gc_frozen": rt.gc_frozen,
+                     "timer_slack_ns": rt.timer_slack_ns, "messages": rt.messages},
+        "skipped_periods": timing["skipped_periods"],
+        "stop_reason": result.stop_reason,
+    }
 
 
 def format_report(report: dict[str, Any]) -> str:

@@ -720,7 +720,11 @@ class ImpedanceController:
         blend0 = self._blend
         # The checks of StateCheck.check in C++; anything they do not pass (status 4) goes
         # through the Python checks, which raise naming the field or accept (np.float64 dt ...).
-        status = self._native.checked_update(q, v, wrench, dt, blend0, self.saturated)
+        # (None is refused by the binding itself, before the C++ checks: the Python ones name it.)
+        if q is None or v is None or wrench is None or dt is None:
+            status = 4
+        else:
+            status = self._native.checked_update(q, v, wrench, dt, blend0, self.saturated)
         if status == 4:
             self._state_check.check(q, v, wrench, dt)
             status = self._native.update(q, v, wrench, dt, blend0, self.saturated)

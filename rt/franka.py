@@ -37,7 +37,9 @@ libfranka's torque interface onto ``read``/``write``:
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import time
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -128,6 +130,21 @@ class FrankaConfig:
             raise RtConfigError("franka", unknown, f"keys among {sorted(known)}")
         table.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**table)
+
+
+def _scheduler() -> tuple[int, int] | None:
+    """The calling thread's scheduling policy and priority, or None where unknown."""
+    try:
+        return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    except (AttributeError, OSError):
+        return None
+
+
+def _restore_scheduler(saved: tuple[int, int]) -> None:
+    policy, priority = saved
+    with contextlib.suppress(AttributeError, OSError):
+        if os.sched_getscheduler(0) != policy:
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
 
 
 #: Commands over which libfranka computes ``control_command_success_rate``.
@@ -223,6 +240,7 @@ class FrankaDriver(Driver):
         self._raw = np.zeros(6)
         self._X = np.eye(6)  # K wrench -> flange wrench (dual action of F_T_K)
         self._sent = 0  # commands written
+        self._sched: tuple[int, int] | None = None  # the policy before libfranka raised it
 
     def __repr__(self) -> str:
         return (f"FrankaDriver(host={self.config.host!r}, active={self.active}, "
@@ -239,6 +257,10 @@ class FrankaDriver(Driver):
         except ImportError as exc:
             raise DriverError("pylibfranka is not installed: pip install -e '.[franka]'") from exc
         c = self.config
+        # libfranka raises the calling thread to SCHED_FIFO 99 where it can (root, even with
+        # kIgnore); the process's own real-time settings (rt.realtime) are the loop's business,
+        # so the policy is put back when the driver closes.
+        self._sched = _scheduler()
         try:
             if self._factory is not None:
                 self.robot = self._factory(c.host)
@@ -293,6 +315,9 @@ class FrankaDriver(Driver):
         self.active = False
         self.control = None
         self.robot = None
+        if self._sched is not None:
+            _restore_scheduler(self._sched)
+            self._sched = None
 
     # -- cycle -----------------------------------------------------------------------------
 

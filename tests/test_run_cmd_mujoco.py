@@ -35,14 +35,15 @@ def test_make_arm_builds_the_mujoco_plant():
 
 def test_short_run_on_the_mujoco_arm_server(tmp_path, capsys):
     path = tmp_path / "run.json"
-    args = _parser().parse_args(["run", "--plant", "mujoco", "--quiet", "--duration", "1.5",
+    args = _parser().parse_args(["run", "--plant", "mujoco", "--quiet", "--duration", "3",
                                  "--load-at", "0.5", "--json", str(path), *TOLERANT])
     code = args.func(args)
     printed = capsys.readouterr().out
     report = json.loads(path.read_text())
     assert code == 0, printed
     assert report["settings"]["plant"] == "mujoco"
-    assert report["cycles"] == 1500 and report["faults"] == [], report["faults"]
+    assert report["cycles"] == 3000 and report["faults"] == [], report["faults"]
     assert report["stable"] is True, report["response"]
-    # 1 s after the 0.5 kg load the endpoint has sagged towards m g / K_o = 62 mm, not beyond.
+    # 2.5 s after the 0.5 kg load (past the ζ 0.4 transient, which overshoots by a quarter) the
+    # endpoint has sagged towards m g / K_o = 62 mm, not beyond.
     assert -75.0 < report["response"]["final_dz_mm"] < -20.0, report["response"]
