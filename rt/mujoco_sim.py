@@ -63,7 +63,14 @@ import pinocchio as pin
 
 from controller.errors import ConfigError, InvalidStateError
 from controller.robots import Robot
-from rt.sim import ForceField, PlantConfig, SensorReading, add_sensor_errors
+from rt.sim import (
+    ForceField,
+    PlantConfig,
+    SensorReading,
+    actuator_output,
+    add_sensor_errors,
+    torque_nonlinearity,
+)
 
 __all__ = ["AGREEMENT_TOLERANCE", "ModelMismatchError", "MujocoArm", "build_spec", "stripped_urdf"]
 
@@ -277,9 +284,7 @@ class MujocoArm:
         self.torque_limit = np.array(robot.torque_limit, dtype=float)
         rng = np.random.default_rng(seed)
         self._rng = rng
-        # Per-joint torque non-linearity, drawn exactly as SimulatedArm draws it.
-        self._lin_gain = rng.uniform(-1.0, 1.0, nv) * 0.5 * cfg.linearity_error
-        self._lin_bow = rng.uniform(-1.0, 1.0, nv) * 0.5 * cfg.linearity_error
+        self._lin_gain, self._lin_bow = torque_nonlinearity(cfg, rng, nv)  # as SimulatedArm
 
         self.frame_id = robot.frame_id
         self.sensor_frame_id = robot.sensor_frame_id
@@ -511,10 +516,7 @@ class MujocoArm:
                 self._wrench_filtered += beta * (self._sensed(d) - self._wrench_filtered)
 
     def _actuator_output(self, tau_cmd: np.ndarray) -> np.ndarray:
-        rated = self.torque_limit
-        u = np.clip(tau_cmd, -rated, rated) / rated
-        out = tau_cmd + rated * (self._lin_gain * u + self._lin_bow * np.sin(np.pi * u))
-        return np.clip(out, -rated, rated)
+        return actuator_output(tau_cmd, self.torque_limit, self._lin_gain, self._lin_bow)
 
     def _sensed(self, d: mujoco.MjData) -> np.ndarray:
         # MuJoCo's force/torque sensors give the force the parent exerts on the sensor's subtree

@@ -115,6 +115,23 @@ class PlantConfig:
         )
 
 
+def torque_nonlinearity(cfg: PlantConfig, rng: np.random.Generator,
+                        nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint torque non-linearity: a gain error and a sine-shaped bow, each drawn uniformly
+    within ± half of ``cfg.linearity_error`` (together ≤ linearity × rated)."""
+    gain = rng.uniform(-1.0, 1.0, nv) * 0.5 * cfg.linearity_error
+    bow = rng.uniform(-1.0, 1.0, nv) * 0.5 * cfg.linearity_error
+    return gain, bow
+
+
+def actuator_output(tau_cmd: np.ndarray, rated: np.ndarray, gain: np.ndarray,
+                    bow: np.ndarray) -> np.ndarray:
+    """The output torque for ``tau_cmd`` [N·m]: the non-linearity, saturated at the rating."""
+    u = np.clip(tau_cmd, -rated, rated) / rated
+    out = tau_cmd + rated * (gain * u + bow * np.sin(np.pi * u))
+    return np.clip(out, -rated, rated)
+
+
 def add_sensor_errors(cfg: PlantConfig, rng: np.random.Generator, reading: SensorReading) -> None:
     """The velocity noise, force noise and force quantisation of ``cfg``, on ``reading`` in place
     (its v and wrench set to the true values first; moments: the force figures × 0.1 m)."""
@@ -178,9 +195,7 @@ class SimulatedArm:
         self.torque_limit = np.array(robot.torque_limit, dtype=float)
         rng = np.random.default_rng(seed)
         self._rng = rng
-        # Per-joint torque non-linearity: a gain error and a sine-shaped bow, ≤ linearity × rated.
-        self._lin_gain = rng.uniform(-1.0, 1.0, nv) * 0.5 * cfg.linearity_error
-        self._lin_bow = rng.uniform(-1.0, 1.0, nv) * 0.5 * cfg.linearity_error
+        self._lin_gain, self._lin_bow = torque_nonlinearity(cfg, rng, nv)
 
         self.frame_id = robot.frame_id
         self.sensor_frame_id = robot.sensor_frame_id
@@ -276,10 +291,7 @@ class SimulatedArm:
         self.seq += 1
 
     def _actuator_output(self, tau_cmd: np.ndarray) -> np.ndarray:
-        rated = self.torque_limit
-        u = np.clip(tau_cmd, -rated, rated) / rated
-        out = tau_cmd + rated * (self._lin_gain * u + self._lin_bow * np.sin(np.pi * u))
-        return np.clip(out, -rated, rated)
+        return actuator_output(tau_cmd, self.torque_limit, self._lin_gain, self._lin_bow)
 
     def _external_torque(self) -> np.ndarray:
         """Generalised torque of the environment and disturbance forces at the endpoint."""
