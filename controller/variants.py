@@ -21,6 +21,12 @@ The registry :data:`VARIANTS` names the perturbations of the paper's arm (SPEC Â
 
 "Elbow" and "forearm" are generic: the joint that carries the control frame and its body, so the
 same variants apply to any serial arm.
+
+Each variant is also given as data (:attr:`PlantVariant.steps`, a tuple of :class:`Step`) so that
+another engine can build the same plant from its own model: the MuJoCo plant
+(:class:`rt.mujoco_sim.MujocoArm`, ``variant=``) applies the steps to the model MuJoCo imports
+from the URDF (``rt.mujoco_model.apply_steps``) and checks the result against the Pinocchio model
+that :func:`apply_steps` makes here.
 """
 
 from __future__ import annotations
@@ -161,6 +167,50 @@ def scale_friction(robot: Robot, coulomb: float = 2.0, viscous: float | None = N
     return _replace(robot, model, f"friction_x{coulomb:g}")
 
 
+#: The kinds of :class:`Step` and the function of this module each one calls.
+STEP_KINDS = ("scale_masses", "point_mass", "lengthen_forearm", "scale_friction")
+
+
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One perturbation as data (engine-independent).
+
+    Attributes:
+        kind: ``"scale_masses"`` (:func:`scale_link_masses`, ``value`` the factor),
+            ``"point_mass"`` (:func:`add_point_mass` at its default place, 0.5 m from the elbow
+            along the forearm; ``value`` the mass [kg]), ``"lengthen_forearm"``
+            (:func:`lengthen_link` on the forearm, ``value`` the length factor),
+            ``"scale_friction"`` (:func:`scale_friction`, ``value`` the Coulomb and viscous factor).
+        value: The step's one parameter.
+    """
+
+    kind: str
+    value: float
+
+    def __post_init__(self) -> None:
+        if self.kind not in STEP_KINDS:
+            raise ConfigError("plant variant", f"unknown step {self.kind!r}; "
+                              f"choose one of: {', '.join(STEP_KINDS)}")
+
+    def apply(self, robot: Robot) -> Robot:
+        """The step on ``robot``'s Pinocchio model (a new :class:`Robot`)."""
+        if self.kind == "scale_masses":
+            return scale_link_masses(robot, self.value)
+        if self.kind == "point_mass":
+            return add_point_mass(robot, self.value)
+        if self.kind == "lengthen_forearm":
+            return lengthen_link(robot, self.value)
+        return scale_friction(robot, self.value)
+
+
+def apply_steps(robot: Robot, steps: tuple[Step, ...]) -> Robot:
+    """``steps`` in order on ``robot`` (a copy of its model even when there is none)."""
+    out = robot.with_model(robot.copy_model())
+    for step in steps:
+        out = step.apply(out)
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class PlantVariant:
     """A named perturbation of an arm.
@@ -168,55 +218,39 @@ class PlantVariant:
     Attributes:
         name: Registry key (``--plant-variant NAME``).
         description: One line for the help text and reports.
-        apply: ``Robot -> Robot``; the result's model is the plant's.
+        steps: The perturbation as data (:class:`Step`), for engines that do not build their
+            model from Pinocchio's (``rt.mujoco_sim.MujocoArm``).
+        apply: ``Robot -> Robot``; the result's model is the plant's. Defaults to
+            :func:`apply_steps` of ``steps``.
     """
 
     name: str
     description: str
-    apply: Callable[[Robot], Robot]
+    steps: tuple[Step, ...] = ()
+    apply: Callable[[Robot], Robot] | None = None
 
     def __call__(self, robot: Robot) -> Robot:
-        out = self.apply(robot)
+        out = apply_steps(robot, self.steps) if self.apply is None else self.apply(robot)
         name = robot.name if self.name == "nominal" else f"{robot.name}+{self.name}"
         out.model.name = name
         return dataclasses.replace(out, name=name)
 
 
-def _identity(robot: Robot) -> Robot:
-    return robot.with_model(robot.copy_model())
-
-
-def _mass_plus20(robot: Robot) -> Robot:
-    return scale_link_masses(robot, 1.2)
-
-
-def _mass_minus20(robot: Robot) -> Robot:
-    return scale_link_masses(robot, 0.8)
-
-
-def _payload_5kg(robot: Robot) -> Robot:
-    return add_point_mass(robot, 5.0)
-
-
-def _long_forearm(robot: Robot) -> Robot:
-    return lengthen_link(robot, 1.1)
-
-
-def _high_friction(robot: Robot) -> Robot:
-    return scale_friction(robot, 2.0)
-
-
-#: Named plant variants (module functions, so that they pickle into worker processes).
+#: Named plant variants (data: they pickle into worker processes).
 VARIANTS: dict[str, PlantVariant] = {
     v.name: v
     for v in (
-        PlantVariant("nominal", "the nominal model (plant imperfections only)", _identity),
-        PlantVariant("mass_plus20", "link masses and inertias +20 %", _mass_plus20),
-        PlantVariant("mass_minus20", "link masses and inertias -20 %", _mass_minus20),
+        PlantVariant("nominal", "the nominal model (plant imperfections only)"),
+        PlantVariant("mass_plus20", "link masses and inertias +20 %",
+                     (Step("scale_masses", 1.2),)),
+        PlantVariant("mass_minus20", "link masses and inertias -20 %",
+                     (Step("scale_masses", 0.8),)),
         PlantVariant("payload_5kg", "5.0 kg at 0.5 m from the elbow, unmodelled, unsensed",
-                     _payload_5kg),
-        PlantVariant("long_forearm", "forearm 10 % longer than modelled", _long_forearm),
-        PlantVariant("high_friction", "joint Coulomb and viscous friction x2", _high_friction),
+                     (Step("point_mass", 5.0),)),
+        PlantVariant("long_forearm", "forearm 10 % longer than modelled",
+                     (Step("lengthen_forearm", 1.1),)),
+        PlantVariant("high_friction", "joint Coulomb and viscous friction x2",
+                     (Step("scale_friction", 2.0),)),
     )
 }
 

@@ -25,6 +25,10 @@ How the MuJoCo model is built (:func:`build_spec`):
   massless body at the control frame, outside the sensor's subtree;
 * joint limits and the URDF's actuator force ranges are switched off (``SimulatedArm`` has none);
   no geometry, so no contact.
+* a plant variant (``variant=``, :mod:`controller.variants`): its steps applied to that spec by
+  :func:`rt.mujoco_model.apply_steps` (masses and inertias scaled, a welded payload body on the
+  forearm, the forearm's bodies, sites and inertials stretched), and the variant itself applied
+  to Pinocchio's model for the check below (the spec building is in :mod:`rt.mujoco_model`).
 
 What is put on top (SPEC §4, the values of :class:`rt.sim.PlantConfig`):
 
@@ -46,7 +50,7 @@ What is put on top (SPEC §4, the values of :class:`rt.sim.PlantConfig`):
   engaged brake does not creep (:data:`BRAKE_NOSLIP_ITERATIONS`).
 
 At load the model is checked against Pinocchio's plant model (the arm's model with the same
-armature and mass scale): M(q), g(q), the Coriolis torque and the control-point position at
+variant, armature and mass scale): M(q), g(q), the Coriolis torque and the control-point position at
 seeded configurations (:attr:`MujocoArm.agreement`); beyond ``tolerance`` it is refused
 (:class:`ModelMismatchError`), so that a URDF the two parsers read differently never runs.
 """
@@ -54,7 +58,6 @@ seeded configurations (:attr:`MujocoArm.agreement`); beyond ``tolerance`` it is 
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 
 import mujoco
@@ -63,6 +66,17 @@ import pinocchio as pin
 
 from controller.errors import ConfigError, InvalidStateError
 from controller.robots import Robot
+from controller.variants import PlantVariant, get_variant
+from rt.mujoco_model import (
+    _PAYLOAD_BODY,
+    _PUSH_BODY,
+    _SENSOR_SITE,
+    _TOOL_BODY,
+    _TOOL_SITE,
+    apply_steps,
+    build_spec,
+    stripped_urdf,
+)
 from rt.sim import (
     ForceField,
     PlantConfig,
@@ -81,144 +95,48 @@ BRAKE_NOSLIP_ITERATIONS = 5
 #: Largest relative disagreement between the MuJoCo and the Pinocchio model accepted at load.
 AGREEMENT_TOLERANCE = 1e-6
 
-_FT_BODY = "impedance_ft_sensor"
-_FT_SITE = "impedance_ft_site"
-_TOOL_BODY = "impedance_tool"
-_PAYLOAD_BODY = "impedance_payload"
-_PUSH_BODY = "impedance_disturbance"
-_TOOL_SITE = "impedance_control_frame"
-_SENSOR_SITE = "impedance_sensor_frame"
-
-
 class ModelMismatchError(ConfigError):
     """The MuJoCo model built from the URDF disagrees with Pinocchio's beyond the tolerance."""
-
-
-def stripped_urdf(robot: Robot) -> str:
-    """The arm's URDF text for MuJoCo's importer: no visual/collision geometry, no joint range,
-    the robot's locked joints fixed, the compiler options of the module docstring."""
-    root = ET.fromstring(robot.urdf_path.read_text())
-    for link in root.iter("link"):
-        for tag in ("visual", "collision"):
-            for e in link.findall(tag):
-                link.remove(e)
-    for tag in ("gazebo", "transmission", "mujoco"):
-        for e in root.findall(tag):
-            root.remove(e)
-    moving = set(list(robot.model.names)[1:])
-    for joint in root.iter("joint"):
-        if joint.get("type") in ("revolute", "continuous", "prismatic") and joint.get("name") not in moving:
-            joint.set("type", "fixed")  # locked by load_robot/load_urdf at its neutral value 0
-            for e in list(joint):
-                if e.tag in ("axis", "limit", "dynamics", "mimic", "safety_controller", "calibration"):
-                    joint.remove(e)
-    for limit in root.iter("limit"):  # joint limits are off on both plants; MuJoCo would warn
-        for key in ("lower", "upper"):  # (into ./MUJOCO_LOG.TXT) about an empty range
-            limit.attrib.pop(key, None)
-    mj = ET.SubElement(root, "mujoco")
-    ET.SubElement(mj, "compiler", discardvisual="true", fusestatic="false",
-                  balanceinertia="false", strippath="true")
-    return ET.tostring(root, encoding="unicode")
-
-
-def _quat(R: np.ndarray) -> list[float]:
-    q = pin.Quaternion(R)
-    return [q.w, q.x, q.y, q.z]
-
-
-def build_spec(robot: Robot, config: PlantConfig) -> mujoco.MjSpec:
-    """The MuJoCo spec of ``robot`` with the sites, sensor bodies, sensors and actuators.
-
-    Raises:
-        ConfigError: The URDF has joints MuJoCo's importer maps differently (floating, planar),
-            or the control and the sensor frame hang on different joints.
-    """
-    spec = mujoco.MjSpec.from_string(stripped_urdf(robot))
-    model = robot.model
-    fr_tool = model.frames[robot.frame_id]
-    fr_sensor = model.frames[robot.sensor_frame_id]
-    if fr_tool.parentJoint != fr_sensor.parentJoint:
-        raise ConfigError(robot.name, f"control frame {robot.frame!r} and sensor frame "
-                          f"{robot.sensor_frame!r} hang on different joints: not supported")
-
-    def joint_body(jid: int) -> mujoco.MjsBody:
-        if jid == 0:
-            return spec.worldbody
-        j = spec.joint(model.names[jid])
-        if j is None:
-            raise ConfigError(robot.name, f"joint {model.names[jid]!r} missing in the MuJoCo model")
-        return j.parent
-
-    body = joint_body(fr_tool.parentJoint)
-    oMs, oMt = fr_sensor.placement, fr_tool.placement
-    sMt = oMs.actInv(oMt)
-    body.add_site(name=_TOOL_SITE, pos=oMt.translation.tolist(), quat=_quat(oMt.rotation))
-    body.add_site(name=_SENSOR_SITE, pos=oMs.translation.tolist(), quat=_quat(oMs.rotation))
-    ft = body.add_body(name=_FT_BODY, pos=oMs.translation.tolist(), quat=_quat(oMs.rotation))
-    ft.add_site(name=_FT_SITE)
-    tool = ft.add_body(name=_TOOL_BODY, pos=sMt.translation.tolist(), quat=_quat(sMt.rotation))
-    tool.add_body(name=_PAYLOAD_BODY)
-    body.add_body(name=_PUSH_BODY, pos=oMt.translation.tolist(), quat=_quat(oMt.rotation))
-    spec.add_sensor(name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname=_FT_SITE)
-    spec.add_sensor(name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname=_FT_SITE)
-
-    h = config.physics_dt
-    for jid in range(1, model.njoints):
-        j = spec.joint(model.names[jid])
-        if j is None or j.type not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
-            raise ConfigError(robot.name, f"joint {model.names[jid]!r}: only revolute, continuous "
-                              "and prismatic joints are supported on the MuJoCo plant")
-        j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        # Dry friction as stiff as the step allows (MuJoCo's default softness lets a joint held
-        # by friction creep at ~mm/s under the arm's own weight).
-        j.solref_friction = [2.0 * h, 1.0]
-        j.solimp_friction = [0.99, 0.999, 0.001, 0.5, 2.0]
-        a = spec.add_actuator(name=f"motor_{model.names[jid]}", target=model.names[jid],
-                              trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        a.set_to_motor()
-        a.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        a.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
-        if config.torque_lag_hz is not None:
-            a.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
-            dynprm = np.zeros(len(a.dynprm))
-            dynprm[0] = 1.0 / (2.0 * math.pi * config.torque_lag_hz)  # time constant [s]
-            a.dynprm = dynprm
-            a.actearly = True  # the lagged torque of this step acts in this step
-    spec.option.timestep = h
-    spec.option.gravity = np.asarray(model.gravity.linear, dtype=float)
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    return spec
 
 
 class MujocoArm:
     """A torque-controlled geared arm integrated by MuJoCo (interface of ``SimulatedArm``).
 
     Args:
-        robot: The plant's description (its URDF is read; its Pinocchio model only checks).
+        robot: The plant's description (its URDF is read; its Pinocchio model only checks),
+            *before* ``variant``: a model the variant already changed does not match the URDF.
         config: Plant imperfections; ``PlantConfig()`` is the paper's geared arm.
         seed: Seed of the sensor noise and of the per-joint torque non-linearity (the same
             stream as ``SimulatedArm``'s).
         tolerance: Largest relative model disagreement with Pinocchio accepted at load.
+        variant: A plant variant (:data:`controller.variants.VARIANTS` name or a
+            :class:`~controller.variants.PlantVariant`): its steps are applied to MuJoCo's
+            import of the URDF (:func:`rt.mujoco_model.apply_steps`) and the variant itself to
+            ``robot``'s Pinocchio model, and the two results are checked against each other.
 
     Attributes:
         agreement: Largest relative errors against Pinocchio at load: ``mass_matrix``,
             ``gravity``, ``coriolis``, ``tool_position`` (relative to the reach), and
             ``tool_position_m`` [m], over ``configurations`` seeded configurations.
         mj_model, mj_data: The MuJoCo model and data.
-        model: The Pinocchio plant model it was checked against (armature, mass scale).
+        model: The Pinocchio plant model it was checked against (the variant, armature, mass
+            scale).
+        plant_robot: ``robot`` with the variant applied (its friction is the plant's).
+        variant: The variant's name (``"nominal"`` without one).
 
     Raises:
         ModelMismatchError: The two models disagree beyond ``tolerance``.
     """
 
     def __init__(self, robot: Robot, config: PlantConfig | None = None, seed: int = 0,
-                 *, tolerance: float = AGREEMENT_TOLERANCE) -> None:
+                 *, tolerance: float = AGREEMENT_TOLERANCE,
+                 variant: str | PlantVariant | None = None) -> None:
         self.robot = robot
         self.config = cfg = config or PlantConfig()
-        pmodel = pin.Model(robot.model)
+        pv = get_variant(variant) if isinstance(variant, str) else variant
+        self.variant = "nominal" if pv is None else pv.name
+        self.plant_robot = robot if pv is None or not pv.steps else pv(robot)
+        pmodel = pin.Model(self.plant_robot.model)
         nv = pmodel.nv
         armature = np.broadcast_to(np.asarray(cfg.armature, dtype=float), (nv,)).copy()
         pmodel.armature = armature
@@ -231,6 +149,8 @@ class MujocoArm:
         self.data = pmodel.createData()
 
         self._spec = build_spec(robot, cfg)
+        if pv is not None:
+            apply_steps(self._spec, robot, pv.steps)
         self._extend_spec(self._spec)
         m = self._spec.compile()
         self.mj_model = m
@@ -270,8 +190,8 @@ class MujocoArm:
         # The actuator model on top (PlantConfig), then MuJoCo's derived constants again.
         m.body_mass[:] *= cfg.mass_scale
         m.body_inertia[:] *= cfg.mass_scale
-        self.coulomb = np.array(robot.model.friction, dtype=float) * cfg.friction_scale
-        self.viscous = np.array(robot.model.damping, dtype=float) * cfg.viscous_scale
+        self.coulomb = np.array(pmodel.friction, dtype=float) * cfg.friction_scale
+        self.viscous = np.array(pmodel.damping, dtype=float) * cfg.viscous_scale
         m.dof_armature[self._dof] = armature
         m.dof_damping[self._dof] = self.viscous
         m.dof_frictionloss[self._dof] = self.coulomb
@@ -380,7 +300,9 @@ class MujocoArm:
                if k in ("mass_matrix", "gravity", "coriolis", "tool_position") and not v <= tolerance}
         if bad:
             raise ModelMismatchError(
-                self.robot.name, "the MuJoCo model built from the URDF disagrees with Pinocchio's: "
+                self.plant_robot.name, "the MuJoCo model built from the URDF"
+                + ("" if self.variant == "nominal" else f" with variant {self.variant!r}")
+                + " disagrees with Pinocchio's: "
                 + ", ".join(f"{k} relative error {v:.2e}" for k, v in bad.items())
                 + f" (tolerance {tolerance:.0e}, {len(configs)} configurations)")
         return err

@@ -13,6 +13,8 @@ import pytest
 from bench.cli import main
 from bench.paper import Experiment
 from controller import load_robot
+from controller.validation import design, plant_for
+from controller.variants import PlantVariant, Step, apply_variant
 from rt.mujoco_sim import ModelMismatchError, MujocoArm
 from rt.sim import PlantConfig, SimulatedArm
 
@@ -57,6 +59,146 @@ def test_a_model_that_disagrees_with_the_urdf_is_refused(robots):
     model.inertias[2] = pin.Inertia(Y.mass * 1.01, Y.lever, Y.inertia * 1.01)
     with pytest.raises(ModelMismatchError, match="mass_matrix relative error"):
         MujocoArm(robot.with_model(model), PlantConfig())
+
+
+# --- the plant variants on MuJoCo's model ------------------------------------------------------
+
+MODEL_VARIANTS = ("mass_plus20", "mass_minus20", "payload_5kg", "long_forearm")
+
+
+def _mj_at(arm, q):
+    """MuJoCo's M(q), g(q) and tool position of ``arm`` (its own model, not Pinocchio's)."""
+    import mujoco
+
+    m, d = arm.mj_model, arm._scratch
+    arm._set_qpos(d, q)
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    return (M[np.ix_(arm._dof, arm._dof)], d.qfrc_bias[arm._dof].copy(),
+            d.site_xpos[arm._s_tool].copy())
+
+
+@pytest.mark.parametrize("name", ["artra2", "artra3", "ur5", "panda"])
+@pytest.mark.parametrize("variant", MODEL_VARIANTS + ("high_friction",))
+def test_variant_on_mujoco_agrees_with_the_variant_on_pinocchio(robots, name, variant):
+    """The variant applied to MuJoCo's import of the URDF (rt.mujoco_model.apply_steps) and the
+    variant applied to Pinocchio's model (controller.variants) agree on M, g, C v and the tool
+    position at load, with the plant's +10 % masses and armature on both sides — and the
+    MuJoCo model did change: it is no longer the nominal one."""
+    robot = robots[name]
+    cfg = PlantConfig(mass_scale=1.1)
+    arm = MujocoArm(robot, cfg, variant=variant)
+    a = arm.agreement
+    for key in ("mass_matrix", "gravity", "coriolis", "tool_position"):
+        assert a[key] < 1e-10, (key, a[key])
+    assert arm.variant == variant and arm.plant_robot.name == f"{robot.name}+{variant}"
+    pin_plant = SimulatedArm(apply_variant(robot, variant), cfg)  # the project's plant
+    nominal = MujocoArm(robot, cfg)
+    q = robot.q_home
+    M, g, p = _mj_at(arm, q)
+    M0, g0, p0 = _mj_at(nominal, q)
+    M_p = pin.crba(pin_plant.model, pin_plant.model.createData(), q)
+    M_p = np.triu(M_p) + np.triu(M_p, 1).T
+    np.testing.assert_allclose(M, M_p, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        g, pin.computeGeneralizedGravity(pin_plant.model, pin_plant.model.createData(), q),
+        rtol=1e-10, atol=1e-10)
+    if variant == "high_friction":  # friction only: the same bodies, twice the friction
+        np.testing.assert_array_equal(M, M0)
+        np.testing.assert_allclose(arm.mj_model.dof_frictionloss[arm._dof],
+                                   2.0 * nominal.mj_model.dof_frictionloss[nominal._dof])
+        np.testing.assert_allclose(arm.mj_model.dof_frictionloss[arm._dof], pin_plant.coulomb)
+        return
+    assert np.linalg.norm(M - M0) > 1e-3 * np.linalg.norm(M0)
+    if variant.startswith("mass"):
+        f = 1.2 if variant == "mass_plus20" else 0.8
+        np.testing.assert_allclose(M - np.diag(arm.mj_model.dof_armature[arm._dof]),
+                                   f * (M0 - np.diag(nominal.mj_model.dof_armature[nominal._dof])),
+                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(g, f * g0, rtol=1e-10, atol=1e-10)
+    if variant == "long_forearm":  # the tool 10 % further from the elbow, in MuJoCo's own FK
+        assert np.linalg.norm(p - p0) > 1e-3
+    else:
+        np.testing.assert_allclose(p, p0, atol=1e-12)
+
+
+def test_payload_variant_on_mujoco_is_5kg_half_a_metre_from_the_elbow_and_unsensed(robots):
+    """artra2, forearm horizontal: MuJoCo's own gravity grows by m g 0.5 m at the elbow and
+    m g (0.45 cos q1 + 0.5) m at the shoulder (m = 5 kg × the plant's 1.1, as on the project's
+    plant); the wrist sensor does not feel it (inboard)."""
+    robot = robots["artra2"]
+    cfg = PlantConfig.ideal()
+    loaded, nominal = MujocoArm(robot, cfg, variant="payload_5kg"), MujocoArm(robot, cfg)
+    q = np.array([-0.3, 0.3])
+    for arm in (loaded, nominal):
+        arm.reset(q)
+    dg = loaded.gravity_torque() - nominal.gravity_torque()
+    np.testing.assert_allclose(np.abs(dg), [5.0 * G * (0.45 * np.cos(-0.3) + 0.5), 5.0 * G * 0.5],
+                               rtol=1e-9)
+    np.testing.assert_allclose(loaded.true_wrench(), nominal.true_wrench(), atol=1e-9)
+
+
+def test_a_variant_applied_on_one_side_only_is_refused(robots):
+    """The load-time check still means something with variants: a robot already perturbed on
+    Pinocchio's side but not MuJoCo's, or steps on MuJoCo's side that Pinocchio's model does
+    not carry, disagree and are refused."""
+    robot = robots["artra2"]
+    with pytest.raises(ModelMismatchError, match="mass_matrix relative error"):
+        MujocoArm(apply_variant(robot, "payload_5kg"), PlantConfig())
+    one_sided = PlantVariant("longer_in_mujoco_only", "", (Step("lengthen_forearm", 1.1),),
+                             apply=lambda r: r.with_model(r.copy_model()))
+    with pytest.raises(ModelMismatchError, match="with variant 'longer_in_mujoco_only'.*"
+                       "tool_position relative error"):
+        MujocoArm(robot, PlantConfig(), variant=one_sided)
+
+
+@pytest.mark.parametrize("variant", MODEL_VARIANTS + ("high_friction",))
+def test_plant_for_checks_mujoco_against_the_pinocchio_plant_of_the_battery(robots, variant):
+    """validate's MuJoCo plant is checked against the same Pinocchio model as the battery's
+    Pinocchio plant of that variant (friction, masses, payload, forearm, armature)."""
+    robot = robots["artra3"]
+    setup = design(robot, variant)
+    mj = plant_for(robot, setup, variant, 0, plant="mujoco")
+    ref = plant_for(robot, setup, variant, 0, plant="pinocchio")
+    assert isinstance(mj, MujocoArm) and mj.variant == variant
+    q = robot.q_home
+    np.testing.assert_allclose(pin.crba(mj.model, mj.data, q),
+                               pin.crba(ref.model, ref.model.createData(), q), rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(mj.coulomb, ref.coulomb, rtol=1e-14)
+    np.testing.assert_allclose(mj.viscous, ref.viscous, rtol=1e-14)
+    assert mj.agreement["mass_matrix"] < 1e-10
+
+
+@pytest.mark.parametrize("variant", MODEL_VARIANTS)
+def test_closed_loop_on_a_mujoco_variant_is_the_pinocchio_plants_run(robots, variant):
+    """PID on the nominal model of artra2 for 1 s against the variant plant (exact rigid bodies:
+    no friction, lag or noise, which the two engines model differently): MuJoCo's endpoint
+    follows the project's plant's to 1e-9 m, and the variant moves it (the 5 kg payload sags
+    the arm by centimetres before the integral brings it back)."""
+    robot = robots["artra2"]
+    exp = Experiment()
+    cfg = PlantConfig.ideal()
+    paths = []
+    for arm in (MujocoArm(robot, cfg, variant=variant),
+                SimulatedArm(apply_variant(robot, variant), cfg)):
+        arm.reset()
+        ctrl = exp.controller(robot, 0.4, "pid")  # the nominal model
+        s = arm.read()
+        ctrl.reset(s.q, s.v)
+        p0 = arm.endpoint_position()
+        path = []
+        for k in range(1000):
+            s = arm.read()
+            arm.step(ctrl.update(s.q, s.v, s.wrench, DT if k else 0.0), DT)
+            path.append(arm.endpoint_position() - p0)
+        paths.append(np.array(path))
+    mj, ref = paths
+    assert np.all(np.isfinite(mj))
+    np.testing.assert_allclose(mj, ref, atol=1e-9)
+    sag = float(np.max(np.abs(mj)))
+    assert sag > (0.05 if variant == "payload_5kg" else 5e-4), sag
 
 
 # --- the plant ---------------------------------------------------------------------------------
