@@ -257,10 +257,17 @@ def test_the_battery_runs_on_the_mujoco_plant_for_a_small_arm(tiny_battery, pend
     assert math.isfinite(out["stiffness_error_pct"]) and out["sse_m"] < 5e-3
 
 
-def test_a_variant_the_mujoco_plant_cannot_build_is_refused_on_that_plant():
+def test_a_variant_the_mujoco_plant_rejects_is_an_error_not_a_refusal(monkeypatch):
+    """The variants are applied to MuJoCo's model (rt.mujoco_model.apply_steps); if that mapping
+    is broken (here: switched off) the arm still builds, so the variant's record is the
+    battery's ``error``, never a refusal that would hide it."""
+    import rt.mujoco_sim
+
+    monkeypatch.setattr(rt.mujoco_sim, "apply_steps", lambda spec, robot, steps: None)
     rec = battery._safe_validate(ArmJob(robot="artra2", variant="payload_5kg", plant="mujoco"))
-    assert rec["status"] == "refused" and rec["plant"] == "mujoco"
-    assert rec["reason"].startswith("mujoco plant: ") and "disagrees with Pinocchio" in rec["reason"]
+    assert rec["status"] == "fail" and rec["cause"] == "error" and rec["plant"] == "mujoco"
+    assert rec["reason"].startswith("error: mujoco plant, variant payload_5kg: ")
+    assert "disagrees with Pinocchio" in rec["reason"]
 
 
 def test_an_unknown_plant_is_refused_with_the_choices(pendulum):

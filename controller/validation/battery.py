@@ -459,6 +459,14 @@ def plant_alone(robot: Robot, setup: Setup, job: ArmJob, seconds: float) -> str:
     return ""
 
 
+def _mujoco_builds(robot: Robot, setup: Setup, seed: int) -> bool:
+    try:
+        plant_for(robot, setup, "nominal", seed, plant="mujoco")
+    except Exception:
+        return False
+    return True
+
+
 def validate_arm(job: ArmJob) -> dict[str, Any]:
     """The full battery on one arm, in the three modes; the checks and the verdict.
 
@@ -482,6 +490,11 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
         try:
             plant_for(robot, setup, job.variant, job.seed, plant="mujoco")
         except Exception as exc:
+            if job.variant != "nominal" and _mujoco_builds(robot, setup, job.seed):
+                # The arm builds and the variant does not: the variant's mapping onto MuJoCo's
+                # model is at fault (rt.mujoco_model.apply_steps), not the arm. Never a refusal.
+                return _failed_record(job, exc, "error", f"mujoco plant, variant "
+                                      f"{job.variant}: {exc}", robot=robot)
             return _failed_record(job, None, "refused", f"mujoco plant: {exc}", robot=robot,
                                   status="refused")
     runs: dict[str, dict[str, Any]] = {}

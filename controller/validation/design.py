@@ -328,7 +328,8 @@ def plant_for(robot: Robot, setup: Setup, variant: str, seed: int, plant: str = 
         plant: ``"pinocchio"``: :class:`rt.sim.SimulatedArm` (the project's plant, Karnopp
             friction); ``"mujoco"``: :class:`rt.mujoco_sim.MujocoArm`, the same
             :class:`~rt.sim.PlantConfig` on MuJoCo's physics (its dry friction is a soft
-            constraint: a joint held by friction creeps), built from the plant arm's URDF.
+            constraint: a joint held by friction creeps), built from the plant arm's URDF
+            with the variant applied to MuJoCo's model and checked against ``arm_model``.
 
     Raises:
         controller.errors.ConfigError: ``plant`` is unknown, or the MuJoCo plant refuses the
@@ -348,7 +349,9 @@ def plant_for(robot: Robot, setup: Setup, variant: str, seed: int, plant: str = 
     if plant == "mujoco":
         from rt.mujoco_sim import MujocoArm  # MuJoCo is an optional extra
 
-        return MujocoArm(arm_model, cfg, seed=seed)
+        # MuJoCo builds its model from the URDF: the variant goes onto that model, and the
+        # Pinocchio plant model it is checked against is arm_model (the same variant).
+        return MujocoArm(plant_robot(robot), cfg, seed=seed, variant=variant)
     return SimulatedArm(arm_model, cfg, seed=seed)
 
 
