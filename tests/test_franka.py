@@ -6,8 +6,9 @@ every test here holds the host-wide lock while its server lives.
 
 from __future__ import annotations
 
-import argparse
+import functools
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -18,8 +19,8 @@ import pinocchio as pin
 import pytest
 
 from bench.franka_run import build
-from rt.franka import FrankaConfig, FrankaDriver, PacedClock, limit_rate
-from rt.loop import ControlLoop
+from bench.franka_scenarios import run_in_subprocess
+from rt.franka import FrankaConfig, FrankaDriver, limit_rate
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,13 +96,6 @@ def test_wrench_is_negated_and_moved_from_k_to_the_flange(fr3):
 
 # -- against franka-sim ------------------------------------------------------------------------
 
-def _args(**kw):
-    base = {"franka": "127.0.0.1", "duration": 5.0, "mode": "pid", "stale_cycles": 10,
-            "stop_category": 1}
-    base.update(kw)
-    return argparse.Namespace(**base)
-
-
 def test_cli_pid_law_holds_the_fr3_5_s_with_no_reflex(sim, tmp_path):
     out = tmp_path / "out.json"
     r = subprocess.run([sys.executable, "-m", "bench.cli", "run", "--franka", "127.0.0.1",
@@ -117,53 +111,94 @@ def test_cli_pid_law_holds_the_fr3_5_s_with_no_reflex(sim, tmp_path):
     assert rep["response"]["max_excursion_mm"] <= 5.0
 
 
-def _push_run(fr3, push_world, seconds, remove_gravity=True, negate=True):
-    """Run the PID law while a push on the arm (world axes) [N] is fed as libfranka's wrench
-    estimate, through the driver's own mapping; return the endpoint trace [m] and the driver."""
-    config = FrankaConfig(remove_gravity=remove_gravity)
-    robot, ctrl = build(config)
-    from controller.stop import JointStop
-    from rt.watchdog import Watchdog, WatchdogConfig
-
-    wd = Watchdog(7, 7, WatchdogConfig(torque_limit=robot.torque_limit,
-                                       max_consecutive_misses=0), stop=JointStop(robot))
-    data = robot.model.createData()
-    fid = robot.model.getFrameId("link8")
-    trace = []
-    with FrankaDriver(config, robot.model) as drv:
-        real = drv.control
-
-        class Inject:  # libfranka's estimate: the wrench the robot exerts on the environment
-            def readOnce(self):
-                s, d = real.readOnce()
-                pin.framesForwardKinematics(robot.model, data, np.asarray(s.q))
-                R = data.oMf[fid].rotation
-                on_env = -np.asarray(push_world) if negate else np.asarray(push_world)
-                s.K_F_ext_hat_K = list(np.r_[R.T @ on_env, 0, 0, 0])
-                return s, d
-
-            def writeOnce(self, cmd):
-                real.writeOnce(cmd)
-
-        drv.control = Inject()
-        loop = ControlLoop(drv, 1e-3, watchdog=wd, clock=PacedClock())
-        st = loop.read_once()
-        ctrl.reset(st.q, st.v)
-
-        def cb(state, period):
-            pin.framesForwardKinematics(robot.model, data, state.q)
-            trace.append(data.oMf[fid].translation.copy())
-            return ctrl.update(state.q, state.v, state.wrench, period)
-
-        result = loop.run(cb, duration_s=seconds)
-    return np.array(trace), drv, result, ctrl
+@functools.cache
+def _scenario(*argv: str) -> dict:
+    """One scenario of bench/franka_scenarios.py in its own process (pylibfranka allows one
+    session per process) against its own franka-sim server (a fresh arm at the sim's start
+    pose); cached, so the tests that read the same run share it."""
+    with harness.franka_sim_server():
+        rep = run_in_subprocess(*argv, timeout=180.0)
+    assert rep["ok"], (argv, rep["faults"], rep["franka"]["errors"])
+    assert rep["franka"]["max_torque_rate_nm_s"] <= 1000.0 + 1e-6
+    return rep
 
 
-def test_push_fed_as_wrench_estimate_moves_the_endpoint_f_over_k_along_the_push(sim, fr3):
+def test_push_fed_as_wrench_estimate_moves_the_endpoint_f_over_k_along_the_push():
     """Fails if the driver's wrench sign is wrong: the arm would move against the push."""
-    push = 5.0  # [N] along world x
-    trace, drv, result, ctrl = _push_run(fr3, [push, 0, 0], 3.0)
-    assert drv.stats.reflexes == 0 and not result.faults, drv.stats.errors
-    k = float(np.asarray(ctrl.impedance.stiffness)[0])  # [N/m]
-    dx = float(np.mean(trace[-300:, 0] - trace[0, 0]))
-    assert dx == pytest.approx(push / k, rel=0.15), (dx, push / k)
+    rep = _scenario("push", "--axis", "x", "--push", "5", "--seconds", "3")
+    dx = rep["final_offset_mm"][0]
+    assert dx == pytest.approx(rep["expected_mm"], rel=0.15), (dx, rep["expected_mm"])
+
+
+# Gravity: franka-sim compensates gravity exactly (MuJoCo gravcomp), as the robot does; the
+# driver must send τ − ĝ. Kept in (τ), the arm is pushed up by ĝ; removed twice (τ − 2ĝ), it
+# hangs on its own weight. The PID integrator catches both within about a second, so the bound
+# is on the largest excursion of a 1.5 s hold.
+GRAVITY_HOLD_MM = 2.0  # [mm] the right removal: largest excursion of the hold
+GRAVITY_WRONG_MM = 20.0  # [mm] a wrong removal: at least this (measured 80-95 mm)
+
+
+def test_gravity_removal_holds_and_a_wrong_one_moves_the_arm_beyond_the_bound():
+    right = _scenario("hold", "--seconds", "1.5")
+    assert right["max_excursion_mm"] <= GRAVITY_HOLD_MM, right["max_excursion_mm"]
+    kept = _scenario("hold", "--seconds", "1.5", "--gravity", "kept")
+    doubled = _scenario("hold", "--seconds", "1.5", "--gravity", "doubled")
+    print("gravity hold, largest excursion [mm]:", {r["gravity"]: round(r["max_excursion_mm"], 2)
+                                                     for r in (right, kept, doubled)})
+    for rep in (kept, doubled):
+        assert rep["max_excursion_mm"] >= GRAVITY_WRONG_MM, (rep["gravity"], rep["max_excursion_mm"])
+    assert kept["peak_offset_mm"][2] > 0.0 > doubled["peak_offset_mm"][2], (
+        kept["peak_offset_mm"], doubled["peak_offset_mm"])
+
+
+# The step response. A load step f = K_o·3 cm (upwards, on the control point: the sim has no
+# force input, so the driver adds Jᵀf to the command and libfranka's estimate says f) moves the
+# target impedance M_o ë + B_o ė + K_o e = f by 3 cm (M_o 2 kg, K_o 79 N/m: 1 Hz, ζ 0.4). The
+# PID law must follow it: the paper's experiment (Fig. 6) on the FR3. Tolerances (README):
+STEP = ("--step", "0.03", "--step-at", "0.5", "--seconds", "3.5")
+RMS_DEVIATION_PCT = 20.0  # RMS(measured − ideal) over the 3 s after the step, % of the step
+OVERSHOOT_PP = 15.0  # |overshoot − ideal's 25.4 %|, percentage points
+PEAK_TIME_S = 0.15  # |peak time − ideal's 0.55 s|
+FINAL_ERROR_PCT = 10.0  # steady-state error (mean of the last 0.5 s), % of the step
+
+
+def test_pid_load_step_response_matches_the_target_impedance():
+    s = _scenario("load", "--mode", "pid", *STEP)["step"]
+    m, i = s["measured"], s["ideal"]
+    print("PID load step:", {k: s[k] for k in ("measured", "ideal", "rms_deviation_pct",
+                                                "final_error_mm")})
+    assert s["rms_deviation_pct"] <= RMS_DEVIATION_PCT, s
+    assert abs(m["overshoot_pct"] - i["overshoot_pct"]) <= OVERSHOOT_PP, s
+    assert abs(m["peak_time_s"] - i["peak_time_s"]) <= PEAK_TIME_S, s
+    assert abs(s["final_error_mm"]) <= FINAL_ERROR_PCT / 100.0 * s["step_mm"], s
+
+
+def test_modes_on_the_sims_friction_pid_removes_the_steady_state_error():
+    """The paper's comparison on franka-sim's joint friction (frictionloss 0.2 N·m, damping
+    0.003 N·m·s/rad, armature 0.2 kg·m² the controller does not model): the same load step in
+    the three modes. PID's steady-state error is well under half the conventional law's; PD's
+    transient is nearer the target impedance's (rise time) than the conventional law's, but
+    its steady-state error is not reliably smaller on this sim (measured 3.0-3.5 mm against
+    3.2-3.9 mm: the arm sticks where the wrist's friction band first catches it), so that is
+    reported, not asserted."""
+    runs = {mode: _scenario("load", "--mode", mode, *STEP)["step"]
+            for mode in ("conventional", "pd", "pid")}
+    err = {mode: abs(s["final_error_mm"]) for mode, s in runs.items()}
+    # A response that never reached 90 % of the step within the run has no rise time: farthest.
+    rise = {mode: abs(s["measured"]["rise_time_s"] - s["ideal"]["rise_time_s"])
+            if math.isfinite(s["measured"]["rise_time_s"]) else math.inf
+            for mode, s in runs.items()}
+    print("modes on franka-sim's friction:", {m: {"steady_state_error_mm": round(err[m], 2),
+          "rise_time_s": s["measured"]["rise_time_s"], "rms_deviation_pct":
+          round(s["rms_deviation_pct"], 1)} for m, s in runs.items()})
+    assert err["pid"] <= 0.5 * err["conventional"], err
+    assert rise["pd"] < rise["conventional"] and rise["pid"] < rise["conventional"], rise
+    assert runs["pid"]["rms_deviation_pct"] < runs["conventional"]["rms_deviation_pct"], runs
+
+
+def test_pid_target_step_reaches_the_new_target():
+    """A step of the target X_d itself: the law moves X_m with it (δ = X_m − X_d is kept), so
+    the arm follows the compensator's closed loop (2 Hz, ζ 0.7 and the integral pole), not the
+    target impedance; it must reach the target within 10 % of the step, without a reflex."""
+    s = _scenario("step", "--mode", "pid", *STEP)["step"]
+    assert abs(s["final_error_mm"]) <= FINAL_ERROR_PCT / 100.0 * s["step_mm"], s
