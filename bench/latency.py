@@ -6,8 +6,13 @@ sequence (:mod:`bench.common`); their torques are cross-checked against ours bef
 :mod:`bench.baselines` (``lean_python``, ``lean_python_float``, ``lean_mujoco``,
 ``lean_mujoco_float``: what a rival writes in an afternoon), beside the first attempts that
 carried avoidable work (``naive_first_attempt``, ``mujoco_first_attempt``). ``ours`` is
-``ImpedanceController.update`` in Python; ``ours_python`` repeats its figures under that name
-(``same_as``), for reports that set it beside a native cycle. Python implementations are timed
+``ImpedanceController.update`` with the default backend (``auto``: the native cycle of
+:mod:`controller.native` where it is built; ``ours_backend`` says which ran), ``ours_python``
+the same controller on the Python law (the reference; where the native cycle is not built it
+repeats ours's figures, ``same_as``). Every implementation reads its inputs from the same
+pre-split rows (a list of 1-D arrays per input, as the C++ floor reads a vector per sample: no
+numpy indexing inside the timed call), and the timed interval holds the call alone (the
+arguments fetched before the first clock read: :func:`time_rows`). Python implementations are timed
 in interleaved blocks (ours, lean, ..., ours, ...) so that a noisy neighbour slows all of them
 alike: 20 blocks of 1 000 cycles, the order rotated by one every block, so that a load that
 changes over seconds (a neighbour's test suite) falls on every implementation and no position in
@@ -23,6 +28,7 @@ cycles saturate (``qp_saturated_fraction``), beside ``ours_clip_tight`` with the
 from __future__ import annotations
 
 import gc
+import time
 import tracemalloc
 from collections.abc import Callable
 from typing import Any
@@ -47,16 +53,15 @@ from bench.common import (
     make_inputs,
     params_from_controller,
     percentiles_us,
-    stepper,
-    time_cycles,
 )
 
 ROBOTS = ("artra3", "ur5", "panda")
 STAT_KEYS = ("p50", "p99", "p99_9", "max")
 #: What each key of ``implementations`` is (written into the report's ``config``).
 LABELS = {
-    "ours": "ImpedanceController.update (Python, input checks, refusable cycle)",
-    "ours_python": "same figures as ours, under the name a native cycle would sit beside",
+    "ours": "ImpedanceController.update, backend 'auto' (the native cycle where built: input "
+            "checks, refusable cycle, read-only torque view, all in one C++ call)",
+    "ours_python": "ImpedanceController.update, backend='python' (the reference law)",
     "lean_python": "lean Pinocchio-Python baseline: ours's four Pinocchio calls, in-place numpy, "
                    "no checks (bench.baselines.LeanPinocchioLaw)",
     "lean_python_float": "lean_python with the per-axis task arithmetic in Python floats "
@@ -70,8 +75,6 @@ LABELS = {
     "mujoco_first_attempt": "first attempt on MuJoCo: mj_fwdPosition/Velocity, mj_fullM, vstack, "
                             "np.diag gains (MujocoLaw)",
     "cpp_floor": "the same law in C++ against Pinocchio (bench/cpp/law.cpp, g++ -O3)",
-    "ours_native": "ImpedanceController.update with backend='native' (controller/native: the same "
-                   "Python input checks, then the cycle in C++ on the pin wheel's Pinocchio)",
     "python_pin_calls": "ours's Pinocchio calls alone from Python, no law (not cross-checked)",
     "ours_qp_allocation": "ours with the proxsuite QP torque allocation under tight limits",
     "ours_clip_tight": "ours with per-joint clipping under the same tight limits",
@@ -115,6 +118,53 @@ class PinocchioCallsFloor:
         pin.computeFrameJacobian(model, data, q, self.fid, self.lwa)
         pin.getFrameClassicalAcceleration(model, data, self.fid, self.lwa)
         return pin.rnea(model, data, q, v, self.a)
+
+
+def row_stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
+    """``law.update`` on sample ``k`` of rows split beforehand (no numpy indexing per call).
+
+    Args:
+        law: Anything with ``update(q, v, wrench, dt)``.
+        inputs: The input sequence.
+
+    Returns:
+        ``step(k)``.
+    """
+    q, v, w, dt = list(inputs.q), list(inputs.v), list(inputs.wrench), inputs.dt
+    update = law.update
+
+    def step(k: int) -> Any:
+        return update(q[k], v[k], w[k], dt)
+
+    return step
+
+
+def time_rows(law: Any, inputs: InputSequence, warmup: int, cycles: int) -> np.ndarray:
+    """Time ``law.update`` alone on the pre-split rows: ``cycles`` calls after ``warmup``.
+
+    The arguments are fetched before the first clock read, so the interval holds the call and
+    one ``perf_counter_ns`` (as the C++ floor's holds ``law.update`` and one
+    ``steady_clock::now``): no closure frame, no indexing.
+
+    Returns:
+        Per-call durations [ns], shape (cycles,).
+    """
+    q, v, w, dt = list(inputs.q), list(inputs.v), list(inputs.wrench), inputs.dt
+    n = len(q)
+    update = law.update
+    clock = time.perf_counter_ns
+    for k in range(warmup):
+        update(q[k % n], v[k % n], w[k % n], dt)
+    out = np.empty(cycles, dtype=np.int64)
+    k = warmup
+    for i in range(cycles):
+        s = k % n
+        a, b, c = q[s], v[s], w[s]
+        t0 = clock()
+        update(a, b, c, dt)
+        out[i] = clock() - t0
+        k += 1
+    return out
 
 
 def _run_sequence(law: Any, inputs: InputSequence) -> np.ndarray:
@@ -199,14 +249,15 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     from controller import load_robot
 
     robot = load_robot(name)
-    ctrl = make_controller(robot, backend="python")  # ours: the reference law
+    ctrl = make_controller(robot, backend="auto")  # ours: the native cycle where it is built
+    py_ctrl = make_controller(robot, backend="python")  # the reference law
     params = params_from_controller(ctrl)
     inputs = make_inputs(robot.model, robot.q_home)
-    laws: dict[str, Any] = {
-        "ours": ctrl,
-        "lean_python": LeanPinocchioLaw(robot.model, params),
-        "lean_python_float": LeanFloatLaw(robot.model, params),
-    }
+    laws: dict[str, Any] = {"ours": ctrl}
+    if ctrl.backend != "python":
+        laws["ours_python"] = py_ctrl
+    laws["lean_python"] = LeanPinocchioLaw(robot.model, params)
+    laws["lean_python_float"] = LeanFloatLaw(robot.model, params)
     skipped: dict[str, Skipped] = {}
     mj_reason = mujoco_available()
     mj_laws = {"lean_mujoco": LeanMujocoLaw, "lean_mujoco_float": LeanFloatMujocoLaw}
@@ -215,11 +266,6 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
             laws[key] = cls(robot.model, params)
         else:
             skipped[key] = Skipped(mj_reason)
-    native_ctrl = make_controller(robot, backend="auto")
-    if native_ctrl.backend == "native":
-        laws["ours_native"] = native_ctrl
-    else:
-        skipped["ours_native"] = Skipped("the native cycle is not built here (see the warning)")
     laws["naive_first_attempt"] = NaivePinocchioLaw(robot.model, params)
     if mj_reason is None:
         laws["mujoco_first_attempt"] = MujocoLaw(robot.model, params)
@@ -236,7 +282,8 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     for key, law in laws.items():
         if key != "ours":
             agreement[key] = float(np.abs(_run_sequence(law, inputs) - ref).max())
-    agreement["ours_python"] = 0.0  # the same object as ours
+    if "ours_python" not in laws:
+        agreement["ours_python"] = 0.0  # the same object as ours
 
     # The QP allocation's cost: limits at half the unconstrained peak torque of the sequence.
     from controller.allocation import AllocationConfig
@@ -269,7 +316,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
             samples["cpp_floor"] = []
         for law in laws.values():
             law.reset(inputs.q[0], inputs.v[0])
-        steps = {k: stepper(law, inputs) for k, law in laws.items()}
+        steps = {k: row_stepper(law, inputs) for k, law in laws.items()}
         order = list(steps)
         if not isinstance(exe, Skipped):
             order.append("cpp_floor")
@@ -280,11 +327,13 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
                         out = cpp.run(exe, "time", CPP_WARMUP, per_block)
                         samples["cpp_floor"].append(out["ns"])
                     else:
-                        samples[key].append(time_cycles(steps[key], len(inputs), warmup, per_block))
+                        samples[key].append(time_rows(laws[key], inputs, warmup, per_block))
 
     stats = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
     ours = stats["ours"]
-    impls: dict[str, Any] = {"ours": ours, "ours_python": {**ours, "same_as": "ours"}}
+    impls: dict[str, Any] = {"ours": ours}
+    if "ours_python" not in stats:
+        impls["ours_python"] = {**ours, "same_as": "ours"}
     impls.update({k: st for k, st in stats.items() if k != "ours"})
     impls.update({k: s.to_json() for k, s in skipped.items()})
     ratio: dict[str, Any] = {}
@@ -300,6 +349,7 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         "nv": robot.nv,
         "task": str(ctrl.task),
         "task_dim": int(ctrl.task.dim),
+        "ours_backend": ctrl.backend,
         "mode": ctrl.mode,
         "implementations": impls,
         "ratio_to_ours": ratio,

@@ -669,84 +669,13 @@ class ImpedanceController:
         )
 
     # ------------------------------------------------------------------------------------------
-    # the native cycle (controller/native): same buffers, same checks, same errors
+    # the native cycle (controller/native/glue.py): same buffers, same checks, same errors
     # ------------------------------------------------------------------------------------------
     def _attach_native(self) -> None:
         """Run ``update`` on the C++ cycle, on this object's own buffers; else say why once."""
-        import tempfile
-        import warnings
-        from pathlib import Path
+        from controller.native import glue
 
-        from controller import native
-
-        reason = native.unsupported(self)
-        module = None
-        if reason is None:
-            try:
-                module = native.load()
-            except native.NativeUnavailable as exc:
-                reason = str(exc)
-        if module is None:
-            if reason not in _native_warned:
-                _native_warned.add(str(reason))
-                warnings.warn(f"ImpedanceController: the Python law runs, not the native cycle: "
-                              f"{reason}", native.NativeFallbackWarning, stacklevel=3)
-            return
-        imp = self.impedance
-        with tempfile.TemporaryDirectory(prefix="impedance-native-") as tmp:
-            path = Path(tmp) / "model.bin"
-            self.model.saveToBinary(str(path))
-            self._native = module.Native(
-                str(path), self.task.dim, self.task.orientation,
-                list(self.task.position_axes), [int(r) for r in self.task.rows],
-                int(self.frame_id), int(self.sensor_frame_id), self._filter_rate, self.max_dt,
-                self.switch_time, [float(x) for x in imp.inertia],
-                [float(x) for x in imp.damping], [float(x) for x in imp.stiffness],
-                self._damping_on, self._posture_on, self._cycle, self._cycle_saved, self._gain,
-                self._gain_from, self._gain_to, self._integral_max, self._integral_min,
-                self._R_d, self._limit, self._neg_limit, self.joint_damping,
-                self.posture_stiffness, self._q_posture)
-        check = self._state_check
-        self._native.set_checks(MAX_JOINT_POSITION, MAX_JOINT_VELOCITY, MAX_WRENCH,
-                                bool(check.unit_parts), UNIT_NORM_TOLERANCE)
-        self.backend = "native"
-        self.update = self._update_native  # type: ignore[method-assign]
-
-    def _update_native(self, q: np.ndarray, v: np.ndarray, wrench: np.ndarray,
-                       dt: float) -> np.ndarray:
-        """:meth:`update` on the native cycle (the Python checks first, then one C++ call)."""
-        if not self._ready:
-            raise InvalidStateError("controller", "call reset(q, v) before update()")
-        blend0 = self._blend
-        # The checks of StateCheck.check in C++; anything they do not pass (status 4) goes
-        # through the Python checks, which raise naming the field or accept (np.float64 dt ...).
-        # (None is refused by the binding itself, before the C++ checks: the Python ones name it.)
-        if q is None or v is None or wrench is None or dt is None:
-            status = 4
-        else:
-            status = self._native.checked_update(q, v, wrench, dt, blend0, self.saturated)
-        if status == 4:
-            self._state_check.check(q, v, wrench, dt)
-            status = self._native.update(q, v, wrench, dt, blend0, self.saturated)
-        if status > 1:
-            self._native_refused(status, blend0)
-        self.saturated = status == 1
-        if blend0 < 1.0:
-            self._blend = self._native.blend
-        self.cycles += 1
-        return self._tau_view
-
-    def _native_refused(self, status: int, blend0: float) -> typing.NoReturn:
-        """The native cycle found a non-finite z (2) or τ (3): the Python law's errors."""
-        if status == 2:
-            raise self._refuse(blend0, self._scale_now,
-                               nonfinite_block("update", self._zf, _Z_NAMES))
-        self._blend = self._native.blend  # the ramp may have moved: _refuse puts it back
-        rnea = np.asarray(self._native.rnea_tau())
-        raise self._refuse(blend0, self._scale_now, InvalidStateError(
-            "tau", f"non-finite torque {self._tau} from the task force F = {self._force} [N] and "
-            f"rnea = {rnea} [N·m]: the gains times the errors overflow; check the "
-            "impedance and compensator gains"))
+        glue.attach(self, _native_warned)
 
     # ------------------------------------------------------------------------------------------
     # internals

@@ -104,7 +104,9 @@ def test_latency_section_structure_and_finiteness(quick_report: dict[str, Any]) 
     for name, r in lat["robots"].items():
         impls = r["implementations"]
         assert set(impls) >= {"ours", "ours_python", *LEAN, *FIRST, "cpp_floor", "python_pin_calls"}
-        assert impls["ours_python"] == {**impls["ours"], "same_as": "ours"}
+        assert r["ours_backend"] in ("native", "python")
+        if r["ours_backend"] == "python":  # no native cycle here: ours is the reference law
+            assert impls["ours_python"] == {**impls["ours"], "same_as": "ours"}
         for key, st in impls.items():
             _check_stats(st, f"latency.{name}.{key}", key)
         timed = {k for k, st in impls.items()

@@ -292,3 +292,26 @@ def test_native_checks_accept_and_refuse_what_the_python_checks_do(robots):
         with pytest.raises(InvalidStateError) as en:
             nat.update(*args)
         assert ep.value.field == en.value.field and str(ep.value) == str(en.value)
+
+
+def test_native_update_is_one_call_and_the_controller_lives_as_long_as_it(robots):
+    import gc
+    import weakref
+
+    robot = robots["artra3"]
+    _, nat = pair(robot, "xyz")
+    assert type(nat.update).__name__ != "method"  # the extension's own method: no Python frame
+    assert isinstance(nat, ImpedanceController) and type(nat).__name__ == "ImpedanceController"
+    update = nat.update
+    ref = weakref.ref(nat)
+    del nat
+    gc.collect()
+    assert ref() is not None  # the bound update keeps its controller, as a bound method does
+    with pytest.raises(InvalidStateError, match="reset"):
+        update(robot.q_home, np.zeros(3), np.zeros(6), 0.0)
+    ref().reset(robot.q_home, np.zeros(3))
+    tau = update(robot.q_home, np.zeros(3), np.zeros(6), 0.0)
+    assert not tau.flags.writeable and ref().cycles == 1
+    del update, tau
+    gc.collect()
+    assert ref() is None  # and the cycle controller <-> native object is collected

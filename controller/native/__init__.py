@@ -1,9 +1,10 @@
 """The native cycle of :class:`~controller.law.ImpedanceController`, built on first use.
 
 ``impedance_native.cpp`` (shipped beside this file) is compiled with the system C++17 compiler
-against the Pinocchio of the ``pin`` wheel (its headers, ``cmeel-eigen``'s Eigen, the wheel's
-precompiled ``libpinocchio_default``) and nanobind, into a cache directory keyed by a hash of the
-source, the compile command, the compiler's version, Pinocchio's, NumPy's and Python's versions:
+against the Pinocchio of the ``pin`` wheel (its headers, ``cmeel-eigen``'s Eigen; the algorithms
+instantiated here at -O3, the wheel's ``libpinocchio_default`` linked for the rest) and nanobind,
+into a cache directory keyed by a hash of the sources (every ``.cpp``/``.hpp`` here), the compile
+command, the compiler's version, Pinocchio's, NumPy's and Python's versions:
 ``$IMPEDANCE_NATIVE_CACHE`` or ``~/.cache/impedance-pid/native-<hash>/``. A file lock there makes
 a second process wait for the first one's build instead of compiling the same thing twice.
 
@@ -37,10 +38,12 @@ DEFINES = [
     "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30",
     "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
     "-DBOOST_FUSION_INVOKE_MAX_ARITY=12",
-    "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION",
     "-DNB_DOMAIN=impedance_pid",
     "-DNDEBUG",
 ]
+# No -DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION: the algorithms are instantiated here at -O3 (as
+# the C++ floor's are), not called in the wheel's precompiled library (on a 6-DOF pose task the
+# precompiled path cost 1.5-2 µs more per cycle; the build takes about twice as long).
 # -ffp-contract=off: no fused multiply-adds, so the arithmetic rounds as numpy's does.
 FLAGS = ["-O3", "-std=c++17", "-fPIC", "-ffp-contract=off", "-fvisibility=hidden"]
 LIBS = ["-lpinocchio_default", "-lboost_serialization"]
@@ -56,6 +59,11 @@ class NativeFallbackWarning(UserWarning):
 
 _module: types.ModuleType | None = None
 _failure: str | None = None
+
+
+def sources() -> list[Path]:
+    """Every C++ source and header the module is built from (all of them key the cache)."""
+    return sorted(p for p in SOURCE.parent.iterdir() if p.suffix in (".cpp", ".hpp", ".h"))
 
 
 def _prefix() -> Path:
@@ -121,7 +129,9 @@ def cache_dir() -> Path:
     except (OSError, subprocess.SubprocessError):
         version = ""
     key = hashlib.sha256()
-    key.update(SOURCE.read_bytes())
+    for src in sources():
+        key.update(src.name.encode())
+        key.update(src.read_bytes())
     for cmd in _commands(cxx, Path("w"), Path("o")):
         key.update(" ".join(cmd).encode())
     key.update(version.encode())

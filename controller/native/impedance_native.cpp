@@ -69,6 +69,12 @@ struct Native {
   // the input checks of controller.checks.StateCheck.check (the fast path; any doubt: status 4)
   double max_q2 = 0.0, max_v2 = 0.0, max_w2 = 0.0, unit_tol = 0.0;
   bool unit_parts = false;
+  // the controller's bookkeeping (properties of the Python object while the native cycle runs)
+  bool ready = false, saturated = false;
+  long long cycles = 0;
+  // the glue: the controller (a reference cycle the garbage collector sees: tp_traverse below),
+  // its slow path and refusal (module functions), the read-only torque view update returns
+  nb::object owner, slow_fn, refused_fn, tau_view;
   // own buffers
   Eigen::VectorXd q, v, tmp, ws;
   pin::Data::Matrix6x J6;
@@ -153,25 +159,71 @@ struct Native {
     return true;
   }
 
-  int checked_update(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h,
-                     double blend_in, bool saturated) {
-    if (!take(q_h.ptr(), q) || !take(v_h.ptr(), v) || !take(w_h.ptr(), ws)) return 4;
-    PyObject* d = dt_h.ptr();
-    if (!(PyFloat_CheckExact(d) || PyLong_CheckExact(d))) return 4;
-    const double dt = PyFloat_AsDouble(d);
-    if (dt == -1.0 && PyErr_Occurred()) {
-      PyErr_Clear();
-      return 4;
-    }
-    if (!(std::isfinite(dt) && dt >= 0.0)) return 4;
+  // The fast checks of StateCheck.check on the inputs already read into q, v, ws (a period
+  // already known finite >= 0): 4 if they do not pass (nothing changed), else the cycle's status.
+  int checked_cycle(double dt) {
     if (!(norm2(q) <= max_q2 && norm2(v) <= max_v2 && norm2(ws) <= max_w2)) return 4;
     if (unit_parts && !pin::isNormalized(model, q, unit_tol)) return 4;
     for (int i = 0; i < 6; ++i) w[i] = ws[i];
-    return cycle_on_inputs(dt, blend_in, saturated);
+    return cycle_on_inputs(dt, blend, saturated);
+  }
+
+  // A period the fast path takes: a float (or subclass: np.float64) or an exact int, finite >= 0.
+  static bool take_dt(PyObject* d, double& dt) {
+    if (!(PyFloat_Check(d) || PyLong_CheckExact(d))) return false;
+    dt = PyFloat_AsDouble(d);
+    if (dt == -1.0 && PyErr_Occurred()) {
+      PyErr_Clear();
+      return false;
+    }
+    return std::isfinite(dt) && dt >= 0.0;
+  }
+
+  int checked_update(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h) {
+    double dt = 0.0;
+    if (!take(q_h.ptr(), q) || !take(v_h.ptr(), v) || !take(w_h.ptr(), ws) ||
+        !take_dt(dt_h.ptr(), dt))
+      return 4;
+    return checked_cycle(dt);
+  }
+
+  // ImpedanceController.update itself (bound as the controller's `update`): the checks, the
+  // cycle and the bookkeeping (saturated, cycles, the ramp's blend) here, the preallocated
+  // read-only torque view returned. Anything the fast checks do not take, and a refused cycle,
+  // go to the Python glue (controller/native/glue.py), which raises naming the field.
+  nb::object step(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h) {
+    if (!ready) return slow_fn(owner, q_h, v_h, w_h, dt_h);
+    const double blend0 = blend;
+    const int status = checked_update(q_h, v_h, w_h, dt_h);
+    if (status == 4) return slow_fn(owner, q_h, v_h, w_h, dt_h);
+    return finish(status, blend0);
+  }
+
+  // The cycle on inputs the Python checks accepted (the glue's slow path).
+  nb::object checked_step(const In1& q_in, const In1& v_in, const In1& w_in, double dt) {
+    const double blend0 = blend;
+    return finish(update(q_in, v_in, w_in, dt, blend, saturated), blend0);
+  }
+
+  nb::object finish(int status, double blend0) {
+    if (status > 1) {
+      refused_fn(owner, status, blend0);  // raises InvalidStateError
+      throw std::runtime_error("impedance_native: the refused cycle did not raise");
+    }
+    saturated = status == 1;
+    ++cycles;
+    return tau_view;
+  }
+
+  void set_glue(nb::object owner_ref, nb::object slow, nb::object refused, nb::object view) {
+    owner = std::move(owner_ref);
+    slow_fn = std::move(slow);
+    refused_fn = std::move(refused);
+    tau_view = std::move(view);
   }
 
   int update(const In1& q_in, const In1& v_in, const In1& w_in, double dt, double blend_in,
-             bool saturated) {
+             bool saturated_in) {
     if (q_in.shape(0) != size_t(nq) || v_in.shape(0) != size_t(nv) || w_in.shape(0) != 6)
       throw std::invalid_argument("impedance_native: q, v, wrench sizes");
     read(q_in, q);
@@ -181,7 +233,7 @@ struct Native {
       const int64_t s = w_in.stride(0);
       for (int i = 0; i < 6; ++i) w[i] = p[i * s];
     }
-    return cycle_on_inputs(dt, blend_in, saturated);
+    return cycle_on_inputs(dt, blend_in, saturated_in);
   }
 
   // The cycle on q, v, w (already read and checked).
@@ -327,21 +379,47 @@ struct Native {
   }
 };
 
+// The controller holds its Native and the Native its controller (so that a bound `update` keeps
+// the controller alive, as a Python bound method does): the collector breaks the cycle.
+static int native_traverse(PyObject* self, visitproc visit, void* arg) {
+  Py_VISIT(Py_TYPE(self));
+  if (!nb::inst_ready(self)) return 0;
+  Native* n = nb::inst_ptr<Native>(self);
+  Py_VISIT(n->owner.ptr());
+  return 0;
+}
+
+static int native_clear(PyObject* self) {
+  Native* n = nb::inst_ptr<Native>(self);
+  n->owner.reset();
+  return 0;
+}
+
+static PyType_Slot native_slots[] = {{Py_tp_traverse, (void*)native_traverse},
+                                     {Py_tp_clear, (void*)native_clear},
+                                     {0, nullptr}};
+
 static int numpy_api() { return _import_array(); }
 
 NB_MODULE(_impedance_native, mod) {
   if (numpy_api() < 0) throw nb::python_error();
   mod.doc() = "Native cycle of controller.law.ImpedanceController (built on first use).";
-  nb::class_<Native>(mod, "Native")
+  nb::class_<Native>(mod, "Native", nb::type_slots(native_slots))
       .def(nb::init<const std::string&, int, bool, std::vector<int>, std::vector<int>, int, int,
                     double, double, double, std::vector<double>, std::vector<double>,
                     std::vector<double>, bool, bool, Buf, Buf, Buf, Buf, Buf, Buf, Buf, Buf, Buf,
                     Buf, Buf, Buf, Buf>())
       .def("update", &Native::update)
       .def("checked_update", &Native::checked_update)
+      .def("step", &Native::step)
+      .def("checked_step", &Native::checked_step)
+      .def("set_glue", &Native::set_glue)
       .def("set_checks", &Native::set_checks)
       .def("rnea_tau", &Native::rnea_tau)
-      .def_ro("blend", &Native::blend)
+      .def_rw("blend", &Native::blend)
+      .def_rw("ready", &Native::ready)
+      .def_rw("saturated", &Native::saturated)
+      .def_rw("cycles", &Native::cycles)
       .def_ro("nq", &Native::nq)
       .def_ro("nv", &Native::nv);
 }

@@ -1,0 +1,144 @@
+"""The glue between :class:`~controller.law.ImpedanceController` and its native cycle.
+
+:func:`attach` hands the controller's own numpy buffers to a ``Native`` object of the extension
+and makes the native ``step`` the controller's ``update``: one call from Python, the input checks,
+the cycle, the bookkeeping (``saturated``, ``cycles``, the mode ramp's ``_blend``) in C++, the
+preallocated read-only torque view returned. The controller's class becomes
+:class:`NativeImpedanceController`, whose ``saturated``, ``cycles``, ``_blend`` and ``_ready`` are
+properties on the native object's fields, so every Python method of the law (reset, set_mode,
+the refusal's roll-back) reads and writes the state the native cycle uses.
+
+What the native checks do not take (another type, dtype, shape, a bound, a non-number period,
+update before reset) goes to :func:`_slow`: the Python checks, which raise naming the field (or
+accept: np.float64 periods, lists ..., then the native cycle runs on the checked inputs). A cycle
+the native law refuses (non-finite z or τ) goes to :func:`_refused`, which puts the cycle block
+back and raises the Python law's error. The native object holds the controller (a bound
+``update`` keeps it alive, as a Python bound method would); the garbage collector sees that
+cycle (the extension's ``tp_traverse``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import typing
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from controller.checks import (
+    MAX_JOINT_POSITION,
+    MAX_JOINT_VELOCITY,
+    MAX_WRENCH,
+    UNIT_NORM_TOLERANCE,
+    nonfinite_block,
+)
+from controller.errors import InvalidStateError
+
+if typing.TYPE_CHECKING:
+    from controller.law import ImpedanceController
+
+_warned: set[str] = set()
+
+
+def _field(name: str, cast: typing.Callable[[typing.Any], typing.Any]) -> property:
+    def get(self: typing.Any) -> typing.Any:
+        return getattr(self._native, name)
+
+    def put(self: typing.Any, value: typing.Any) -> None:
+        setattr(self._native, name, cast(value))
+
+    return property(get, put)
+
+
+def _native_class(cls: type) -> type:
+    """``cls`` with the bookkeeping as properties on the native object (one class per base)."""
+    made = _classes.get(cls)
+    if made is None:
+        made = type(cls.__name__, (cls,), {
+            "__module__": cls.__module__, "__qualname__": cls.__qualname__,
+            "__doc__": cls.__doc__,
+            "saturated": _field("saturated", bool), "cycles": _field("cycles", int),
+            "_blend": _field("blend", float), "_ready": _field("ready", bool),
+        })
+        _classes[cls] = made
+    return made
+
+
+_classes: dict[type, type] = {}
+
+
+def attach(ctrl: ImpedanceController, warned: set[str]) -> None:
+    """Run ``ctrl.update`` on the C++ cycle, on ``ctrl``'s own buffers; else say why once.
+
+    Args:
+        ctrl: A controller just built (its buffers and gains set).
+        warned: The reasons already warned about (one warning per reason per process).
+    """
+    from controller import native
+
+    reason = native.unsupported(ctrl)
+    module = None
+    if reason is None:
+        try:
+            module = native.load()
+        except native.NativeUnavailable as exc:
+            reason = str(exc)
+    if module is None:
+        if reason not in warned:
+            warned.add(str(reason))
+            warnings.warn(f"ImpedanceController: the Python law runs, not the native cycle: "
+                          f"{reason}", native.NativeFallbackWarning, stacklevel=4)
+        return
+    c = ctrl
+    imp = c.impedance
+    with tempfile.TemporaryDirectory(prefix="impedance-native-") as tmp:
+        path = Path(tmp) / "model.bin"
+        c.model.saveToBinary(str(path))
+        nat = module.Native(
+            str(path), c.task.dim, c.task.orientation,
+            list(c.task.position_axes), [int(r) for r in c.task.rows],
+            int(c.frame_id), int(c.sensor_frame_id), c._filter_rate, c.max_dt,
+            c.switch_time, [float(x) for x in imp.inertia],
+            [float(x) for x in imp.damping], [float(x) for x in imp.stiffness],
+            c._damping_on, c._posture_on, c._cycle, c._cycle_saved, c._gain,
+            c._gain_from, c._gain_to, c._integral_max, c._integral_min,
+            c._R_d, c._limit, c._neg_limit, c.joint_damping,
+            c.posture_stiffness, c._q_posture)
+    nat.set_checks(MAX_JOINT_POSITION, MAX_JOINT_VELOCITY, MAX_WRENCH,
+                   bool(c._state_check.unit_parts), UNIT_NORM_TOLERANCE)
+    state = {k: c.__dict__.pop(k) for k in ("saturated", "cycles", "_blend", "_ready")}
+    nat.set_glue(c, _slow, _refused, c._tau_view)
+    c._native = nat
+    c.__class__ = _native_class(type(c))
+    for k, value in state.items():
+        setattr(c, k, value)
+    c.backend = "native"
+    c.update = nat.step  # type: ignore[method-assign]
+
+
+def _slow(ctrl: ImpedanceController, q: typing.Any, v: typing.Any, wrench: typing.Any,
+          dt: typing.Any) -> np.ndarray:
+    """What the native checks did not take: the Python checks, then the native cycle."""
+    if not ctrl._ready:
+        raise InvalidStateError("controller", "call reset(q, v) before update()")
+    ctrl._state_check.check(q, v, wrench, dt)
+    return typing.cast(np.ndarray, ctrl._native.checked_step(q, v, wrench, dt))
+
+
+def _refused(ctrl: ImpedanceController, status: int, blend0: float) -> typing.NoReturn:
+    """The native cycle found a non-finite z (2) or τ (3): the Python law's errors."""
+    scale = ctrl._scale_now
+    if status == 2:
+        raise ctrl._refuse(blend0, scale, nonfinite_block("update", ctrl._zf, _z_names()))
+    rnea = np.asarray(ctrl._native.rnea_tau())
+    raise ctrl._refuse(blend0, scale, InvalidStateError(
+        "tau", f"non-finite torque {ctrl._tau} from the task force F = {ctrl._force} [N] and "
+        f"rnea = {rnea} [N·m]: the gains times the errors overflow; check the "
+        "impedance and compensator gains"))
+
+
+def _z_names() -> tuple[str, ...]:
+    from controller.law import _Z_NAMES
+
+    return _Z_NAMES
