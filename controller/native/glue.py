@@ -1,7 +1,8 @@
 """The glue between :class:`~controller.law.ImpedanceController` and its native cycle.
 
 :func:`attach` hands the controller's own numpy buffers to a ``Native`` object of the extension
-and makes the native ``step`` the controller's ``update``: one call from Python, the input checks,
+and makes the native ``step`` the controller's ``update`` (a METH_FASTCALL builtin bound to the
+native object: no binding dispatcher in the call): one call from Python, the input checks,
 the cycle, the bookkeeping (``saturated``, ``cycles``, the mode ramp's ``_blend``) in C++, the
 preallocated read-only torque view returned. The controller's class becomes
 :class:`NativeImpedanceController`, whose ``saturated``, ``cycles``, ``_blend`` and ``_ready`` are
@@ -114,7 +115,7 @@ def attach(ctrl: ImpedanceController, warned: set[str]) -> None:
     for k, value in state.items():
         setattr(c, k, value)
     c.backend = "native"
-    c.update = nat.step  # type: ignore[method-assign]
+    c.update = nat.bound_update()  # type: ignore[method-assign]
 
 
 def _slow(ctrl: ImpedanceController, q: typing.Any, v: typing.Any, wrench: typing.Any,

@@ -399,6 +399,51 @@ static PyType_Slot native_slots[] = {{Py_tp_traverse, (void*)native_traverse},
                                      {Py_tp_clear, (void*)native_clear},
                                      {0, nullptr}};
 
+// `update` as a plain CPython METH_FASTCALL function bound to the Native object (the controller's
+// `update` attribute): the leanest call CPython has, no binding dispatcher in between.
+static PyObject* native_update(PyObject* self, PyObject* const* args, Py_ssize_t nargs,
+                               PyObject* kwnames) {
+  static const char* names[4] = {"q", "v", "wrench", "dt"};
+  PyObject* a[4] = {nullptr, nullptr, nullptr, nullptr};
+  const Py_ssize_t nkw = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+  if (nargs > 4) {
+    PyErr_Format(PyExc_TypeError, "update() takes 4 arguments (q, v, wrench, dt), %zd given",
+                 nargs);
+    return nullptr;
+  }
+  for (Py_ssize_t i = 0; i < nargs; ++i) a[i] = args[i];
+  for (Py_ssize_t k = 0; k < nkw; ++k) {
+    const char* key = PyUnicode_AsUTF8(PyTuple_GET_ITEM(kwnames, k));
+    int slot = -1;
+    for (int j = 0; key && j < 4; ++j)
+      if (std::strcmp(key, names[j]) == 0) slot = j;
+    if (slot < 0 || a[slot] != nullptr) {
+      PyErr_Format(PyExc_TypeError, "update() got an unexpected or repeated argument %R",
+                   PyTuple_GET_ITEM(kwnames, k));
+      return nullptr;
+    }
+    a[slot] = args[nargs + k];
+  }
+  for (int j = 0; j < 4; ++j)
+    if (a[j] == nullptr) {
+      PyErr_Format(PyExc_TypeError, "update() missing argument '%s'", names[j]);
+      return nullptr;
+    }
+  try {
+    return nb::inst_ptr<Native>(self)->step(a[0], a[1], a[2], a[3]).release().ptr();
+  } catch (nb::python_error& e) {
+    e.restore();
+  } catch (const std::exception& e) {
+    PyErr_SetString(PyExc_RuntimeError, e.what());
+  }
+  return nullptr;
+}
+
+static PyMethodDef native_update_def = {
+    "update", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(native_update)),
+    METH_FASTCALL | METH_KEYWORDS,
+    "update(q, v, wrench, dt): ImpedanceController.update on the native cycle."};
+
 static int numpy_api() { return _import_array(); }
 
 NB_MODULE(_impedance_native, mod) {
@@ -412,6 +457,10 @@ NB_MODULE(_impedance_native, mod) {
       .def("update", &Native::update)
       .def("checked_update", &Native::checked_update)
       .def("step", &Native::step)
+      .def("bound_update",
+           [](nb::handle self) {
+             return nb::steal(PyCFunction_NewEx(&native_update_def, self.ptr(), nullptr));
+           })
       .def("checked_step", &Native::checked_step)
       .def("set_glue", &Native::set_glue)
       .def("set_checks", &Native::set_checks)
