@@ -74,7 +74,6 @@ from controller.validation.design import (  # noqa: F401  (the old names of benc
     URDF_FRICTION_SCALE,
     Setup,
     _controller,
-    _non_singular_home,
     controller_for,
     design,
     friction_band,

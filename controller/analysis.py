@@ -4,18 +4,33 @@ The acceleration feedback of eq. 2 (``M̂ â`` with â estimated from past sampl
 its own (SPEC §2): with â_k = a_(k−1) and an exact model its iteration matrix is
 ``I − M⁻¹ Jᵀ M_o J``, stable while the target inertia stays under twice the endpoint's
 effective mass Λ = (J M⁻¹ Jᵀ)⁻¹, and marginal (eigenvalue 1) in every direction the task does
-not see. The controller's estimator filter and the actuator lag change this, so check the arm
-you have: :func:`acceleration_loop_radius` at a configuration, :func:`stable_target_inertia`
-for the largest safe M_o by halving. Λ is inverted here — for analysis, never in the law.
+not see. The controller's estimator filter and the actuator lag change this.
+
+That loop alone is not the verdict. The impedance and the compensator feed the arm's velocity
+and position back through the same physical endpoint mass Λ: above the filter's and the lag's
+bandwidth the arm no longer feels M_o but Λ, and ``(B_o + K_v) dt / Λ`` near one drives it
+unstable however stable the acceleration loop is (finger_edu: M_o = 2 kg on Λ = 0.03–0.1 kg,
+acceleration loop ρ 0.83, closed loop ρ > 1, diverging within 150 ms). :func:`closed_loop_matrix`
+is the whole cycle linearised about a configuration at rest — the plant (its own inertia,
+armature and gravity stiffness, viscous friction) integrated exactly over the control period
+with the torque held, the actuator lag, the acceleration estimator, every term of the law in
+effect for the mode (M̂â, ĝ, the impedance, the compensator with its integral, joint damping and
+posture) — and :func:`closed_loop_radius` its spectral radius, the one to trust:
+:func:`stability` for a controller as built, :func:`stable_design` for the design rule.
+Coulomb friction, saturation and the sensor noise are left out (they do not destabilise a
+loop that is stable without them; friction can hide an unstable one). Λ is inverted here — for
+analysis, never in the law.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
+import scipy.linalg
 
 from controller.allocation import compute_minverse
 from controller.robots import Robot
@@ -156,3 +171,244 @@ def stable_target_inertia(
             return m_o
         m_o *= 0.5
     raise ValueError(f"{robot.name}: no stable target inertia within {halvings} halvings")
+
+
+def _discrete_plant(M_plant: np.ndarray, K_plant: np.ndarray, D_plant: np.ndarray, dt: float,
+                    lag_hz: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(A_d, B_d) of the linearised plant over one period with the command held (exact ZOH).
+
+    State ``(δq, v, τ_a)`` (``(δq, v)`` without a lag): ``M a = τ_a − K δq − D v``,
+    ``τ̇_a = ω (τ_cmd − τ_a)`` with ``ω = 2π f_lag``.
+    """
+    nv = M_plant.shape[0]
+    Minv = np.linalg.inv(M_plant)
+    z, eye = np.zeros((nv, nv)), np.eye(nv)
+    if lag_hz is None:
+        A = np.block([[z, eye], [-Minv @ K_plant, -Minv @ D_plant]])
+        B = np.vstack([z, Minv])
+    else:
+        w = 2.0 * math.pi * lag_hz
+        A = np.block([[z, eye, z], [-Minv @ K_plant, -Minv @ D_plant, Minv], [z, z, -w * eye]])
+        B = np.vstack([z, z, w * eye])
+    ns = A.shape[0]
+    aug = np.zeros((ns + nv, ns + nv))
+    aug[:ns, :ns], aug[:ns, ns:] = A, B
+    E = scipy.linalg.expm(aug * dt)
+    return E[:ns, :ns], E[:ns, ns:]
+
+
+def closed_loop_matrix(
+    M_hat: np.ndarray,
+    J: np.ndarray,
+    impedance: tuple[np.ndarray, np.ndarray, np.ndarray],
+    compensator: tuple[np.ndarray, np.ndarray, np.ndarray],
+    dt: float,
+    *,
+    M_plant: np.ndarray | None = None,
+    gravity_stiffness_hat: np.ndarray | None = None,
+    gravity_stiffness_plant: np.ndarray | None = None,
+    plant_damping: np.ndarray | None = None,
+    joint_damping: np.ndarray | None = None,
+    posture_stiffness: np.ndarray | None = None,
+    filter_hz: float | None = 40.0,
+    lag_hz: float | None = 20.0,
+) -> np.ndarray:
+    """Iteration matrix of the whole control cycle, linearised about a configuration at rest.
+
+    The controller of :class:`controller.ImpedanceController` (``update`` then the plant for
+    ``dt`` with the torque held), to first order in ``(δq, v)`` with no sensed force (the
+    virtual reference X_m is driven by F_e alone, so it is not part of the loop)::
+
+        â_k = (1 − α) â_(k−1) + (α/dt)(v_k − v_(k−1))                 the estimator
+        I_k = I_(k−1) − dt J δq_k                                      ∫(X_m − X), updated first
+        τ_k = (M̂ − Jᵀ M_o J) â_k + (Ĝ − Jᵀ (K_o + K_p) J − K_q) δq_k
+              − (Jᵀ (B_o + K_v) J + D) v_k + Jᵀ K_i I_k
+        plant: M a = τ_a − G δq − D_p v,  τ̇_a = ω (τ_k − τ_a) over [k dt, (k+1) dt]
+
+    (Ĝ, G: the gravity stiffness ∂g/∂q of the model and of the plant). With ``K = B = 0``,
+    no compensator and no lag this reduces to SPEC §2's ``I − M⁻¹ Jᵀ M_o J`` on â.
+
+    Args:
+        M_hat: The controller's joint inertia (nv, nv) [kg·m²].
+        J: Task Jacobian (n, nv), world-aligned rows of the task.
+        impedance: (M_o, B_o, K_o) per task row, each (n,).
+        compensator: (K_p, K_v, K_i) in effect per task row, each (n,); zeros: conventional.
+        dt: Control period [s].
+        M_plant: The plant's joint inertia (armature, mass error); default ``M_hat``.
+        gravity_stiffness_hat: Ĝ = ∂ĝ/∂q of the model (nv, nv); default zero.
+        gravity_stiffness_plant: G = ∂g/∂q of the plant; default ``gravity_stiffness_hat``.
+        plant_damping: The plant's viscous joint friction (nv,) [N·m·s/rad]; default zero.
+        joint_damping: The law's joint damping D (nv,).
+        posture_stiffness: The law's posture stiffness K_q (nv,).
+        filter_hz: The acceleration filter's cut-off [Hz]; ``None``: â_k = (v_k − v_(k−1))/dt.
+        lag_hz: The actuator's torque bandwidth [Hz]; ``None``: ideal actuator.
+
+    Returns:
+        The square matrix acting on ``(δq, v, τ_a, â, v_prev, I)`` (τ_a without a lag, I
+        without an integral term).
+    """
+    nv = M_hat.shape[0]
+    m_o, b_o, k_o = (np.asarray(g, dtype=float) for g in impedance)
+    kp, kv, ki = (np.asarray(g, dtype=float) for g in compensator)
+    zero = np.zeros((nv, nv))
+    M_p = M_hat if M_plant is None else M_plant
+    G_hat = zero if gravity_stiffness_hat is None else gravity_stiffness_hat
+    G_p = G_hat if gravity_stiffness_plant is None else gravity_stiffness_plant
+    D_p = np.diag(np.zeros(nv) if plant_damping is None else np.asarray(plant_damping, float))
+    D = np.zeros(nv) if joint_damping is None else np.asarray(joint_damping, dtype=float)
+    K_q = np.zeros(nv) if posture_stiffness is None else np.asarray(posture_stiffness, dtype=float)
+
+    Ad, Bd = _discrete_plant(M_p, G_p, D_p, dt, lag_hz)
+    ns = Ad.shape[0]
+    n = J.shape[0]
+    with_int = bool(np.any(ki > 0.0))
+    ni = n if with_int else 0
+    size = ns + 2 * nv + ni
+    # Rows of the sampled quantities as maps of the closed-loop state x_k.
+    iq, iv = slice(0, nv), slice(nv, 2 * nv)
+    ia, ivp, ii = slice(ns, ns + nv), slice(ns + nv, ns + 2 * nv), slice(ns + 2 * nv, size)
+    alpha = 1.0 if filter_hz is None else 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
+    S_a = np.zeros((nv, size))  # â_k
+    S_a[:, iv] = (alpha / dt) * np.eye(nv)
+    S_a[:, ia] = (1.0 - alpha) * np.eye(nv)
+    S_a[:, ivp] = -(alpha / dt) * np.eye(nv)
+    S_i = np.zeros((ni, size))  # I_k
+    if with_int:
+        S_i[:, iq] = -dt * J
+        S_i[:, ii] = np.eye(n)
+    # τ_k = K_a â_k + K_x δq_k + K_v v_k + K_i I_k
+    K_a = M_hat - J.T @ (m_o[:, None] * J)
+    K_x = G_hat - J.T @ ((k_o + kp)[:, None] * J) - np.diag(K_q)
+    K_v = -J.T @ ((b_o + kv)[:, None] * J) - np.diag(D)
+    T = K_a @ S_a
+    T[:, iq] += K_x
+    T[:, iv] += K_v
+    if with_int:
+        T += (J.T * ki) @ S_i
+    A = np.zeros((size, size))
+    A[:ns, :ns] = Ad
+    A[:ns] += Bd @ T
+    A[ia] = S_a
+    A[ivp, iv] = np.eye(nv)
+    if with_int:
+        A[ii] = S_i
+    return A
+
+
+def closed_loop_radius(*args: Any, **kw: Any) -> float:
+    """Spectral radius of :func:`closed_loop_matrix` (same arguments)."""
+    return float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(*args, **kw)))))
+
+
+@dataclasses.dataclass(frozen=True)
+class Stability:
+    """The linearised closed loop of a controller on a plant at a configuration (:func:`stability`).
+
+    Attributes:
+        radius: Spectral radius ρ of the cycle's iteration matrix: < 1 stable; = 1 marginal
+            (a direction nothing acts on, e.g. the null space of a redundant task without
+            joint damping); > 1 unstable.
+        frequency_hz: Frequency of the slowest-decaying (or fastest-growing) mode [Hz].
+        time_constant_s: Its time to grow or decay by e: ``dt / |ln ρ|`` [s] (inf at ρ = 1).
+        acceleration_radius: The acceleration loop alone (:func:`acceleration_loop_radius`),
+            for comparison: a necessary condition, not a sufficient one.
+    """
+
+    radius: float
+    frequency_hz: float
+    time_constant_s: float
+    acceleration_radius: float
+
+    @property
+    def stable(self) -> bool:
+        return self.radius < 1.0 - 1e-9
+
+
+def _model_terms(model: pin.Model, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M(q) with the model's armature, ∂g/∂q) at q."""
+    data = model.createData()
+    M = mass_matrix(model, data, q)
+    G = pin.computeGeneralizedGravityDerivatives(model, data, q)
+    return M, np.array(G)
+
+
+def stability(
+    ctrl: Any,
+    q: np.ndarray | None = None,
+    *,
+    plant_model: pin.Model | None = None,
+    plant_damping: np.ndarray | None = None,
+    dt: float = 1e-3,
+    lag_hz: float | None = 20.0,
+    mode: str | None = None,
+) -> Stability:
+    """The linearised closed loop of ``ctrl`` (an :class:`~controller.ImpedanceController`).
+
+    Args:
+        ctrl: The controller as built: its model, task, impedance, compensator, acceleration
+            filter, joint damping and posture stiffness.
+        q: Configuration at rest (default: the robot's home).
+        plant_model: The plant's model (its masses, armature); default: the controller's
+            (an exact model). :attr:`rt.sim.SimulatedArm.model` is the simulator's.
+        plant_damping: The plant's viscous joint friction (nv,); default none (conservative).
+        dt: Control period [s].
+        lag_hz: The actuator's torque bandwidth [Hz] (the simulator's: 20 Hz); ``None``: ideal.
+        mode: Compensator mode to analyse (default: ``ctrl.mode``).
+
+    Returns:
+        :class:`Stability`.
+    """
+    return stability_of(
+        ctrl.robot, ctrl.task, ctrl.impedance, ctrl.compensator, ctrl.mode if mode is None else mode,
+        q, joint_damping=ctrl.joint_damping, posture_stiffness=ctrl.posture_stiffness,
+        filter_hz=ctrl.acceleration_filter_hz, plant_model=plant_model,
+        plant_damping=plant_damping, dt=dt, lag_hz=lag_hz)
+
+
+def stability_of(
+    robot: Robot,
+    task: TaskSpace,
+    impedance: Any,
+    compensator: Any,
+    mode: str,
+    q: np.ndarray | None = None,
+    *,
+    joint_damping: np.ndarray | None = None,
+    posture_stiffness: np.ndarray | None = None,
+    filter_hz: float | None = 40.0,
+    plant_model: pin.Model | None = None,
+    plant_damping: np.ndarray | None = None,
+    dt: float = 1e-3,
+    lag_hz: float | None = 20.0,
+) -> Stability:
+    """:func:`stability` from the controller's parts, before building it (a design search).
+
+    Args:
+        robot: The controller's model.
+        task: The task space.
+        impedance: :class:`~controller.TargetImpedance` (broadcast to the task).
+        compensator: :class:`~controller.CompensatorGains`.
+        mode: ``conventional``, ``pd`` or ``pid``.
+        q, plant_model, plant_damping, dt, lag_hz: As :func:`stability`.
+        joint_damping, posture_stiffness, filter_hz: The law's options of the same names.
+    """
+    q = robot.q_home if q is None else np.asarray(q, dtype=float)
+    model = robot.model
+    M_hat, G_hat = _model_terms(model, q)
+    M_p, G_p = (M_hat, G_hat) if plant_model is None else _model_terms(plant_model, q)
+    J = _jacobian(model, model.createData(), q, robot.frame_id)[task.rows]
+    n = task.dim
+    imp = [np.broadcast_to(np.asarray(g, dtype=float), (n,))
+           for g in (impedance.inertia, impedance.damping, impedance.stiffness)]
+    comp = [np.broadcast_to(np.asarray(g, dtype=float), (n,)) for g in compensator.for_mode(mode)]
+    A = closed_loop_matrix(
+        M_hat, J, tuple(imp), tuple(comp), dt, M_plant=M_p, gravity_stiffness_hat=G_hat,
+        gravity_stiffness_plant=G_p, plant_damping=plant_damping, joint_damping=joint_damping,
+        posture_stiffness=posture_stiffness, filter_hz=filter_hz, lag_hz=lag_hz)
+    lam = np.linalg.eigvals(A)
+    k = int(np.argmax(np.abs(lam)))
+    rho = float(abs(lam[k]))
+    freq = abs(float(np.angle(lam[k]))) / (2.0 * math.pi * dt)
+    tc = math.inf if abs(math.log(rho)) < 1e-15 else dt / abs(math.log(rho))
+    acc = acceleration_loop_radius(M_hat, M_p, J, imp[0], dt, filter_hz=filter_hz, lag_hz=lag_hz)
+    return Stability(radius=rho, frequency_hz=freq, time_constant_s=tc, acceleration_radius=acc)

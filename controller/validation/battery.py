@@ -486,6 +486,13 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
         rec["torque"] = {k: v for k, v in feasible.items() if not k.endswith("_text")}
         rec["wall_s"] = time.perf_counter() - t0
         return rec
+    if setup.stability is not None and not setup.stability.stable:
+        st = setup.stability
+        return _failed_record(
+            job, None, "refused", f"no stable gains: every candidate's linearised closed loop "
+            f"is unstable on the design plant (best: {setup.gain_rule}, ρ = {st.radius:.5f} at "
+            f"{st.frequency_hz:.1f} Hz; controller.analysis.stability)", robot=robot,
+            status="refused")
     if job.plant == "mujoco":  # refused by the MuJoCo plant before any run (its model check)
         try:
             plant_for(robot, setup, job.variant, job.seed, plant="mujoco")
@@ -613,6 +620,7 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
         "nv": robot.nv,
         "task_dim": setup.task.dim,
         "task": str(setup.task),
+        "task_reason": setup.task_reason,
         "stable": stable,
         "stiffness_error_pct": stiff,
         "stiffness_error_true_pct": pid["hold_force"].get("stiffness_error_true_pct"),
@@ -631,6 +639,10 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
             "stiffness": setup.impedance.stiffness.tolist(),
             "damping": setup.impedance.damping.tolist(),
             "mu_max": setup.mu_max,
+            "gain_rule": setup.gain_rule,
+            "closed_loop_radius": None if setup.stability is None else setup.stability.radius,
+            "closed_loop_frequency_hz": (None if setup.stability is None
+                                         else setup.stability.frequency_hz),
             "joint_damping": setup.joint_damping.tolist(),
             "posture_stiffness": setup.posture_stiffness.tolist(),
             "force_n": setup.force.tolist(),

@@ -30,9 +30,10 @@ import numpy as np
 import pinocchio as pin
 
 from controller import CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace
-from controller.analysis import _jacobian, mass_matrix, stable_target_inertia, task_inertia
+from controller.analysis import Stability, _jacobian, mass_matrix, stability_of, task_inertia
 from controller.errors import ConfigError
 from controller.robots import URDF_DIR
+from controller.task import task_fit
 from controller.variants import apply_variant, scale_link_masses
 from rt.sim import PlantConfig, SimulatedArm
 
@@ -71,6 +72,11 @@ class Setup:
         q_singular: The singular configuration approached.
         armature: The plant's reflected rotor inertia [kg·m²], (nv,).
         mu_max: Largest eigenvalue μ of Λ̂⁻¹ M_o at home (SPEC §2), for the report.
+        task_reason: Why this task (:func:`controller.task.task_fit`), one sentence.
+        gain_rule: Which candidate of :func:`stable_gains` the gains come from (one line).
+        stability: The linearised closed loop of the least stable mode on the design plant
+            (:func:`controller.analysis.stability_of`); ``stability.stable`` False when no
+            candidate is stable (the battery refuses the arm).
     """
 
     task: TaskSpace
@@ -87,6 +93,9 @@ class Setup:
     q_singular: np.ndarray
     armature: np.ndarray
     mu_max: float
+    gain_rule: str = ""
+    stability: Stability | None = None
+    task_reason: str = ""
 
 
 #: Nominal target impedance (the paper's vertical axis: 2.0 kg, 1.0 Hz, ζ 0.4) and rotational
@@ -123,14 +132,9 @@ FRICTION_MARGIN = 2.0
 
 
 def task_for(robot: Robot) -> TaskSpace:
-    """6-D pose for ≥ 6 joints; otherwise position on the world axes the arm moves most."""
-    if robot.nv >= 6:
-        return TaskSpace.pose()
-    J = _jacobian(robot.model, robot.model.createData(), robot.q_home, robot.frame_id)[:3]
-    rank = int(np.linalg.matrix_rank(J, tol=1e-6))
-    k = min(3, rank)
-    order = np.argsort(-np.linalg.norm(J, axis=1))[:k]
-    return TaskSpace(tuple(sorted(int(i) for i in order)))
+    """The task that fits the chain at home (:func:`controller.task.task_for`): a 6-D pose where
+    the chain can hold one, else position on the world axes it moves."""
+    return task_fit(robot).task
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
@@ -139,10 +143,10 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     The gains depend on the nominal model only; the battery's disturbances also on the plant's
     friction (``variant``: :data:`controller.variants.VARIANTS`), see :func:`friction_band`.
 
-    * M_o: the paper's 2.0 kg (0.05 kg·m² rotational), halved until the acceleration loop of
-      :func:`acceleration_loop_matrix` (nominal plant, the controller's 40 Hz filter, a 20 Hz
-      lag) has no eigenvalue outside the unit circle at home; K_o, B_o from 1.0 Hz, ζ 0.4; the
-      compensator from 2.0 Hz, ζ 0.7 (the paper's).
+    * M_o, K_o, B_o, the compensator, the joint damping: the first candidate of
+      :func:`stable_gains` whose linearised closed loop (every mode, the design plant of
+      :func:`design_plant_model`) is stable — the paper's 2.0 kg (0.05 kg·m² rotational) at
+      1.0 Hz, ζ 0.4, compensator 2.0 Hz, ζ 0.7 where it is.
     * The PID integral bound: the task force that takes the weakest joint to its limit at the
       reach, so the integrator can hold a real payload but never winds up past saturation.
     * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii (2π·0.2 Hz)²`` and
@@ -152,37 +156,41 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     model = robot.model
     data = model.createData()
     q = robot.q_home
-    task = task_for(robot)
-    rows = task.rows
-    n = task.dim
-    Lam = task_inertia(model, q, robot.frame_id, rows)
-    m_o = np.array([NOMINAL_INERTIA_KG] * task.n_position + [NOMINAL_INERTIA_ROT] * (n - task.n_position))
-    # Halve M_o until the discrete acceleration loop (filter + lag, nominal plant) has no
-    # eigenvalue outside the unit circle; marginal ones (|λ| = 1, the null space) are left to
-    # the joint damping and posture term.
-    m_o = stable_target_inertia(robot, task, m_o, q, dt=CONTROL_DT)
-    mu = float(np.max(np.linalg.eigvals(np.linalg.solve(Lam, np.diag(m_o))).real))
-    imp = TargetImpedance.from_frequency(m_o, IMPEDANCE_HZ, IMPEDANCE_ZETA)
-
+    fit = task_fit(robot)
+    task, task_reason = fit.task, fit.reason
+    M = mass_matrix(model, data, q)
+    nv = model.nv
+    if robot.urdf_path.resolve().parent == URDF_DIR:  # the project's arms (artra2, artra3)
+        armature = np.full(nv, 0.04)  # SPEC §4: rotor 2.5e-5 kg·m² × 40²
+    else:
+        armature = np.maximum(ARMATURE_FRACTION * np.diag(M), 1e-5)
     pin.framesForwardKinematics(model, data, q)
     p_ee = data.oMf[robot.frame_id].translation.copy()
     first = int(np.flatnonzero(np.array(model.nvs[1:]) > 0)[0]) + 1
     reach = float(np.linalg.norm(p_ee - data.oMi[first].translation))
     reach = max(reach, 0.05)
     f_lim = float(np.min(robot.torque_limit)) / reach
-    lim = np.full(n, f_lim)
-    lim[task.n_position:] = float(np.min(robot.torque_limit))
-    comp = CompensatorGains.design(imp, frequency_hz=COMPENSATOR_HZ,
-                                   damping_ratio=COMPENSATOR_ZETA, integral_limit=lim)
+    plant_model = design_plant_model(robot, armature)
 
-    M = mass_matrix(model, data, q)
-    nv = model.nv
-    if nv > n:
-        k_q = np.diag(M) * (2.0 * math.pi * POSTURE_HZ) ** 2
-        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * DAMPING_HZ) * np.diag(M)
-    else:
-        k_q = np.zeros(nv)
-        d_q = np.zeros(nv)
+    def limits(t: TaskSpace) -> np.ndarray:
+        lim = np.full(t.dim, f_lim)
+        lim[t.n_position:] = float(np.min(robot.torque_limit))
+        return lim
+
+    gains = stable_gains(robot, task, plant_model, limits(task))
+    if not gains.stability.stable and task.orientation:
+        # No gains hold the pose (a wrist far lighter than the gravity stiffness it carries:
+        # TIAGo's 4e-6 kg·m²): the position task, orientation left to the null-space terms.
+        position = TaskSpace.position("xyz")
+        alt = stable_gains(robot, position, plant_model, limits(position))
+        if alt.stability.stable:
+            task_reason += (f"; no stable gains hold the pose (best ρ {gains.stability.radius:.4f} "
+                            f"at {gains.stability.frequency_hz:.0f} Hz): position xyz instead")
+            task, gains = position, alt
+    rows = task.rows
+    imp, comp, d_q, k_q = gains.impedance, gains.compensator, gains.joint_damping, gains.posture
+    Lam = task_inertia(model, q, robot.frame_id, rows)
+    mu = float(np.max(np.linalg.eigvals(np.linalg.solve(Lam, np.diag(imp.inertia))).real))
 
     pos_axes = task.position_axes
     force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
@@ -198,16 +206,144 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
         stroke[ax] = a / math.sqrt(min(2, len(pos_axes)))
-    if robot.urdf_path.resolve().parent == URDF_DIR:  # the project's arms (artra2, artra3)
-        armature = np.full(nv, 0.04)  # SPEC §4: rotor 2.5e-5 kg·m² × 40²
-    else:
-        armature = np.maximum(ARMATURE_FRACTION * np.diag(M), 1e-5)
     return Setup(
         task=task, impedance=imp, compensator=comp, joint_damping=d_q, posture_stiffness=k_q,
         reach=reach, force=force, force_axis=force_row, hold_disturbance=hold_disturbance,
         friction_band=band, stroke=stroke,
         q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
+        gain_rule=gains.rule, stability=gains.stability, task_reason=task_reason,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class Gains:
+    """One candidate of :func:`stable_gains` and its closed loop on the design plant."""
+
+    impedance: TargetImpedance
+    compensator: CompensatorGains
+    joint_damping: np.ndarray
+    posture: np.ndarray
+    rule: str
+    stability: Stability
+
+
+#: Stable means every mode's spectral radius below this (a decay time under 100 control
+#: periods × 1000: slower "stable" modes are drift to a user).
+STABLE_RADIUS = 1.0 - 1e-5
+#: Halvings of the paper's target inertia tried before the task-inertia candidates.
+PAPER_HALVINGS = 6
+#: Task-inertia candidates: M_o,i = c / (J M̂⁻¹ Jᵀ)_ii, natural frequency f (compensator 2 f).
+TASK_INERTIA_FRACTIONS = (1.0, 0.5, 0.25)
+TASK_INERTIA_HZ = (1.0, 2.0)
+
+
+def design_plant_model(robot: Robot, armature: np.ndarray) -> pin.Model:
+    """The plant the gains are checked on: the battery's nominal plant without its friction.
+
+    Link masses × :data:`PLANT_MASS_SCALE` and the armature; the 20 Hz lag is the analysis's.
+    Friction is left out: it damps, and a loop that is only stable with it is not stable.
+    """
+    model = scale_link_masses(robot, PLANT_MASS_SCALE).model
+    model.armature = np.asarray(armature, dtype=float).copy()
+    return model
+
+
+#: The target stiffness of each task axis is at least this fraction of the gravity stiffness
+#: the axis carries (:func:`gravity_stiffness_floor`): a plant 20 % heavier than its model
+#: (``mass_plus20``) is then still held with a 2× margin; softer, the arm drifts away from
+#: home at 0 Hz (a real eigenvalue above 1).
+GRAVITY_STIFFNESS_MARGIN = 0.4
+
+
+def gravity_stiffness_floor(robot: Robot, task: TaskSpace, M: np.ndarray) -> np.ndarray:
+    """Per task axis, ``GRAVITY_STIFFNESS_MARGIN × (J̄ᵀ |Ĝ| J̄)_ii`` [N/m, N·m/rad].
+
+    Ĝ = ∂ĝ/∂q at home (symmetric: the Hessian of the potential), |Ĝ| its absolute value
+    (eigenvalues' magnitudes), J̄ = M⁻¹ Jᵀ Λ the dynamically consistent map from task to joint
+    motion: the gravity stiffness an axis would feel if gravity were wrong by 100 %. Analysis
+    only (Λ is inverted here, never in the law).
+    """
+    model = robot.model
+    data = model.createData()
+    q = robot.q_home
+    G = np.array(pin.computeGeneralizedGravityDerivatives(model, data, q))
+    w, V = np.linalg.eigh(0.5 * (G + G.T))
+    G_abs = (V * np.abs(w)) @ V.T
+    J = _jacobian(model, data, q, robot.frame_id)[task.rows]
+    MinvJt = np.linalg.solve(M, J.T)
+    J_bar = MinvJt @ np.linalg.inv(J @ MinvJt)
+    return GRAVITY_STIFFNESS_MARGIN * np.diag(J_bar.T @ G_abs @ J_bar)
+
+
+def _impedance(m_o: np.ndarray, hz: float, floor: np.ndarray) -> TargetImpedance:
+    """M_o at ``hz`` and ζ :data:`IMPEDANCE_ZETA`, the stiffness raised to ``floor`` where it
+    is below (that axis then rings faster, with the same ζ)."""
+    k = np.maximum(m_o * (2.0 * math.pi * hz) ** 2, floor)
+    return TargetImpedance(inertia=m_o, damping=2.0 * IMPEDANCE_ZETA * np.sqrt(k * m_o),
+                           stiffness=k)
+
+
+def _candidates(robot: Robot, task: TaskSpace, M: np.ndarray):  # noqa: ANN202 (generator)
+    """(rule, M_o, natural frequency [Hz], damp every joint, raise the stiffness to the gravity
+    floor) in the order :func:`stable_gains` tries them: each inertia first as it is, then with
+    the floor (a stiffer axis the loop may not need)."""
+    n_pos = task.n_position
+    paper = np.array([NOMINAL_INERTIA_KG] * n_pos + [NOMINAL_INERTIA_ROT] * (task.dim - n_pos))
+    floored = ", stiffness raised to the gravity floor"
+    for k in range(PAPER_HALVINGS + 1):
+        rule = "the paper's target inertia" + (f" / {2 ** k}" if k else "")
+        yield rule, paper / 2 ** k, IMPEDANCE_HZ, False, False
+        yield rule + floored, paper / 2 ** k, IMPEDANCE_HZ, False, True
+    J = _jacobian(robot.model, robot.model.createData(), robot.q_home, robot.frame_id)[task.rows]
+    axis_mass = 1.0 / np.diag(J @ np.linalg.solve(M, J.T))  # each axis with the others free
+    for hz in TASK_INERTIA_HZ:
+        for c in TASK_INERTIA_FRACTIONS:
+            rule = f"{c:g} × the task's own inertia 1/(J M⁻¹ Jᵀ)_ii, {hz:g} Hz, joint damping"
+            yield rule, c * axis_mass, hz, True, False
+            yield rule + floored, c * axis_mass, hz, True, True
+
+
+def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit: np.ndarray
+                 ) -> Gains:
+    """The first candidate gains whose linearised closed loop is stable in every mode.
+
+    Candidates, in order (:func:`_candidates`): the paper's target inertia (2.0 kg, 0.05 kg·m²)
+    halved up to :data:`PAPER_HALVINGS` times, at 1.0 Hz, ζ 0.4 — the rule until issue 11,
+    which judged the acceleration loop alone; then, where a 6-D task's inertia is too
+    anisotropic for any scale of it (UR3, Kinova, xArm7: Λ's eigenvalues span 3–4 decades, and
+    the wrist's rotational inertia is 1e-3 kg·m² against the paper's 0.05), a target inertia
+    from the arm's own task inertia per axis and joint damping on every joint (the delayed
+    acceleration feedback cancels inertia a little late, a negative damping that joint damping
+    pays for). Each candidate is judged by :func:`controller.analysis.stability_of` on
+    ``plant`` with the 20 Hz lag, in the three modes; the least stable mode's figure is kept.
+    Without a stable candidate, the least unstable one is returned with ``stability.stable``
+    False.
+    """
+    M = mass_matrix(robot.model, robot.model.createData(), robot.q_home)
+    nv = robot.nv
+    redundant = nv > task.dim
+    best: Gains | None = None
+    floor = gravity_stiffness_floor(robot, task, M)
+    for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M):
+        imp = _impedance(m_o, hz, floor if floored else np.zeros(task.dim))
+        comp = CompensatorGains.design(imp, frequency_hz=(COMPENSATOR_HZ / IMPEDANCE_HZ)
+                                       * imp.natural_frequency_hz,
+                                       damping_ratio=COMPENSATOR_ZETA,
+                                       integral_limit=integral_limit)
+        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * DAMPING_HZ) * np.diag(M)
+        if not (redundant or damp_all):
+            d_q = np.zeros(nv)
+        k_q = np.diag(M) * (2.0 * math.pi * POSTURE_HZ) ** 2 if redundant else np.zeros(nv)
+        worst = max((stability_of(robot, task, imp, comp, mode, joint_damping=d_q,
+                                  posture_stiffness=k_q, plant_model=plant, dt=CONTROL_DT)
+                     for mode in ("conventional", "pd", "pid")), key=lambda st: st.radius)
+        gains = Gains(imp, comp, d_q, k_q, rule, worst)
+        if worst.radius < STABLE_RADIUS:
+            return gains
+        if best is None or worst.radius < best.stability.radius:
+            best = gains
+    assert best is not None
+    return best
 
 
 def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> np.ndarray:
@@ -238,20 +374,6 @@ def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> 
             if c < best - 1e-9 or (abs(c - best) <= 1e-9 and abs(dq) < 1e-12):
                 best, best_q = c, q
     return best_q
-
-
-def _non_singular_home(robot: Robot) -> np.ndarray:
-    """For a user URDF: a configuration away from the neutral one's typical singularities."""
-    model = robot.model
-    q = pin.neutral(model)
-    step = np.full(model.nv, 0.4)
-    step[::2] *= -1.0
-    q = pin.integrate(model, q, step)
-    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
-    if model.nq == model.nv:
-        finite = np.isfinite(lo) & np.isfinite(hi)
-        q[finite] = np.clip(q[finite], lo[finite] + 0.05, hi[finite] - 0.05)
-    return q
 
 
 def plant_friction(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
