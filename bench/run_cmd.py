@@ -305,7 +305,12 @@ def main(args: argparse.Namespace) -> int:
         report = run_franka(args)
         print(format_franka(report))
     else:
-        report = run(args)
+        if getattr(args, "loop", "python") == "native":
+            from bench.run_native import run_native
+
+            report = run_native(args)
+        else:
+            report = run(args)
         print(format_report(report))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
@@ -349,6 +354,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the arm server's simulated arm: the project's (rt/sim.py) or MuJoCo's")
     p.add_argument("--overrun", default="skip", choices=("skip", "catch_up"),
                    help="overrun policy of the control loop")
+    p.add_argument("--loop", default="python", choices=("python", "native"),
+                   help="the loop runner: rt.loop.ControlLoop (Python, the full watchdog) or "
+                        "rt.native_loop.NativeLoop (a native thread, no GIL per cycle; its "
+                        "watchdog's checks and stop category 0 only: rt/native_loop.py)")
     p.add_argument("--busy-wait-us", type=nonnegative_float(10_000.0, unit="µs"), default=0.0,
                    help="busy-wait before each deadline [µs]")
     p.add_argument("--fifo", type=int_range(1, 99), default=None, metavar="PRIO",

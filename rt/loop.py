@@ -225,6 +225,21 @@ class ControlLoop:
                 f"overrun={self.schedule.policy.value}, driver={self.driver!r}, "
                 f"watchdog={self.watchdog!r})")
 
+    @staticmethod
+    def native(controller: Any, period_s: float, driver: Any = None, **kwargs: Any) -> Any:
+        """The native loop runner instead of this Python loop: :class:`rt.native_loop.NativeLoop`.
+
+        The fixed-period loop in a native thread (no GIL per cycle) running ``controller``'s
+        native cycle (``backend="native"``) against ``driver`` (a started
+        :class:`rt.shm_driver.ShmDriver`) behind the native watchdog checks; ``run(duration_s=
+        ..., max_cycles=...)`` returns a :class:`LoopResult` as :meth:`run` does. This Python
+        loop stays for Python callbacks and the full watchdog (stop categories 1 and 2, the
+        monitors). Keyword arguments: :class:`rt.native_loop.NativeLoop`'s.
+        """
+        from rt.native_loop import NativeLoop
+
+        return NativeLoop(controller, period_s, driver, **kwargs)
+
     def stop(self) -> None:
         """Ask :meth:`run` to return after the current cycle (safe to call from the callback)."""
         self._stop = True

@@ -108,6 +108,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--seed": (*INTS, str(2**32)),
         "--plant": ("bullet",),
         "--overrun": ("later",),
+        "--loop": ("cuda", ""),
         "--busy-wait-us": (*FLOATS, *NEG, "1e9"),
         "--fifo": (*INTS, "0", "100"),
         "--cpu": (*INTS, "100000"),

@@ -123,6 +123,9 @@ def _slow(ctrl: ImpedanceController, q: typing.Any, v: typing.Any, wrench: typin
     """What the native checks did not take: the Python checks, then the native cycle."""
     if not ctrl._ready:
         raise InvalidStateError("controller", "call reset(q, v) before update()")
+    if ctrl._native.busy:
+        raise InvalidStateError("controller", "a native loop (rt.native_loop.NativeLoop) is "
+                                "running this controller: update() is refused until it ends")
     ctrl._state_check.check(q, v, wrench, dt)
     return typing.cast(np.ndarray, ctrl._native.checked_step(q, v, wrench, dt))
 

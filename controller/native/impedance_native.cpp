@@ -39,6 +39,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <ctime>
 #include <string>
 #include <vector>
 
@@ -71,6 +72,7 @@ struct Native {
   bool unit_parts = false;
   // the controller's bookkeeping (properties of the Python object while the native cycle runs)
   bool ready = false, saturated = false;
+  bool busy = false;  // a native loop (native_loop.hpp) runs this cycle: update goes to the glue
   long long cycles = 0;
   // the glue: the controller (a reference cycle the garbage collector sees: tp_traverse below),
   // its slow path and refusal (module functions), the read-only torque view update returns
@@ -192,7 +194,7 @@ struct Native {
   // read-only torque view returned. Anything the fast checks do not take, and a refused cycle,
   // go to the Python glue (controller/native/glue.py), which raises naming the field.
   nb::object step(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h) {
-    if (!ready) return slow_fn(owner, q_h, v_h, w_h, dt_h);
+    if (!ready || busy) return slow_fn(owner, q_h, v_h, w_h, dt_h);
     const double blend0 = blend;
     const int status = checked_update(q_h, v_h, w_h, dt_h);
     if (status == 4) return slow_fn(owner, q_h, v_h, w_h, dt_h);
@@ -213,6 +215,28 @@ struct Native {
     saturated = status == 1;
     ++cycles;
     return tau_view;
+  }
+
+  // Profiling only (not the hot path): `reps` cycles in a tight C++ loop on one input, as the
+  // C++ floor times itself; returns the median ns per cycle of `blocks` blocks. The state moves
+  // on (call reset afterwards).
+  double time_cycles(nb::handle q_h, nb::handle v_h, nb::handle w_h, double dt, int reps,
+                     int blocks) {
+    std::vector<double> med;
+    for (int b = 0; b < blocks; ++b) {
+      std::vector<int64_t> ns(size_t(reps > 0 ? reps : 1));
+      for (auto& x : ns) {
+        timespec t0, t1;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        checked_update(q_h, v_h, w_h, nb::float_(dt));
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        x = (t1.tv_sec - t0.tv_sec) * 1000000000LL + (t1.tv_nsec - t0.tv_nsec);
+      }
+      std::nth_element(ns.begin(), ns.begin() + ns.size() / 2, ns.end());
+      med.push_back(double(ns[ns.size() / 2]));
+    }
+    std::nth_element(med.begin(), med.begin() + med.size() / 2, med.end());
+    return med[med.size() / 2];
   }
 
   void set_glue(nb::object owner_ref, nb::object slow, nb::object refused, nb::object view) {
@@ -399,6 +423,8 @@ static PyType_Slot native_slots[] = {{Py_tp_traverse, (void*)native_traverse},
                                      {Py_tp_clear, (void*)native_clear},
                                      {0, nullptr}};
 
+#include "native_loop.hpp"
+
 // `update` as a plain CPython METH_FASTCALL function bound to the Native object (the controller's
 // `update` attribute): the leanest call CPython has, no binding dispatcher in between.
 static PyObject* native_update(PyObject* self, PyObject* const* args, Py_ssize_t nargs,
@@ -463,12 +489,15 @@ NB_MODULE(_impedance_native, mod) {
            })
       .def("checked_step", &Native::checked_step)
       .def("set_glue", &Native::set_glue)
+      .def("time_cycles", &Native::time_cycles)
       .def("set_checks", &Native::set_checks)
       .def("rnea_tau", &Native::rnea_tau)
       .def_rw("blend", &Native::blend)
       .def_rw("ready", &Native::ready)
       .def_rw("saturated", &Native::saturated)
       .def_rw("cycles", &Native::cycles)
+      .def_ro("busy", &Native::busy)
       .def_ro("nq", &Native::nq)
       .def_ro("nv", &Native::nv);
+  bind_loop(mod);
 }

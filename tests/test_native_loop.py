@@ -1,0 +1,216 @@
+"""The native loop runner (rt/native_loop.py) against the shared-memory arm server.
+
+No timed asserts: the machine is shared; the watchdog limits are loose where the test is about
+the data path (a loaded core may stall the server for tens of milliseconds), tight where it is
+about the stop.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from controller import native
+from rt.errors import RtConfigError
+from rt.native_loop import (
+    R_CYCLE,
+    R_DEADLINE,
+    R_DONE,
+    R_FLAGS,
+    R_SEQ,
+    R_SKIPPED,
+    R_WAKE,
+    RF_BRAKE,
+    RF_FAULTED,
+    NativeLoop,
+)
+from rt.realtime import RealtimeConfig
+from rt.shm_driver import ArmServerConfig, ShmDriver
+from rt.watchdog import FaultReason
+
+
+@pytest.fixture(scope="module", autouse=True)
+def built():
+    return native.load()
+
+
+def _arm():
+    from bench.run_cmd import make_arm
+
+    return make_arm("artra2", 1.1, 1)
+
+
+class _StallingArm:
+    """The artra2 arm, whose server stops publishing for 1.5 s at its 50th step."""
+
+    def __init__(self) -> None:
+        self._arm = _arm()
+        self._steps = 0
+
+    def step(self, tau, duration):
+        self._steps += 1
+        if self._steps == 50:
+            time.sleep(1.5)
+        return self._arm.step(tau, duration)
+
+    def __getattr__(self, name):
+        return getattr(self._arm, name)
+
+
+def _stalling_arm():
+    return _StallingArm()
+
+
+def _controller():
+    from bench.paper import Experiment
+    from controller import load_robot
+
+    robot = load_robot("artra2")
+    ctrl = Experiment().controller(robot, 0.4, "pid")
+    assert ctrl.backend == "native"
+    return robot, ctrl
+
+
+def _start(drv, ctrl):
+    st = drv.new_state()
+    for _ in range(200):
+        if drv.read(st) and st.seq >= 0:
+            break
+        time.sleep(0.005)
+    ctrl.reset(st.q.copy(), st.v.copy())
+    return st
+
+
+def test_native_loop_holds_the_arm_against_the_server_and_its_records_are_consistent():
+    robot, ctrl = _controller()
+    cfg = ArmServerConfig(period_s=1e-3, max_missed_commands=1000,
+                          torque_limit=tuple(float(x) for x in robot.torque_limit))
+    with ShmDriver(_arm, robot.nq, robot.nv, cfg) as drv:
+        _start(drv, ctrl)
+        seq0 = drv._cmd_seq
+        loop = NativeLoop(ctrl, 1e-3, drv, stale_cycles=1000, max_consecutive_misses=0,
+                          realtime=RealtimeConfig(fifo_priority=80))
+        res = loop.run(duration_s=1.5)
+        endpoint = drv.endpoint.copy()
+        applied = drv.last_command_applied
+        seq1 = drv._cmd_seq
+    assert res.cycles == 1500 and res.stop_reason == "max_cycles"
+    assert not res.faults, res.faults
+    ri = loop.records_i
+    assert len(ri) == res.cycles == res.timing["cycles"]
+    assert res.timing["dropped_records"] == 0
+    np.testing.assert_array_equal(ri[:, R_CYCLE], np.arange(len(ri)))
+    # Absolute deadlines on the period grid, the skipped periods accounted for.
+    steps = np.diff(ri[:, R_DEADLINE]) // loop.period_ns
+    np.testing.assert_array_equal(np.diff(ri[:, R_DEADLINE]) % loop.period_ns, 0)
+    np.testing.assert_array_equal(steps, 1 + ri[:-1, R_SKIPPED])
+    assert np.all(ri[:, R_WAKE] >= ri[:, R_DEADLINE]) and np.all(ri[:, R_DONE] >= ri[:, R_WAKE])
+    assert np.all(np.diff(ri[:, R_SEQ]) >= 0) and ri[-1, R_SEQ] > ri[0, R_SEQ] + 10  # the server stepped alongside
+    assert loop.periods[0] == 0.0 and np.all(loop.periods[1:] > 0)
+    np.testing.assert_allclose(loop.periods[1:], np.diff(ri[:, R_WAKE]) * 1e-9, rtol=0, atol=1e-9)
+    # Every torque finite, within the limits; the driver carries on from the loop's commands.
+    assert np.all(np.isfinite(loop.tau)) and np.all(np.abs(loop.tau) <= robot.torque_limit)
+    assert seq1 == seq0 + res.cycles and 0 < applied <= seq1
+    assert ctrl.cycles == res.cycles and not (ri[:, R_FLAGS] & RF_FAULTED).any()
+    # It held the arm: the endpoint stayed within a few mm of where it started (no load).
+    z = loop.extra[:, 2]
+    assert np.all(np.isfinite(z)) and np.ptp(z) < 0.01, np.ptp(z)
+    assert np.all(np.isfinite(endpoint))
+    assert isinstance(res.realtime.sched_fifo, bool)
+    if not res.realtime.sched_fifo:
+        assert any("SCHED_FIFO" in m for m in res.realtime.messages)
+
+
+def test_a_stale_state_stops_the_arm_with_the_brakes_and_zero_torque():
+    robot, ctrl = _controller()
+    cfg = ArmServerConfig(period_s=1e-3, max_missed_commands=1000,
+                          torque_limit=tuple(float(x) for x in robot.torque_limit))
+    with ShmDriver(_stalling_arm, robot.nq, robot.nv, cfg) as drv:
+        assert drv.has_brakes
+        _start(drv, ctrl)
+        loop = NativeLoop(ctrl, 1e-3, drv, stale_cycles=50, max_consecutive_misses=0)
+        res = loop.run(duration_s=1.2)
+        brake = drv._brake_flag
+    stale = [f for f in res.faults if f.reason is FaultReason.STALE_STATE]
+    assert stale, res.faults
+    f = stale[0]
+    assert "stuck" in f.detail
+    assert res.faults[0] is f  # the first fault
+    ri = loop.records_i
+    after = ri[:, R_CYCLE] >= f.cycle
+    assert after.any() and np.all(ri[after, R_FLAGS] & RF_FAULTED)
+    assert np.all(ri[after, R_FLAGS] & RF_BRAKE)
+    np.testing.assert_array_equal(loop.tau[after], 0.0)  # category 0: brakes and no torque
+    assert not np.any(ri[~after, R_FLAGS] & RF_FAULTED)
+    assert brake != 0  # handed back to the driver: its next commands keep the brakes
+
+
+def test_a_replayed_sequence_runs_the_cycle_as_update_does():
+    robot, ctrl = _controller()
+    rng = np.random.default_rng(4)
+    n = 300
+    q = robot.q_home + rng.normal(0.0, 0.01, (n, robot.nq))
+    v = rng.normal(0.0, 0.05, (n, robot.nv))
+    w = rng.normal(0.0, 2.0, (n, 6))
+    ctrl.reset(q[0], v[0])
+    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0)
+    res = loop.run(max_cycles=n)
+    assert res.cycles == n and not res.faults
+    # The same sequence through update with the measured periods gives the same torques.
+    _, twin = _controller()
+    twin.reset(q[0], v[0])
+    for k in range(n):
+        tau = twin.update(q[k], v[k], w[k], float(loop.periods[k]))
+        np.testing.assert_allclose(loop.tau[k], tau, rtol=0, atol=1e-12)
+
+
+def test_bad_settings_are_refused():
+    robot, ctrl = _controller()
+    from controller import ImpedanceController
+
+    py = ImpedanceController(robot, ctrl.task, ctrl.impedance, ctrl.compensator,
+                             backend="python")
+    with pytest.raises(RtConfigError, match="native"):
+        NativeLoop(py, 1e-3, replay=np.zeros((1, 10)))
+    with pytest.raises(RtConfigError, match="period"):
+        NativeLoop(ctrl, 0.0, replay=np.zeros((1, 10)))
+    with pytest.raises(RtConfigError, match="driver"):
+        NativeLoop(ctrl, 1e-3)
+    from rt.loop import ControlLoop
+
+    loop = ControlLoop.native(ctrl, 1e-3, replay=np.zeros((1, 10)))  # the selection
+    assert isinstance(loop, NativeLoop)
+    with pytest.raises(RuntimeError, match="reset"):
+        loop.run(max_cycles=1)
+
+
+def test_the_native_loop_allocates_nothing_per_cycle():
+    import tracemalloc
+
+    robot, ctrl = _controller()
+    rng = np.random.default_rng(5)
+    rows = np.hstack([robot.q_home + rng.normal(0.0, 0.01, (500, robot.nq)),
+                      rng.normal(0.0, 0.05, (500, robot.nv)), np.zeros((500, 6))])
+    ctrl.reset(rows[0, :robot.nq], rows[0, robot.nq:robot.nq + robot.nv])
+    loop = NativeLoop(ctrl, 2e-4, replay=rows, max_consecutive_misses=0)
+    loop.run(max_cycles=200)  # warm-up (first calls, lazily built objects)
+    retained = []
+    tracemalloc.start()
+    try:
+        for n in (1000, 4000):
+            loop.records_i = loop.records_d = loop._ri = loop._rd = loop.recorder = None
+            before = tracemalloc.get_traced_memory()[0]
+            loop.run(max_cycles=n)
+            rec = loop.recorder
+            # The record arrays (made before the start) and the summary's recorder (after the
+            # end) hold n rows by design; nothing else may grow with n.
+            by_design = loop._ri.nbytes + loop._rd.nbytes + sum(
+                a.nbytes for a in (rec.deadline_ns, rec.wake_latency_ns, rec.compute_ns,
+                                   rec.slack_ns, rec.missed))
+            retained.append(tracemalloc.get_traced_memory()[0] - before - by_design)
+    finally:
+        tracemalloc.stop()
+    # What one run keeps beyond its record arrays does not grow with its cycles.
+    assert (retained[1] - retained[0]) / 3000 < 0.1, retained
