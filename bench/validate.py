@@ -75,6 +75,7 @@ from controller.validation.design import (  # noqa: F401  (the old names of benc
     Setup,
     _controller,
     controller_for,
+    design_plant_model,
     design,
     friction_band,
     hold_direction,

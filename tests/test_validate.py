@@ -71,15 +71,21 @@ def test_plant_armature_pulls_the_null_space_eigenvalue_inside_the_unit_circle(p
 
 
 @pytest.mark.parametrize("name", val.ALL_ARMS)
-def test_designed_target_inertia_keeps_the_filtered_acceleration_loop_stable(name):
+def test_designed_gains_keep_the_whole_closed_loop_stable(name):
+    """The design judges the linearised closed loop (controller.analysis.stability_of), not the
+    acceleration loop alone: the controller as built is stable on the design plant in every
+    mode. A pose-capable arm falls back to position only with the reason said."""
     robot = load_robot(name)
     setup = val.design(robot)
-    m, d, q = robot.model, robot.model.createData(), robot.q_home
-    M = analysis.mass_matrix(m, d, q)
-    J = val._jacobian(m, d, q, robot.frame_id)[setup.task.rows]
-    rho = analysis.acceleration_loop_radius(M, M, J, setup.impedance.inertia, val.CONTROL_DT)
-    assert rho <= 1.0 + 1e-9
-    assert setup.task.dim == (6 if robot.nv >= 6 else min(3, robot.nv))
+    assert setup.stability is not None and setup.stability.stable, setup.gain_rule
+    plant = val.design_plant_model(robot, setup.armature)
+    for mode in val.MODES:
+        st = analysis.stability(val.controller_for(robot, setup, mode), plant_model=plant)
+        assert st.radius < 1.0, (mode, st)
+    if setup.task.orientation:
+        assert robot.nv >= 6 and setup.task.dim == 6
+    elif robot.nv >= 6:
+        assert "position xyz" in setup.task_reason, setup.task_reason
     redundant = robot.nv > setup.task.dim
     assert bool(setup.posture_stiffness.any()) == redundant
     assert setup.compensator.kp.min() >= 0.0
@@ -113,9 +119,10 @@ def test_panda_null_space_is_held_by_joint_damping_and_posture_in_a_6d_pose_task
 
 
 def test_singular_approach_keeps_the_command_finite_and_within_limits(short_battery):
-    robot = load_robot("ur5")
+    robot = load_robot("ur3")  # a 6-D pose task (the UR5's design holds position only)
     setup = val.design(robot)
-    out = val.approach_singular(robot, setup, val.ArmJob(robot="ur5"), "pid")
+    assert setup.task.orientation
+    out = val.approach_singular(robot, setup, val.ArmJob(robot="ur3"), "pid")
     assert out["finite"] and out["stable"]
     assert out["cond_end"] < 0.01  # the configuration reached is singular
     assert out["peak_tau_ratio"] <= 1.0

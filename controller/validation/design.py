@@ -110,6 +110,9 @@ COMPENSATOR_ZETA = 0.7
 #: posture stiffness K_q = M̂_ii (2π POSTURE_HZ)² and the damping D = 2 ζ (2π DAMPING_HZ) M̂_ii.
 POSTURE_HZ = 0.2
 DAMPING_HZ = 0.5
+#: A pose-capable arm on the position task (no stable gains held its pose) keeps its
+#: orientation with the posture term alone: K_q at this frequency, D critically damped at it.
+FALLBACK_POSTURE_HZ = 1.0
 DAMPING_ZETA = 1.0
 #: The plant's reflected rotor inertia on arms without a documented value: this fraction of the
 #: nominal joint-space inertia diagonal at home (the paper's arm: 0.04 kg·m², SPEC §4).
@@ -177,16 +180,27 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
         lim[t.n_position:] = float(np.min(robot.torque_limit))
         return lim
 
-    gains = stable_gains(robot, task, plant_model, limits(task))
-    if not gains.stability.stable and task.orientation:
-        # No gains hold the pose (a wrist far lighter than the gravity stiffness it carries:
-        # TIAGo's 4e-6 kg·m²): the position task, orientation left to the null-space terms.
-        position = TaskSpace.position("xyz")
-        alt = stable_gains(robot, position, plant_model, limits(position))
-        if alt.stability.stable:
-            task_reason += (f"; no stable gains hold the pose (best ρ {gains.stability.radius:.4f} "
-                            f"at {gains.stability.frequency_hz:.0f} Hz): position xyz instead")
-            task, gains = position, alt
+    # The paper's values (halved) on the task that fits; then, for a pose, on the position
+    # task (orientation left to joint damping and posture); then inertias from the arm's own
+    # task inertia, pose before position. The first stable one wins (docs/VALIDATION.md).
+    position = TaskSpace.position("xyz")
+    tries = [(task, ("paper",))]
+    if task.orientation:
+        tries += [(position, ("paper",)), (task, ("task",)), (position, ("task",))]
+    else:
+        tries += [(task, ("task",))]
+    results: list[tuple[Gains, tuple[Gains, TaskSpace]]] = []
+    for t, families in tries:
+        hz = FALLBACK_POSTURE_HZ if (task.orientation and not t.orientation) else POSTURE_HZ
+        g = stable_gains(robot, t, plant_model, limits(t), families, hz)
+        results.append((g, (g, t)))
+        if g.stability.radius < STABLE_RADIUS:
+            break
+    gains, chosen = pick(results)
+    if chosen is not task:
+        task_reason += ("; no stable gains hold the pose with the paper's target inertia: "
+                        "position xyz (orientation left to the null-space terms)")
+        task = chosen
     rows = task.rows
     imp, comp, d_q, k_q = gains.impedance, gains.compensator, gains.joint_damping, gains.posture
     Lam = task_inertia(model, q, robot.frame_id, rows)
@@ -227,9 +241,10 @@ class Gains:
     stability: Stability
 
 
-#: Stable means every mode's spectral radius below this (a decay time under 100 control
-#: periods × 1000: slower "stable" modes are drift to a user).
-STABLE_RADIUS = 1.0 - 1e-5
+#: A candidate is taken when every mode's spectral radius is below this (a decay time under
+#: 10 s: slower modes look like drift). Where none is, the first whose modes all decay; where
+#: none does, the least unstable one, and the battery refuses the arm.
+STABLE_RADIUS = 1.0 - 1e-4
 #: Halvings of the paper's target inertia tried before the task-inertia candidates.
 PAPER_HALVINGS = 6
 #: Task-inertia candidates: M_o,i = c / (J M̂⁻¹ Jᵀ)_ii, natural frequency f (compensator 2 f).
@@ -283,27 +298,29 @@ def _impedance(m_o: np.ndarray, hz: float, floor: np.ndarray) -> TargetImpedance
                            stiffness=k)
 
 
-def _candidates(robot: Robot, task: TaskSpace, M: np.ndarray):  # noqa: ANN202 (generator)
+def _candidates(robot: Robot, task: TaskSpace, M: np.ndarray,  # noqa: ANN202 (generator)
+                families: tuple[str, ...] = ("paper", "task")):
     """(rule, M_o, natural frequency [Hz], damp every joint, raise the stiffness to the gravity
     floor) in the order :func:`stable_gains` tries them: each inertia first as it is, then with
     the floor (a stiffer axis the loop may not need)."""
     n_pos = task.n_position
     paper = np.array([NOMINAL_INERTIA_KG] * n_pos + [NOMINAL_INERTIA_ROT] * (task.dim - n_pos))
     floored = ", stiffness raised to the gravity floor"
-    for k in range(PAPER_HALVINGS + 1):
+    for k in range(PAPER_HALVINGS + 1 if "paper" in families else 0):
         rule = "the paper's target inertia" + (f" / {2 ** k}" if k else "")
         yield rule, paper / 2 ** k, IMPEDANCE_HZ, False, False
         yield rule + floored, paper / 2 ** k, IMPEDANCE_HZ, False, True
     J = _jacobian(robot.model, robot.model.createData(), robot.q_home, robot.frame_id)[task.rows]
     axis_mass = 1.0 / np.diag(J @ np.linalg.solve(M, J.T))  # each axis with the others free
-    for hz in TASK_INERTIA_HZ:
+    for hz in TASK_INERTIA_HZ if "task" in families else ():
         for c in TASK_INERTIA_FRACTIONS:
             rule = f"{c:g} × the task's own inertia 1/(J M⁻¹ Jᵀ)_ii, {hz:g} Hz, joint damping"
             yield rule, c * axis_mass, hz, True, False
             yield rule + floored, c * axis_mass, hz, True, True
 
 
-def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit: np.ndarray
+def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit: np.ndarray,
+                 families: tuple[str, ...] = ("paper", "task"), posture_hz: float = POSTURE_HZ
                  ) -> Gains:
     """The first candidate gains whose linearised closed loop is stable in every mode.
 
@@ -322,28 +339,43 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     M = mass_matrix(robot.model, robot.model.createData(), robot.q_home)
     nv = robot.nv
     redundant = nv > task.dim
-    best: Gains | None = None
+    tried: list[Gains] = []
     floor = gravity_stiffness_floor(robot, task, M)
-    for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M):
+    # The posture term holds the null space against the same gravity error (SO-101: 0.03 N·m/rad
+    # of a plant 10 % heavier against a 2e-3 N·m/rad posture at 0.2 Hz drifts away at 0 Hz).
+    G = np.array(pin.computeGeneralizedGravityDerivatives(robot.model, robot.model.createData(),
+                                                          robot.q_home))
+    w, V = np.linalg.eigh(0.5 * (G + G.T))
+    joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag((V * np.abs(w)) @ V.T)
+    for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M, families):
         imp = _impedance(m_o, hz, floor if floored else np.zeros(task.dim))
         comp = CompensatorGains.design(imp, frequency_hz=(COMPENSATOR_HZ / IMPEDANCE_HZ)
                                        * imp.natural_frequency_hz,
                                        damping_ratio=COMPENSATOR_ZETA,
                                        integral_limit=integral_limit)
-        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * DAMPING_HZ) * np.diag(M)
+        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * max(DAMPING_HZ, posture_hz)) * np.diag(M)
         if not (redundant or damp_all):
             d_q = np.zeros(nv)
-        k_q = np.diag(M) * (2.0 * math.pi * POSTURE_HZ) ** 2 if redundant else np.zeros(nv)
+        k_q = (np.maximum(np.diag(M) * (2.0 * math.pi * posture_hz) ** 2, joint_floor)
+               if redundant else np.zeros(nv))
         worst = max((stability_of(robot, task, imp, comp, mode, joint_damping=d_q,
                                   posture_stiffness=k_q, plant_model=plant, dt=CONTROL_DT)
                      for mode in ("conventional", "pd", "pid")), key=lambda st: st.radius)
-        gains = Gains(imp, comp, d_q, k_q, rule, worst)
+        tried.append(Gains(imp, comp, d_q, k_q, rule, worst))
         if worst.radius < STABLE_RADIUS:
-            return gains
-        if best is None or worst.radius < best.stability.radius:
-            best = gains
-    assert best is not None
-    return best
+            break
+    return pick([(g, g) for g in tried])
+
+
+def pick(results: list[tuple[Gains, Any]]) -> tuple[Gains, Any] | Gains:
+    """The first result below :data:`STABLE_RADIUS`, else the first that decays (ρ < 1), else
+    the least unstable: ``results`` are (gains, payload) in order of preference; the payload of
+    the one picked is returned (the gains themselves where the payload is the gains)."""
+    for test in (lambda g: g.stability.radius < STABLE_RADIUS, lambda g: g.stability.stable):
+        for g, payload in results:
+            if test(g):
+                return payload
+    return min(results, key=lambda r: r[0].stability.radius)[1]
 
 
 def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> np.ndarray:
