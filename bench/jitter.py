@@ -3,9 +3,13 @@
 For each period (1 kHz and 4 kHz), in the same invocation and one after the other (so they do not
 compete for the two cores): ``cyclictest`` (Debian's ``rt-tests``: one thread, ``clock_nanosleep``
 on absolute deadlines, ``SCHED_FIFO`` at the given priority, memory locked), then our
-``rt.loop.ControlLoop`` running the real controller cycle (artra3, PID) against a replay driver
-with the same priority and ``mlockall``. Reported: wake-up latency p50 / p99 / p99.9 / max [µs],
-missed deadlines, and the ratio of each of our tails to cyclictest's (the machine's own floor).
+``rt.loop.ControlLoop`` (``ours``: the Python loop, its callback the controller's ``update``)
+running the real controller cycle (artra3, PID) against a replay driver with the same priority
+and ``mlockall``, then ``rt.native_loop.NativeLoop`` (``native_loop``: the loop in a native
+thread, no GIL per cycle, the native cycle and the native watchdog checks) on the same replayed
+sequence, the same priority and ``mlockall``. Reported: wake-up latency p50 / p99 / p99.9 / max
+[µs], missed deadlines, and the ratio of each of our tails to cyclictest's (the machine's own
+floor).
 
 cyclictest's figures come from its 1 µs histogram (``-h``), overflows counted at its reported
 maximum; ours are exact percentiles of the loop's per-cycle records.
@@ -30,11 +34,13 @@ STAT_KEYS = ("p50", "p99", "p99_9", "max")
 INSTALL_HINT = "cyclictest not found: apt-get install rt-tests"
 
 
-def parse_cyclictest(text: str) -> dict[str, Any]:
+def parse_cyclictest(text: str, period_us: float | None = None) -> dict[str, Any]:
     """Percentiles from cyclictest's histogram output (``-q -h N``).
 
     Args:
         text: cyclictest's standard output.
+        period_us: The period [µs]: counts the wake-ups a period or more late
+            (``wakeups_past_next_deadline``, the closest cyclictest has to a missed deadline).
 
     Returns:
         ``{"n", "p50", "p99", "p99_9", "max", "mean", "overflows"}`` [µs].
@@ -70,8 +76,10 @@ def parse_cyclictest(text: str) -> dict[str, Any]:
     def pct(p: float) -> float:
         return float(lat[int(np.searchsorted(cum, p / 100.0 * total, side="left"))])
 
+    late = None if period_us is None else int(cnt[lat >= period_us].sum())
     return {
         "n": total, "p50": pct(50.0), "p99": pct(99.0), "p99_9": pct(99.9),
+        "wakeups_past_next_deadline": late,
         "max": float(max_us), "mean": float(avg_us) if avg_us is not None else None,
         "overflows": int(overflows),
     }
@@ -93,7 +101,7 @@ def run_cyclictest(period_s: float, duration_s: float, priority: int) -> dict[st
     if proc.returncode != 0:
         return Skipped(f"cyclictest failed ({proc.returncode}): {proc.stderr.strip()[-500:]}",
                        {"command": " ".join(args)}).to_json()
-    stats = parse_cyclictest(proc.stdout)
+    stats = parse_cyclictest(proc.stdout, period_s * 1e6)
     stats["command"] = " ".join(args)
     return stats
 
@@ -160,12 +168,56 @@ def run_our_loop(period_s: float, duration_s: float, priority: int,
     return {
         **percentiles_us(arrays["wake_latency_ns"]),
         "missed_deadlines": int(result.timing["missed_deadlines"]),
+        "wakeups_past_next_deadline": int(np.sum(arrays["wake_latency_ns"] >= period_s * 1e9)),
         "skipped_periods": int(result.timing.get("skipped_periods", 0)),
         "compute_us": percentiles_us(arrays["compute_ns"]),
         "realtime": result.realtime.as_dict(),
         "robot": robot_name,
         "task": str(ctrl.task),
     }
+
+
+def run_native_loop(period_s: float, duration_s: float, priority: int,
+                    robot_name: str = "artra3") -> dict[str, Any]:
+    """Run the native loop runner (the native cycle on a replayed sequence) for ``duration_s``.
+
+    Returns:
+        As :func:`run_our_loop`; or ``{"skipped": reason}`` where the native cycle is not built.
+    """
+    from controller import load_robot
+    from rt.native_loop import NativeLoop
+    from rt.realtime import RealtimeConfig
+
+    robot = load_robot(robot_name)
+    ctrl = make_controller(robot, backend="auto")
+    if ctrl.backend != "native":
+        return Skipped("the native cycle is not built here (see the warning)").to_json()
+    inputs = make_inputs(robot.model, robot.q_home, dt=period_s)
+    ctrl.reset(inputs.q[0], inputs.v[0])
+    cycles = max(1, int(round(duration_s / period_s)))
+    rows = np.hstack([inputs.q, inputs.v, inputs.wrench])
+    loop = NativeLoop(ctrl, period_s, replay=rows, max_consecutive_misses=0,
+                      realtime=RealtimeConfig(fifo_priority=priority, lock_memory=True))
+    result = loop.run(max_cycles=cycles)
+    arrays = loop.recorder.arrays()
+    return {
+        **percentiles_us(arrays["wake_latency_ns"]),
+        "missed_deadlines": int(result.timing["missed_deadlines"]),
+        "wakeups_past_next_deadline": int(np.sum(arrays["wake_latency_ns"] >= period_s * 1e9)),
+        "skipped_periods": int(result.timing.get("skipped_periods", 0)),
+        "compute_us": percentiles_us(arrays["compute_ns"]),
+        "realtime": result.realtime.as_dict(),
+        "faults": [f.as_dict() for f in result.faults],
+        "dropped_records": result.timing["dropped_records"],
+        "robot": robot_name,
+        "task": str(ctrl.task),
+    }
+
+
+def _ratio(ours: dict[str, Any], ct: dict[str, Any]) -> dict[str, Any] | None:
+    if "p50" in ct and "p50" in ours:
+        return {s: (ours[s] / ct[s] if ct[s] > 0 else None) for s in STAT_KEYS}
+    return None
 
 
 def run(quick: bool = False, duration_s: float | None = None,
@@ -192,11 +244,11 @@ def run(quick: bool = False, duration_s: float | None = None,
         key = f"{1.0 / period:g}Hz"
         ct = run_cyclictest(period, duration, priority)
         ours = run_our_loop(period, duration, priority)
-        ratio = None
-        if "p50" in ct and "p50" in ours:
-            ratio = {s: (ours[s] / ct[s] if ct[s] > 0 else None) for s in STAT_KEYS}
+        nat = run_native_loop(period, duration, priority)
         out["periods"][key] = {"period_us": period * 1e6, "cyclictest": ct, "ours": ours,
-                               "ratio_ours_to_cyclictest": ratio}
+                               "native_loop": nat,
+                               "ratio_ours_to_cyclictest": _ratio(ours, ct),
+                               "ratio_native_loop_to_cyclictest": _ratio(nat, ct)}
     return out
 
 
@@ -209,21 +261,27 @@ def format_report(section: dict[str, Any]) -> str:
         lines.append("  " + section["cyclictest_missing"])
     for key, p in section["periods"].items():
         lines.append(f"  {key} (period {p['period_us']:g} µs):")
-        for name in ("cyclictest", "ours"):
-            st = p[name]
+        for name in ("cyclictest", "ours", "native_loop"):
+            st = p.get(name)
+            if st is None:
+                continue
             if "skipped" in st:
                 lines.append(f"    {name:<10} skipped: {st['skipped']}")
                 continue
             extra = ""
-            if name == "ours":
+            if st.get("wakeups_past_next_deadline") is not None:
+                extra = f"  woke >= 1 period late {st['wakeups_past_next_deadline']}"
+            if name != "cyclictest":
                 rt = st["realtime"]
-                extra = (f"  missed {st['missed_deadlines']}, compute p50 {st['compute_us']['p50']:.1f}"
+                extra += (f"{',' if extra else ' '} missed {st['missed_deadlines']}, compute p50 {st['compute_us']['p50']:.1f}"
                          f" p99 {st['compute_us']['p99']:.1f}, fifo={rt.get('sched_fifo')}"
                          f" mlock={rt.get('mlockall')}")
-            lines.append(f"    {name:<10} p50 {st['p50']:7.1f}  p99 {st['p99']:7.1f}  "
+            lines.append(f"    {name:<11} p50 {st['p50']:7.1f}  p99 {st['p99']:7.1f}  "
                          f"p99.9 {st['p99_9']:7.1f}  max {st['max']:8.1f}  (n={st['n']}){extra}")
-        r = p["ratio_ours_to_cyclictest"]
-        if r:
-            txt = "  ".join(f"{k} {v:.2f}" if v is not None else f"{k} —" for k, v in r.items())
-            lines.append(f"    ours / cyclictest: {txt}")
+        for name in ("ours", "native_loop"):
+            r = p.get(f"ratio_{name}_to_cyclictest")
+            if r:
+                txt = "  ".join(f"{k} {v:.2f}" if v is not None else f"{k} —"
+                                for k, v in r.items())
+                lines.append(f"    {name} / cyclictest: {txt}")
     return "\n".join(lines)
