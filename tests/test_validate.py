@@ -119,10 +119,10 @@ def test_panda_null_space_is_held_by_joint_damping_and_posture_in_a_6d_pose_task
 
 
 def test_singular_approach_keeps_the_command_finite_and_within_limits(short_battery):
-    robot = load_robot("ur3")  # a 6-D pose task (the UR5's design holds position only)
+    robot = load_robot("panda")  # a 6-D pose task (the UR arms' designs hold position only)
     setup = val.design(robot)
     assert setup.task.orientation
-    out = val.approach_singular(robot, setup, val.ArmJob(robot="ur3"), "pid")
+    out = val.approach_singular(robot, setup, val.ArmJob(robot="panda"), "pid")
     assert out["finite"] and out["stable"]
     assert out["cond_end"] < 0.01  # the configuration reached is singular
     assert out["peak_tau_ratio"] <= 1.0

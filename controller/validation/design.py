@@ -242,9 +242,10 @@ class Gains:
 
 
 #: A candidate is taken when every mode's spectral radius is below this (a decay time under
-#: 10 s: slower modes look like drift). Where none is, the first whose modes all decay; where
+#: 2 s, half the battery's hold: slower modes read as drift; the xArm7's pose at 2.7 s failed
+#: the hold where its position task at 0.4 s passes). Where none is, the first whose modes all decay; where
 #: none does, the least unstable one, and the battery refuses the arm.
-STABLE_RADIUS = 1.0 - 1e-4
+STABLE_RADIUS = 1.0 - 5e-4
 #: Halvings of the paper's target inertia tried before the task-inertia candidates.
 PAPER_HALVINGS = 6
 #: Task-inertia candidates: M_o,i = c / (J M̂⁻¹ Jᵀ)_ii, natural frequency f (compensator 2 f).
@@ -270,6 +271,15 @@ def design_plant_model(robot: Robot, armature: np.ndarray) -> pin.Model:
 GRAVITY_STIFFNESS_MARGIN = 0.4
 
 
+def gravity_stiffness_magnitude(robot: Robot) -> np.ndarray:
+    """|Ĝ| at home: the gravity stiffness ∂ĝ/∂q (symmetric, the potential's Hessian) with its
+    eigenvalues replaced by their magnitudes [N·m/rad]."""
+    G = np.array(pin.computeGeneralizedGravityDerivatives(robot.model, robot.model.createData(),
+                                                          robot.q_home))
+    w, V = np.linalg.eigh(0.5 * (G + G.T))
+    return (V * np.abs(w)) @ V.T
+
+
 def gravity_stiffness_floor(robot: Robot, task: TaskSpace, M: np.ndarray) -> np.ndarray:
     """Per task axis, ``GRAVITY_STIFFNESS_MARGIN × (J̄ᵀ |Ĝ| J̄)_ii`` [N/m, N·m/rad].
 
@@ -280,11 +290,8 @@ def gravity_stiffness_floor(robot: Robot, task: TaskSpace, M: np.ndarray) -> np.
     """
     model = robot.model
     data = model.createData()
-    q = robot.q_home
-    G = np.array(pin.computeGeneralizedGravityDerivatives(model, data, q))
-    w, V = np.linalg.eigh(0.5 * (G + G.T))
-    G_abs = (V * np.abs(w)) @ V.T
-    J = _jacobian(model, data, q, robot.frame_id)[task.rows]
+    G_abs = gravity_stiffness_magnitude(robot)
+    J = _jacobian(model, data, robot.q_home, robot.frame_id)[task.rows]
     MinvJt = np.linalg.solve(M, J.T)
     J_bar = MinvJt @ np.linalg.inv(J @ MinvJt)
     return GRAVITY_STIFFNESS_MARGIN * np.diag(J_bar.T @ G_abs @ J_bar)
@@ -343,10 +350,7 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     floor = gravity_stiffness_floor(robot, task, M)
     # The posture term holds the null space against the same gravity error (SO-101: 0.03 N·m/rad
     # of a plant 10 % heavier against a 2e-3 N·m/rad posture at 0.2 Hz drifts away at 0 Hz).
-    G = np.array(pin.computeGeneralizedGravityDerivatives(robot.model, robot.model.createData(),
-                                                          robot.q_home))
-    w, V = np.linalg.eigh(0.5 * (G + G.T))
-    joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag((V * np.abs(w)) @ V.T)
+    joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag(gravity_stiffness_magnitude(robot))
     for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M, families):
         imp = _impedance(m_o, hz, floor if floored else np.zeros(task.dim))
         comp = CompensatorGains.design(imp, frequency_hz=(COMPENSATOR_HZ / IMPEDANCE_HZ)
