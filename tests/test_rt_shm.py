@@ -442,6 +442,10 @@ def test_a_command_this_driver_did_not_write_is_a_latched_fault(replay):
                 seq = drv._cmd_seq if replay else drv._cmd_seq + 1000
                 _inject_command(drv._block.name, 2, 2, seq, np.full(2, 40.0))
                 injected.append(seq)
+                # Keep the forgery in the block for three server periods before our own write
+                # replaces it: the server must get to apply it (a µs window missed all 500
+                # cycles once, under load; deadline misses are not checked here).
+                time.sleep(3e-3)
             return tau
 
         res = loop.run(cb, max_cycles=600)
