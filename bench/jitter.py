@@ -164,6 +164,16 @@ def run_our_loop(period_s: float, duration_s: float, priority: int,
     loop = ControlLoop(driver, period_s, watchdog=None, realtime=rt_cfg,
                        record_capacity=cycles + 16)
     result = loop.run(callback, max_cycles=cycles)
+    return {
+        **_loop_timing(loop, result, period_s),
+        "robot": robot_name,
+        "task": str(ctrl.task),
+    }
+
+
+def _loop_timing(loop: Any, result: Any, period_s: float) -> dict[str, Any]:
+    """Wake-up latency percentiles, misses, late wake-ups, skipped periods, compute time and
+    the real-time settings of one run of a loop (Python or native: the same recorder)."""
     arrays = loop.recorder.arrays()
     return {
         **percentiles_us(arrays["wake_latency_ns"]),
@@ -172,8 +182,6 @@ def run_our_loop(period_s: float, duration_s: float, priority: int,
         "skipped_periods": int(result.timing.get("skipped_periods", 0)),
         "compute_us": percentiles_us(arrays["compute_ns"]),
         "realtime": result.realtime.as_dict(),
-        "robot": robot_name,
-        "task": str(ctrl.task),
     }
 
 
@@ -199,14 +207,8 @@ def run_native_loop(period_s: float, duration_s: float, priority: int,
     loop = NativeLoop(ctrl, period_s, replay=rows, max_consecutive_misses=0,
                       realtime=RealtimeConfig(fifo_priority=priority, lock_memory=True))
     result = loop.run(max_cycles=cycles)
-    arrays = loop.recorder.arrays()
     return {
-        **percentiles_us(arrays["wake_latency_ns"]),
-        "missed_deadlines": int(result.timing["missed_deadlines"]),
-        "wakeups_past_next_deadline": int(np.sum(arrays["wake_latency_ns"] >= period_s * 1e9)),
-        "skipped_periods": int(result.timing.get("skipped_periods", 0)),
-        "compute_us": percentiles_us(arrays["compute_ns"]),
-        "realtime": result.realtime.as_dict(),
+        **_loop_timing(loop, result, period_s),
         "faults": [f.as_dict() for f in result.faults],
         "dropped_records": result.timing["dropped_records"],
         "robot": robot_name,

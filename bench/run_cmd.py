@@ -128,6 +128,19 @@ class _Callback:
         return tau
 
 
+def apply_rt_defaults(args: argparse.Namespace) -> None:
+    """``--rt``: SCHED_FIFO 80, locked memory, 1 ns timer slack, and (on ≥ 2 CPUs, none given)
+    one core each for the loop and the arm server, unless the flags say otherwise."""
+    if not args.rt:
+        return
+    args.fifo = 80 if args.fifo is None else args.fifo
+    args.mlockall = True
+    args.timer_slack_ns = 1 if args.timer_slack_ns is None else args.timer_slack_ns
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if len(cpus) >= 2 and args.cpu is None and args.server_cpu is None:
+        args.server_cpu, args.cpu = cpus[0], cpus[-1]  # one core each, no migrations
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the experiment of ``args``; return the report (the ``--json`` content)."""
     from bench.paper import load_step_response
@@ -140,13 +153,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from rt.watchdog import WatchdogConfig
 
     period = 1.0 / args.rate
-    if args.rt:
-        args.fifo = 80 if args.fifo is None else args.fifo
-        args.mlockall = True
-        args.timer_slack_ns = 1 if args.timer_slack_ns is None else args.timer_slack_ns
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        if len(cpus) >= 2 and args.cpu is None and args.server_cpu is None:
-            args.server_cpu, args.cpu = cpus[0], cpus[-1]  # one core each, no migrations
+    apply_rt_defaults(args)
     robot, ctrl, imp = _build_controller(args)
     nq, nv = robot.model.nq, robot.model.nv
     events = ((args.load_at, args.load),) if args.load > 0 else ()

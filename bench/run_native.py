@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 import sys
 import time
 from typing import Any
@@ -53,19 +52,13 @@ def _response(args: argparse.Namespace, imp: Any, t: np.ndarray, x: np.ndarray,
 
 def run_native(args: argparse.Namespace) -> dict[str, Any]:
     """``impedance run`` on the native loop runner; the report (``--json`` content)."""
-    from bench.run_cmd import _build_controller, loop_report, make_arm
+    from bench.run_cmd import _build_controller, apply_rt_defaults, loop_report, make_arm
     from rt.native_loop import NativeLoop
     from rt.realtime import RealtimeConfig
     from rt.shm_driver import ArmServerConfig, ShmDriver
 
     period = 1.0 / args.rate
-    if args.rt:
-        args.fifo = 80 if args.fifo is None else args.fifo
-        args.mlockall = True
-        args.timer_slack_ns = 1 if args.timer_slack_ns is None else args.timer_slack_ns
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        if len(cpus) >= 2 and args.cpu is None and args.server_cpu is None:
-            args.server_cpu, args.cpu = cpus[0], cpus[-1]
+    apply_rt_defaults(args)
     robot, ctrl, imp = _build_controller(args)
     if ctrl.backend != "native":
         raise SystemExit("impedance run --loop native: the native cycle is not available here "

@@ -161,6 +161,25 @@ class LoopResult:
     realtime: RealtimeReport = field(default_factory=RealtimeReport)
 
 
+
+def cycle_limit(period_s: float, max_cycles: int | None, duration_s: float | None) -> int | None:
+    """The number of cycles a run may take: ``max_cycles`` and ``round(duration_s / period)``,
+    the smaller of those given; ``None`` without either.
+
+    Raises:
+        RtConfigError: a limit given is not positive.
+    """
+    limit = None
+    if duration_s is not None:
+        if not (np.isfinite(duration_s) and duration_s > 0):
+            raise RtConfigError("duration_s", duration_s, "a positive finite duration [s]")
+        limit = max(1, round(duration_s / period_s))
+    if max_cycles is not None:
+        if max_cycles < 1:
+            raise RtConfigError("max_cycles", max_cycles, "an integer >= 1")
+        limit = max_cycles if limit is None else min(limit, max_cycles)
+    return limit
+
 class ControlLoop:
     """Runs a callback at a fixed period against a driver, behind a watchdog.
 
@@ -311,15 +330,7 @@ class ControlLoop:
             RtConfigError: If a limit is given and is not positive.
             LoopAbortedError: If ``raise_on_fault`` and any fault was recorded.
         """
-        limit = None
-        if duration_s is not None:
-            if not (np.isfinite(duration_s) and duration_s > 0):
-                raise RtConfigError("duration_s", duration_s, "a positive finite duration [s]")
-            limit = max(1, round(duration_s / self.period_s))
-        if max_cycles is not None:
-            if max_cycles < 1:
-                raise RtConfigError("max_cycles", max_cycles, "an integer >= 1")
-            limit = max_cycles if limit is None else min(limit, max_cycles)
+        limit = cycle_limit(self.period_s, max_cycles, duration_s)
         self._stop = False
         self.recorder.reset()  # the records and the summary are those of this run
         with RealtimeSession(self.realtime) as rt_report:

@@ -46,7 +46,7 @@ import numpy as np
 
 from rt.clock import NS_PER_S
 from rt.errors import RtConfigError
-from rt.loop import LoopResult, OverrunPolicy
+from rt.loop import LoopResult, OverrunPolicy, cycle_limit
 from rt.realtime import RealtimeConfig, RealtimeReport, RealtimeSession
 from rt.timing import TimingRecorder
 from rt.watchdog import FaultReason, FaultRecord
@@ -212,15 +212,8 @@ class NativeLoop:
         Returns:
             A :class:`rt.loop.LoopResult` (timing summary as the Python loop's).
         """
-        limit = -1
-        if duration_s is not None:
-            if not (np.isfinite(duration_s) and duration_s > 0):
-                raise RtConfigError("duration_s", duration_s, "a positive finite duration [s]")
-            limit = max(1, round(duration_s / self.period_s))
-        if max_cycles is not None:
-            if max_cycles < 1:
-                raise RtConfigError("max_cycles", max_cycles, "an integer >= 1")
-            limit = max_cycles if limit < 0 else min(limit, max_cycles)
+        given = cycle_limit(self.period_s, max_cycles, duration_s)
+        limit = -1 if given is None else given  # -1: the native runner's "no limit"
         width = self._loop.record_width
         cap = limit if limit > 0 else 1 << 16
         # The records go straight into arrays made before the start: nothing allocated per
