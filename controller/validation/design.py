@@ -33,7 +33,7 @@ from controller import CompensatorGains, ImpedanceController, Robot, TargetImped
 from controller.analysis import Stability, _jacobian, mass_matrix, stability_of, task_inertia
 from controller.errors import ConfigError
 from controller.robots import URDF_DIR
-from controller.task import task_fit
+from controller.task import task_fit, task_for  # noqa: F401 (task_for: re-exported)
 from controller.variants import apply_variant, scale_link_masses
 from rt.sim import PlantConfig, SimulatedArm
 
@@ -132,12 +132,6 @@ URDF_FRICTION_SCALE = 0.25
 #: every loaded joint free) by this factor: the unsensed hold disturbance is FRICTION_MARGIN
 #: bands, the sensed force step at least that.
 FRICTION_MARGIN = 2.0
-
-
-def task_for(robot: Robot) -> TaskSpace:
-    """The task that fits the chain at home (:func:`controller.task.task_for`): a 6-D pose where
-    the chain can hold one, else position on the world axes it moves."""
-    return task_fit(robot).task
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
