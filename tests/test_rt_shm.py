@@ -424,32 +424,71 @@ def _inject_command(block_name, nq, nv, seq, tau, flags=0):
     block.close()
 
 
+def _applied_command(block_name, nq, nv):
+    """The command sequence number the arm server last reported as applied."""
+    from rt.shm_driver import S_CMD_SEQ, _Layout, state_size
+
+    block = SharedBlock(name=block_name)
+    lay = _Layout(block.buf, nq, nv)
+    sample = np.zeros(state_size(nq, nv))
+    while lay.state.read(sample) < 0:
+        pass
+    lay.release()
+    block.close()
+    return int(sample[S_CMD_SEQ])
+
+
 @pytest.mark.parametrize("replay", [False, True], ids=["new_seq", "same_seq"])
 def test_a_command_this_driver_did_not_write_is_a_latched_fault(replay):
+    """A forged command (a newer number, or ours with another torque) that the arm applied is
+    seen in the echo of the next sample and latched.
+
+    The arm process is held (SIGSTOP) around the forgery, so that the order is fixed rather than
+    left to the scheduler: our write of cycle N is still unread when the forgery replaces it, the
+    arm applies the forgery and publishes it, and it is held again until our next read, so that
+    our own write of cycle N+1 does not hide it."""
+    import os
+    import signal
+
     drv = ShmDriver(make_joint_arm, 2, 2, ArmServerConfig(period_s=1e-3,
                                                           max_missed_commands=1000))
     wd = Watchdog(2, 2, WatchdogConfig(torque_limit=50.0, stale_cycles=1000,
                                        max_consecutive_misses=0, stop_category=0))
     tau = np.zeros(2)
     injected = []
+    phase = ["run"]
     with drv:
+        pid = drv.process.pid
         loop = ControlLoop(drv, 1e-3, watchdog=wd, realtime=RealtimeConfig(freeze_gc=False))
 
         def cb(state, period):
-            # Forged right after our own write of the previous cycle (a newer number, or ours
-            # with another torque), every cycle until the server has applied one.
-            if 100 <= loop.cycle and not wd.faulted:
+            if loop.cycle < 100 or wd.faulted:
+                return tau
+            if phase[0] == "run":  # hold the arm: our write of this cycle stays unread
+                os.kill(pid, signal.SIGSTOP)
+                phase[0] = "forge"
+            elif phase[0] == "forge":
                 seq = drv._cmd_seq if replay else drv._cmd_seq + 1000
                 _inject_command(drv._block.name, 2, 2, seq, np.full(2, 40.0))
                 injected.append(seq)
-                # Keep the forgery in the block for three server periods before our own write
-                # replaces it: the server must get to apply it (a µs window missed all 500
-                # cycles once, under load; deadline misses are not checked here).
-                time.sleep(3e-3)
+                os.kill(pid, signal.SIGCONT)
+                t_end = time.monotonic() + 5.0
+                while _applied_command(drv._block.name, 2, 2) < seq:
+                    assert time.monotonic() < t_end, "the arm did not apply the forgery in 5 s"
+                    time.sleep(1e-4)
+                os.kill(pid, signal.SIGSTOP)  # until our next read has seen the echo
+                phase[0] = "release"
+            else:  # the read of this cycle has seen it; if not (a race), try again
+                os.kill(pid, signal.SIGCONT)
+                phase[0] = "run"
             return tau
 
-        res = loop.run(cb, max_cycles=600)
+        try:
+            res = loop.run(cb, max_cycles=600)
+        finally:
+            os.kill(pid, signal.SIGCONT)
     assert injected, "nothing was injected"
     f = res.faults[0]
     assert f.reason is FaultReason.DRIVER_FAULT and "COMMAND_MISMATCH" in f.detail, res.faults
     assert "another writer on the command block" in drv.mismatch
+    assert len(injected) <= 3, f"the echo missed {len(injected) - 1} forgeries"
