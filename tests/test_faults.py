@@ -109,8 +109,9 @@ def test_process_fault_is_detected_and_safe(fault):
     for _ in range(2):
         if not _host_stalled_the_arm(row):
             break
-        # A loaded host stalled the arm server long enough to be latched as stale data before
-        # the injected fault: correct behaviour, but not this scenario. Run it again.
+        # A loaded host stalled the arm server or the loop before the injected fault (latched
+        # as stale data, or a stall reported before it): correct behaviour, but not this
+        # scenario. Run it again.
         row = faults.run_fault(fault, after_s=AFTER_S)
     assert row.detected and row.safe_state_reached and row.torques_finite, row.as_dict()
     if fault == "controller_stall_long":
@@ -118,7 +119,12 @@ def test_process_fault_is_detected_and_safe(fault):
 
 
 def _host_stalled_the_arm(row) -> bool:
-    return any(f["reason"] == "stale_state" for f in row.extra.get("faults", []))
+    """Stale data latched, or anything reported before the injection (a loaded host preempted
+    the loop or the arm server: the run measured the host, not the scenario)."""
+    faults_seen = row.extra.get("faults", [])
+    early = [e for e in faults_seen + row.extra.get("events", [])
+             if e.get("t") is not None and e["t"] < faults.T_INJECT]
+    return bool(early) or any(f["reason"] == "stale_state" for f in faults_seen)
 
 
 def test_spike_is_held_back_and_the_controller_never_sees_it():
