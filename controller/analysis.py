@@ -412,3 +412,23 @@ def stability_of(
     tc = math.inf if abs(math.log(rho)) < 1e-15 else dt / abs(math.log(rho))
     acc = acceleration_loop_radius(M_hat, M_p, J, imp[0], dt, filter_hz=filter_hz, lag_hz=lag_hz)
     return Stability(radius=rho, frequency_hz=freq, time_constant_s=tc, acceleration_radius=acc)
+
+
+def static_stiffness(robot: Robot, task: TaskSpace, stiffness: Any,
+                     posture_stiffness: Any = 0.0, q: np.ndarray | None = None) -> np.ndarray:
+    """The task stiffness the law without compensator realises at rest (dim × dim) [N/m, N·m/rad].
+
+    At rest the conventional law is the target spring ``Jᵀ(−K_o Δx)`` and the posture springs
+    ``−K_q Δq`` (unprojected: they act on the task too); an endpoint force f is held where
+    ``(Jᵀ K_o J + K_q) Δq = Jᵀ f``, so the task compliance is ``C = J (Jᵀ K_o J + K_q)⁺ Jᵀ``
+    and the stiffness its inverse (``K_o`` itself without a posture term). The compensator's
+    integral removes the posture's share (SPEC §2); this is what the conventional and, as an
+    upper bound, the PD mode show. Gravity-model error and friction are left out.
+    """
+    q = robot.q_home if q is None else np.asarray(q, dtype=float)
+    model = robot.model
+    J = _jacobian(model, model.createData(), q, robot.frame_id)[task.rows]
+    K = np.diag(np.broadcast_to(np.asarray(stiffness, dtype=float), (task.dim,)))
+    K_q = np.diag(np.broadcast_to(np.asarray(posture_stiffness, dtype=float), (robot.nv,)))
+    C = J @ np.linalg.pinv(J.T @ K @ J + K_q) @ J.T
+    return np.linalg.pinv(C)

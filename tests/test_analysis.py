@@ -164,3 +164,51 @@ def test_the_design_picks_gains_whose_closed_loop_is_stable(name):
     for mode in ("conventional", "pd", "pid"):
         st = stability(_design.controller_for(robot, setup, mode), plant_model=plant)
         assert st.radius < 1.0, (mode, st)
+
+
+# ------------------------------------------------------------------------------------------
+# The static stiffness of the law without compensator (controller.analysis.static_stiffness)
+# ------------------------------------------------------------------------------------------
+from controller.analysis import static_stiffness  # noqa: E402
+
+
+def test_static_stiffness_is_the_target_without_a_posture_term():
+    robot = load_robot("xarm7")  # redundant: the posture-free law leaves the null space free
+    task = TaskSpace.position("xyz")
+    K = static_stiffness(robot, task, [100.0, 200.0, 300.0])
+    np.testing.assert_allclose(K, np.diag([100.0, 200.0, 300.0]), rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["xarm7", "panda"])
+def test_static_stiffness_predicts_the_conventional_force_step(name):
+    """The unprojected posture springs stiffen the task: the conventional law's displacement
+    under a sensed 2 N step is the static compliance's, not F/K_o (xArm7: 12.5 mm, not 25 mm)."""
+    robot = load_robot(name)
+    setup = _design.design(robot)
+    ctrl = _design.controller_for(robot, setup, "conventional")
+    predicted = np.linalg.inv(static_stiffness(robot, setup.task, setup.impedance.stiffness,
+                                               setup.posture_stiffness))
+    # The analysis's plant with the armature the gains were designed for (a 7-DOF wrist
+    # without its rotor inertia is not what the design checked).
+    cfg = PlantConfig(physics_dt=1e-4, torque_lag_hz=20.0, armature=setup.armature,
+                      friction_scale=0.0, viscous_scale=0.0, linearity_error=0.0,
+                      encoder_resolution=0.0, velocity_noise=0.0, force_noise=0.0,
+                      force_resolution=0.0)
+    arm = SimulatedArm(robot, cfg)
+    arm.tau_actuator[:] = pin.computeGeneralizedGravity(robot.model, robot.model.createData(),
+                                                        arm.q)
+    ctrl.reset(arm.q, np.zeros(robot.nv))
+    force = np.array([0.0, 0.0, -2.0])
+    x0 = None
+    for k in range(int(8.0 / 1e-3)):
+        if k == 500:
+            x0 = ctrl.x.copy()
+            arm.environment = lambda p, v: force
+        s = arm.read()
+        arm.step(ctrl.update(s.q, s.v, s.wrench, 1e-3 if k else 0.0), 1e-3)
+    moved = float(ctrl.x[2] - x0[2])
+    f_task = np.zeros(setup.task.dim)
+    f_task[2] = force[2]
+    expected = float((predicted @ f_task)[2])
+    assert abs(moved - expected) <= 0.05 * abs(expected), (moved, expected)
+    assert abs(expected) < 0.9 * 2.0 / setup.impedance.stiffness[2]  # stiffer than K_o alone

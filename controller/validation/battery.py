@@ -36,7 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from controller import ImpedanceController, Robot
-from controller.analysis import _jacobian
+from controller.analysis import _jacobian, static_stiffness
 from controller.errors import ImpedanceError
 from controller.validation.arms import ArmJob
 from controller.validation.design import (
@@ -561,21 +561,34 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
     # Battery validity: a check that cannot move the arm measures nothing (friction holds the
     # joints); that is a failure of the battery, never a 0.000 mm pass. Judged on stable runs
     # only: a run that diverged did not measure friction.
+    # Without the compensator the posture springs (unprojected) stiffen the task: the expected
+    # displacements are the static compliance's (controller.analysis.static_stiffness).
     k_o = float(setup.impedance.stiffness[setup.force_axis])
+    compliance = np.linalg.pinv(static_stiffness(robot, setup.task, setup.impedance.stiffness,
+                                                 setup.posture_stiffness))
+    rows = setup.task.position_axes
+    d_vec = np.zeros(setup.task.dim)
+    d_vec[:len(rows)] = setup.hold_disturbance[list(rows)]
     d = float(np.linalg.norm(setup.hold_disturbance))
+    d_expected = float(np.linalg.norm(compliance @ d_vec))
     sse_conv = conv["hold_force"]["sse_m"]
-    if ok["conventional"]["hold_force"] and not sse_conv >= MOVE_FRACTION * d / k_o:
+    if ok["conventional"]["hold_force"] and not sse_conv >= MOVE_FRACTION * d_expected:
         fail("friction_stuck",
              f"battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
-             f"under the unsensed {d:.3g} N (|d|/K_o = {1e3 * d / k_o:.2f} mm): friction holds the "
-             "joints, the hold check measures nothing")
+             f"under the unsensed {d:.3g} N (its static stiffness predicts "
+             f"{1e3 * d_expected:.2f} mm): friction holds the joints, the hold check measures "
+             "nothing")
     f = float(np.linalg.norm(setup.force))
+    f_conv = f * float(compliance[setup.force_axis, setup.force_axis])
     for mode in MODES:
         moved = runs[mode]["hold_force"].get("displacement_m", 0.0)
-        if ok[mode]["hold_force"] and not moved >= MOVE_FRACTION * f / k_o:
+        # PID realises K_o; conventional the static stiffness; PD lies between (softer).
+        expected, what = ((f / k_o, "|F|/K_o") if mode == "pid"
+                          else (f_conv, "its static stiffness predicts"))
+        if ok[mode]["hold_force"] and not moved >= MOVE_FRACTION * expected:
             fail("friction_stuck",
                  f"battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
-                 f"under {f:.3g} N (|F|/K_o = {1e3 * f / k_o:.2f} mm): friction holds the joints, "
+                 f"under {f:.3g} N ({what} {1e3 * expected:.2f} mm): friction holds the joints, "
                  "the stiffness check measures nothing")
     # Saturation over the PID runs that stayed stable (a diverged run records 1.0: that is the
     # divergence, already reported).
