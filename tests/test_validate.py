@@ -6,6 +6,7 @@ closed-loop tests stay within a few seconds each; the full battery is ``impedanc
 """
 
 import dataclasses
+import importlib
 import json
 
 import numpy as np
@@ -332,3 +333,43 @@ def test_user_urdf_path_with_frame_is_validated_like_a_registered_arm():
     setup = val.design(robot)
     assert robot.nv == 2 and setup.task.dim == 2
     assert dataclasses.replace(job, variant="payload_5kg").label == "artra2+payload_5kg"
+
+
+def _erd_arm(label):
+    from controller.validation.discover import example_robot_data_jobs
+
+    return next(j for j in example_robot_data_jobs() if j.label == label).load()
+
+
+def test_the_force_step_stays_within_a_third_of_the_reach_where_friction_sizes_it():
+    """UR5's URDF at the paper's 79 N/m: two friction bands (29 N) would step 0.37 m of a
+    0.58 m reach, into the workspace boundary; the design raises the stiffness instead."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("ur5_robot")
+    setup = d.design(robot)
+    step = np.linalg.norm(setup.force) / setup.impedance.stiffness[setup.force_axis]
+    assert step <= d.STEP_REACH_FRACTION * setup.reach * (1 + 1e-9)
+    assert "friction floor" in setup.gain_rule and setup.stability.stable
+    # where friction does not size the step, the paper's values stay
+    paper = d.design(load_robot("artra2"))
+    np.testing.assert_allclose(paper.impedance.stiffness, 2.0 * (2 * np.pi) ** 2)
+    assert paper.gain_rule == "the paper's target inertia"
+
+
+def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():
+    """TIAGo: a 3 N·m wrist taken at the full reach capped the integral at 2.3 N, below the
+    hold's own disturbance; along each axis the bound is min_i τ_max,i / |J_ri|."""
+    import pinocchio as pin
+
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("tiago:hand_index_link")
+    setup = d.design(robot)
+    lim = d.integral_limits(robot, setup.task, setup.reach)
+    m = robot.model
+    J = pin.computeFrameJacobian(m, m.createData(), robot.q_home, robot.frame_id,
+                                 pin.LOCAL_WORLD_ALIGNED)[setup.task.rows]
+    for r in range(setup.task.dim):
+        moved = np.abs(J[r]) > 1e-9
+        assert lim[r] == pytest.approx(np.min(robot.torque_limit[moved] / np.abs(J[r, moved])))
+    assert np.all(lim[:setup.task.n_position] > 5 * np.linalg.norm(setup.hold_disturbance))
+    assert np.all(lim[:setup.task.n_position] > np.min(robot.torque_limit) / setup.reach)

@@ -132,6 +132,11 @@ URDF_FRICTION_SCALE = 0.25
 #: every loaded joint free) by this factor: the unsensed hold disturbance is FRICTION_MARGIN
 #: bands, the sensed force step at least that.
 FRICTION_MARGIN = 2.0
+#: ... and move the endpoint by at most this fraction of the reach (the target stiffness is
+#: raised where FRICTION_MARGIN bands would move it further): a farther step leaves the region
+#: about home where the stiffness is defined (UR5's URDF, 0.37 m of a 0.58 m reach at 1 Hz,
+#: ran into its workspace boundary at 0.25 m and read 48 % stiffer).
+STEP_REACH_FRACTION = 0.3
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
@@ -144,8 +149,9 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
       :func:`stable_gains` whose linearised closed loop (every mode, the design plant of
       :func:`design_plant_model`) is stable — the paper's 2.0 kg (0.05 kg·m² rotational) at
       1.0 Hz, ζ 0.4, compensator 2.0 Hz, ζ 0.7 where it is.
-    * The PID integral bound: the task force that takes the weakest joint to its limit at the
-      reach, so the integrator can hold a real payload but never winds up past saturation.
+    * The PID integral bound: per task axis, the force along it that takes the first joint to
+      its rating through Jᵀ at home, so the integrator can hold a real payload but never winds
+      up past saturation.
     * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii (2π·0.2 Hz)²`` and
       ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home
       (docs/VALIDATION.md).
@@ -166,13 +172,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     first = int(np.flatnonzero(np.array(model.nvs[1:]) > 0)[0]) + 1
     reach = float(np.linalg.norm(p_ee - data.oMi[first].translation))
     reach = max(reach, 0.05)
-    f_lim = float(np.min(robot.torque_limit)) / reach
     plant_model = design_plant_model(robot, armature)
-
-    def limits(t: TaskSpace) -> np.ndarray:
-        lim = np.full(t.dim, f_lim)
-        lim[t.n_position:] = float(np.min(robot.torque_limit))
-        return lim
 
     # The paper's values (halved) on the task that fits; then, for a pose, on the position
     # task (orientation left to joint damping and posture); then inertias from the arm's own
@@ -183,12 +183,28 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
         tries += [(position, ("paper",)), (task, ("task",)), (position, ("task",))]
     else:
         tries += [(task, ("task",))]
+    pos_axes = task.position_axes
+    force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
+    unit = np.zeros(3)
+    unit[force_axis_world] = -1.0
+    disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
+    # The force step is FRICTION_MARGIN friction bands at least: the position stiffness keeps
+    # its displacement within STEP_REACH_FRACTION of the reach.
+    k_friction = (FRICTION_MARGIN * friction_band(plant_robot(robot), q, unit)
+                  / (STEP_REACH_FRACTION * reach))
     results: list[tuple[Gains, tuple[Gains, TaskSpace]]] = []
-    for t, families in tries:
-        hz = FALLBACK_POSTURE_HZ if (task.orientation and not t.orientation) else POSTURE_HZ
-        g = stable_gains(robot, t, plant_model, limits(t), families, hz)
-        results.append((g, (g, t)))
-        if g.stability.radius < STABLE_RADIUS:
+    # Stability first: where no candidate is stable with the friction floor, the search runs
+    # again without it (the force step then moves further than STEP_REACH_FRACTION).
+    for k_floor in (k_friction, 0.0) if k_friction > 0.0 else (0.0,):
+        for t, families in tries:
+            hz = FALLBACK_POSTURE_HZ if (task.orientation and not t.orientation) else POSTURE_HZ
+            floor = np.where(np.arange(t.dim) < t.n_position, k_floor, 0.0)
+            g = stable_gains(robot, t, plant_model, integral_limits(robot, t, reach), families,
+                             hz, stiffness_floor=floor)
+            results.append((g, (g, t)))
+            if g.stability.radius < STABLE_RADIUS:
+                break
+        if any(g.stability.stable for g, _ in results):
             break
     gains, chosen = pick(results)
     if chosen is not task:
@@ -201,13 +217,9 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     mu = float(np.max(np.linalg.eigvals(np.linalg.solve(Lam, np.diag(imp.inertia))).real))
 
     pos_axes = task.position_axes
-    force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
     force_row = pos_axes.index(force_axis_world)
-    unit = np.zeros(3)
-    unit[force_axis_world] = -1.0
     plant = plant_robot(robot, variant)
     band = friction_band(plant, robot.q_home, unit)
-    disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
     force = unit * max(float(imp.stiffness[force_row]) * disp, FRICTION_MARGIN * band)
     hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
     stroke = np.zeros(3)
@@ -221,6 +233,23 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
         q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
         gain_rule=gains.rule, stability=gains.stability, task_reason=task_reason,
     )
+
+
+def integral_limits(robot: Robot, task: TaskSpace, reach: float) -> np.ndarray:
+    """The PID integral bound per task axis [N, N·m]: the force (moment) along the axis that
+    takes the first joint to its rating through Jᵀ at home, ``min_i τ_max,i / |J_ri|``.
+
+    A wrist rated 3 N·m at 0.1 m from the tool does not bound the integral as if it were at the
+    reach (TIAGo: 2.3 N that way, below the hold's own disturbance). An axis no joint moves
+    falls back to the weakest rating at the reach.
+    """
+    model = robot.model
+    lever = np.abs(_jacobian(model, model.createData(), robot.q_home, robot.frame_id)[task.rows])
+    rated = np.asarray(robot.torque_limit, dtype=float)
+    per_joint = np.where(lever > 1e-9, rated / np.maximum(lever, 1e-12), np.inf)
+    lim = per_joint.min(axis=1)
+    fallback = np.where(np.arange(task.dim) < task.n_position, rated.min() / reach, rated.min())
+    return np.where(np.isfinite(lim), lim, fallback)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -321,8 +350,8 @@ def _candidates(robot: Robot, task: TaskSpace, M: np.ndarray,  # noqa: ANN202 (g
 
 
 def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit: np.ndarray,
-                 families: tuple[str, ...] = ("paper", "task"), posture_hz: float = POSTURE_HZ
-                 ) -> Gains:
+                 families: tuple[str, ...] = ("paper", "task"), posture_hz: float = POSTURE_HZ,
+                 stiffness_floor: np.ndarray | None = None) -> Gains:
     """The first candidate gains whose linearised closed loop is stable in every mode.
 
     Candidates, in order (:func:`_candidates`): the paper's target inertia (2.0 kg, 0.05 kg·m²)
@@ -335,7 +364,8 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     pays for). Each candidate is judged by :func:`controller.analysis.stability_of` on
     ``plant`` with the 20 Hz lag, in the three modes; the least stable mode's figure is kept.
     Without a stable candidate, the least unstable one is returned with ``stability.stable``
-    False.
+    False. ``stiffness_floor`` (per task axis) raises every candidate's stiffness where it is
+    below (:func:`design`: the force step's friction floor), said in the rule.
     """
     M = mass_matrix(robot.model, robot.model.createData(), robot.q_home)
     nv = robot.nv
@@ -345,8 +375,11 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     # The posture term holds the null space against the same gravity error (SO-101: 0.03 N·m/rad
     # of a plant 10 % heavier against a 2e-3 N·m/rad posture at 0.2 Hz drifts away at 0 Hz).
     joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag(gravity_stiffness_magnitude(robot))
+    base = np.zeros(task.dim) if stiffness_floor is None else np.asarray(stiffness_floor, float)
     for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M, families):
-        imp = _impedance(m_o, hz, floor if floored else np.zeros(task.dim))
+        imp = _impedance(m_o, hz, np.maximum(base, floor) if floored else base)
+        if np.any(base > m_o * (2.0 * math.pi * hz) ** 2):
+            rule += f", stiffness at least {base.max():.4g} (the force step's friction floor)"
         comp = CompensatorGains.design(imp, frequency_hz=(COMPENSATOR_HZ / IMPEDANCE_HZ)
                                        * imp.natural_frequency_hz,
                                        damping_ratio=COMPENSATOR_ZETA,
