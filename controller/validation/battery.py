@@ -558,38 +558,7 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
     home_cond = float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
     near_singular = home_cond < HOME_COND_MIN
     loaded = torque is not None and torque["loaded"] > TORQUE_FEASIBLE_MAX
-    # Battery validity: a check that cannot move the arm measures nothing (friction holds the
-    # joints); that is a failure of the battery, never a 0.000 mm pass. Judged on stable runs
-    # only: a run that diverged did not measure friction.
-    # Without the compensator the posture springs (unprojected) stiffen the task: the expected
-    # displacements are the static compliance's (controller.analysis.static_stiffness).
-    k_o = float(setup.impedance.stiffness[setup.force_axis])
-    compliance = np.linalg.pinv(static_stiffness(robot, setup.task, setup.impedance.stiffness,
-                                                 setup.posture_stiffness))
-    rows = setup.task.position_axes
-    d_vec = np.zeros(setup.task.dim)
-    d_vec[:len(rows)] = setup.hold_disturbance[list(rows)]
-    d = float(np.linalg.norm(setup.hold_disturbance))
-    d_expected = float(np.linalg.norm(compliance @ d_vec))
-    sse_conv = conv["hold_force"]["sse_m"]
-    if ok["conventional"]["hold_force"] and not sse_conv >= MOVE_FRACTION * d_expected:
-        fail("friction_stuck",
-             f"battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
-             f"under the unsensed {d:.3g} N (its static stiffness predicts "
-             f"{1e3 * d_expected:.2f} mm): friction holds the joints, the hold check measures "
-             "nothing")
-    f = float(np.linalg.norm(setup.force))
-    f_conv = f * float(compliance[setup.force_axis, setup.force_axis])
-    for mode in MODES:
-        moved = runs[mode]["hold_force"].get("displacement_m", 0.0)
-        # PID realises K_o; conventional the static stiffness; PD lies between (softer).
-        expected, what = ((f / k_o, "|F|/K_o") if mode == "pid"
-                          else (f_conv, "its static stiffness predicts"))
-        if ok[mode]["hold_force"] and not moved >= MOVE_FRACTION * expected:
-            fail("friction_stuck",
-                 f"battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
-                 f"under {f:.3g} N ({what} {1e3 * expected:.2f} mm): friction holds the joints, "
-                 "the stiffness check measures nothing")
+    _validity_failures(robot, setup, runs, ok, fail)
     # Saturation over the PID runs that stayed stable (a diverged run records 1.0: that is the
     # divergence, already reported).
     sat = max((pid[t]["saturation"] for t in pid if ok["pid"][t]), default=0.0)
@@ -623,8 +592,17 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
              f"null space (pid) drifted {drift:.3f} rad while holding "
              f"(limit {NULL_DRIFT_MAX_RAD})")
     peak = max(m["peak_tau_ratio"] for r in runs.values() for m in r.values())
+    return _record(job, robot, setup, runs, diagnoses, stable, home_cond, peak, torque, wall_s)
+
+
+def _record(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, Any]],
+            diagnoses: list[dict[str, str]], stable: bool, home_cond: float, peak: float,
+            torque: dict[str, Any] | None, wall_s: float) -> dict[str, Any]:
+    """The JSON record of one validated arm (:func:`summarise`)."""
     failures = [dg["text"] for dg in diagnoses]
     cause, reason = _reason(diagnoses)
+    pid = runs["pid"]
+    sse = {m: runs[m]["hold_force"]["sse_m"] for m in MODES}
     return {
         **_identity(job, robot),
         "status": "pass" if not failures else "fail",
@@ -635,7 +613,7 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
         "task": str(setup.task),
         "task_reason": setup.task_reason,
         "stable": stable,
-        "stiffness_error_pct": stiff,
+        "stiffness_error_pct": pid["hold_force"]["stiffness_error_pct"],
         "stiffness_error_true_pct": pid["hold_force"].get("stiffness_error_true_pct"),
         "sse_m": sse,
         "sse_ratio": {m: (sse[m] / sse["conventional"] if sse["conventional"] > 0 else None)
@@ -667,6 +645,45 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
         "runs": runs,
         "wall_s": wall_s,
     }
+
+
+def _validity_failures(robot: Robot, setup: Setup, runs: dict[str, dict[str, Any]],
+                       ok: dict[str, dict[str, bool]], fail: Callable[[str, str], None]) -> None:
+    """Battery validity: a check that cannot move the arm measures nothing (friction holds the
+    joints); that is a failure of the battery, never a 0.000 mm pass. Judged on stable runs
+    only: a run that diverged did not measure friction.
+
+    Without the compensator the posture springs (unprojected) stiffen the task: the expected
+    displacements are the static compliance's (:func:`controller.analysis.static_stiffness`);
+    PID realises K_o; PD lies between (softer than conventional).
+    """
+    conv = runs["conventional"]
+    k_o = float(setup.impedance.stiffness[setup.force_axis])
+    compliance = np.linalg.pinv(static_stiffness(robot, setup.task, setup.impedance.stiffness,
+                                                 setup.posture_stiffness))
+    rows = setup.task.position_axes
+    d_vec = np.zeros(setup.task.dim)
+    d_vec[:len(rows)] = setup.hold_disturbance[list(rows)]
+    d = float(np.linalg.norm(setup.hold_disturbance))
+    d_expected = float(np.linalg.norm(compliance @ d_vec))
+    sse_conv = conv["hold_force"]["sse_m"]
+    if ok["conventional"]["hold_force"] and not sse_conv >= MOVE_FRACTION * d_expected:
+        fail("friction_stuck",
+             f"battery: hold (conventional) moved the endpoint {1e3 * sse_conv:.3f} mm "
+             f"under the unsensed {d:.3g} N (its static stiffness predicts "
+             f"{1e3 * d_expected:.2f} mm): friction holds the joints, the hold check measures "
+             "nothing")
+    f = float(np.linalg.norm(setup.force))
+    f_conv = f * float(compliance[setup.force_axis, setup.force_axis])
+    for mode in MODES:
+        moved = runs[mode]["hold_force"].get("displacement_m", 0.0)
+        expected, what = ((f / k_o, "|F|/K_o") if mode == "pid"
+                          else (f_conv, "its static stiffness predicts"))
+        if ok[mode]["hold_force"] and not moved >= MOVE_FRACTION * expected:
+            fail("friction_stuck",
+                 f"battery: force step ({mode}) moved the endpoint {1e3 * moved:.3f} mm "
+                 f"under {f:.3g} N ({what} {1e3 * expected:.2f} mm): friction holds the joints, "
+                 "the stiffness check measures nothing")
 
 
 def _reason(diagnoses: list[dict[str, str]]) -> tuple[str | None, str | None]:

@@ -172,17 +172,6 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     first = int(np.flatnonzero(np.array(model.nvs[1:]) > 0)[0]) + 1
     reach = float(np.linalg.norm(p_ee - data.oMi[first].translation))
     reach = max(reach, 0.05)
-    plant_model = design_plant_model(robot, armature)
-
-    # The paper's values (halved) on the task that fits; then, for a pose, on the position
-    # task (orientation left to joint damping and posture); then inertias from the arm's own
-    # task inertia, pose before position. The first stable one wins (docs/VALIDATION.md).
-    position = TaskSpace.position("xyz")
-    tries = [(task, ("paper",))]
-    if task.orientation:
-        tries += [(position, ("paper",)), (task, ("task",)), (position, ("task",))]
-    else:
-        tries += [(task, ("task",))]
     pos_axes = task.position_axes
     force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
     unit = np.zeros(3)
@@ -192,21 +181,8 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     # its displacement within STEP_REACH_FRACTION of the reach.
     k_friction = (FRICTION_MARGIN * friction_band(plant_robot(robot), q, unit)
                   / (STEP_REACH_FRACTION * reach))
-    results: list[tuple[Gains, tuple[Gains, TaskSpace]]] = []
-    # Stability first: where no candidate is stable with the friction floor, the search runs
-    # again without it (the force step then moves further than STEP_REACH_FRACTION).
-    for k_floor in (k_friction, 0.0) if k_friction > 0.0 else (0.0,):
-        for t, families in tries:
-            hz = FALLBACK_POSTURE_HZ if (task.orientation and not t.orientation) else POSTURE_HZ
-            floor = np.where(np.arange(t.dim) < t.n_position, k_floor, 0.0)
-            g = stable_gains(robot, t, plant_model, integral_limits(robot, t, reach), families,
-                             hz, stiffness_floor=floor)
-            results.append((g, (g, t)))
-            if g.stability.radius < STABLE_RADIUS:
-                break
-        if any(g.stability.stable for g, _ in results):
-            break
-    gains, chosen = pick(results)
+    gains, chosen = search_gains(robot, task, design_plant_model(robot, armature), reach,
+                                 k_friction)
     if chosen is not task:
         task_reason += ("; no stable gains hold the pose with the paper's target inertia: "
                         "position xyz (orientation left to the null-space terms)")
@@ -233,6 +209,38 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
         q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
         gain_rule=gains.rule, stability=gains.stability, task_reason=task_reason,
     )
+
+
+def search_gains(robot: Robot, task: TaskSpace, plant_model: pin.Model, reach: float,
+                 k_friction: float = 0.0) -> tuple[Gains, TaskSpace]:
+    """The gains :func:`design` takes, and the task they are for.
+
+    The paper's values (halved) on the task that fits; then, for a pose, on the position task
+    (orientation left to joint damping and posture); then inertias from the arm's own task
+    inertia, pose before position. The first stable one wins (:func:`pick`,
+    docs/VALIDATION.md). Every candidate's position stiffness is at least ``k_friction``; where
+    no candidate is stable with it, the search runs again without it (stability first: the
+    force step then moves further than STEP_REACH_FRACTION).
+    """
+    position = TaskSpace.position("xyz")
+    tries = [(task, ("paper",))]
+    if task.orientation:
+        tries += [(position, ("paper",)), (task, ("task",)), (position, ("task",))]
+    else:
+        tries += [(task, ("task",))]
+    results: list[tuple[Gains, tuple[Gains, TaskSpace]]] = []
+    for k_floor in (k_friction, 0.0) if k_friction > 0.0 else (0.0,):
+        for t, families in tries:
+            hz = FALLBACK_POSTURE_HZ if (task.orientation and not t.orientation) else POSTURE_HZ
+            floor = np.where(np.arange(t.dim) < t.n_position, k_floor, 0.0)
+            g = stable_gains(robot, t, plant_model, integral_limits(robot, t, reach), families,
+                             hz, stiffness_floor=floor)
+            results.append((g, (g, t)))
+            if g.stability.radius < STABLE_RADIUS:
+                break
+        if any(g.stability.stable for g, _ in results):
+            break
+    return pick(results)
 
 
 def integral_limits(robot: Robot, task: TaskSpace, reach: float) -> np.ndarray:
