@@ -142,17 +142,19 @@ class _PushAsEstimate:
     """libfranka's control handle with ``K_F_ext_hat_K`` replaced by a constant push (world axes,
     the force on the arm) as the robot would estimate it: the wrench on the environment, in K."""
 
-    def __init__(self, real: Any, robot: Any, frame: str, push_world: np.ndarray) -> None:
+    def __init__(self, driver: Any, robot: Any, frame: str, push_world: np.ndarray) -> None:
         import pinocchio as pin
 
-        self._pin, self.real, self.robot = pin, real, robot
+        # The handle is borrowed from the driver per call, never kept: it must go before the
+        # Robot when the driver closes (rt.franka.FrankaDriver.handle).
+        self._pin, self.driver, self.robot = pin, driver, robot
         self.data = robot.model.createData()
         self.fid = robot.model.getFrameId(frame)
         self.on_env = -np.asarray(push_world, dtype=float)
         self.on = True
 
     def readOnce(self) -> Any:  # noqa: N802 - pylibfranka's name
-        s, d = self.real.readOnce()
+        s, d = self.driver.handle.readOnce()
         if self.on:
             self._pin.framesForwardKinematics(self.robot.model, self.data, np.asarray(s.q))
             R = self.data.oMf[self.fid].rotation
@@ -160,7 +162,7 @@ class _PushAsEstimate:
         return s, d
 
     def writeOnce(self, cmd: Any) -> None:  # noqa: N802
-        self.real.writeOnce(cmd)
+        self.driver.handle.writeOnce(cmd)
 
 
 def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
@@ -197,13 +199,13 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         if args.scenario == "push":
             push = np.zeros(3)
             push[axis] = args.push
-            drv.control = _PushAsEstimate(drv.control, robot, config.frame, push)
+            drv.control = _PushAsEstimate(drv, robot, config.frame, push)
         elif args.scenario == "load":
             force = np.zeros(3)
             force[axis] = float(np.asarray(ctrl.impedance.stiffness)[axis]) * args.step
             load = _LoadOnArm(drv, config.frame, force)
             drv.write = load  # type: ignore[method-assign]
-            estimate = _PushAsEstimate(drv.control, robot, config.frame, force)
+            estimate = _PushAsEstimate(drv, robot, config.frame, force)
             estimate.on = False
             drv.control = estimate
         loop = ControlLoop(drv, 1e-3, watchdog=wd, clock=PacedClock(), record_capacity=n)

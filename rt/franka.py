@@ -225,7 +225,10 @@ class FrankaDriver(Driver):
         self.data = model.createData()
         self._factory = robot_factory
         self.robot: Any = None
+        #: What read/write call (``readOnce``/``writeOnce``): libfranka's handle, or a wrapper of
+        #: it that borrows :attr:`handle` (never one that keeps the handle itself).
         self.control: Any = None
+        self._handle: Any = None
         self.stats = FrankaStats()
         self.dt = 0.0  # [s] the period before the newest sample (0 at the first)
         self.active = False
@@ -281,11 +284,18 @@ class FrankaDriver(Driver):
             s = self.robot.read_once()
             self.set_wrench_frame(_matrix(s.F_T_EE) @ _matrix(s.EE_T_K))
             self._tau_last[:] = 0.0  # the robot starts torque control from zero torque
-            self.control = self.robot.start_torque_control()
+            self._handle = self.robot.start_torque_control()
+            self.control = self._handle
         except Exception as exc:  # pylibfranka raises RuntimeError subclasses
             self.robot = None
             raise DriverError(f"Franka at {c.host}: {type(exc).__name__}: {exc}") from exc
         self.active = True
+
+    @property
+    def handle(self) -> Any:
+        """libfranka's active-control handle while torque control runs, else None. Borrow it
+        per call; a reference kept past :meth:`close` would outlive the Robot it locks."""
+        return self._handle
 
     def set_wrench_frame(self, F_T_K: np.ndarray) -> None:
         """The map from libfranka's K-frame wrench to the flange frame (at its origin, in its
@@ -313,7 +323,11 @@ class FrankaDriver(Driver):
             except Exception:  # noqa: BLE001 - a robot in reflex refuses stop; nothing to do
                 pass
         self.active = False
+        # libfranka's active-control handle holds a lock on the Robot's control mutex: it must
+        # be destroyed before the Robot (the other order unlocks a freed mutex; glibc aborted
+        # on it, `tpp.c: __pthread_tpp_change_priority`, in 1 of 6 runs).
         self.control = None
+        self._handle = None
         self.robot = None
         if self._sched is not None:
             _restore_scheduler(self._sched)
