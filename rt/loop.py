@@ -161,7 +161,6 @@ class LoopResult:
     realtime: RealtimeReport = field(default_factory=RealtimeReport)
 
 
-
 def cycle_limit(period_s: float, max_cycles: int | None, duration_s: float | None) -> int | None:
     """The number of cycles a run may take: ``max_cycles`` and ``round(duration_s / period)``,
     the smaller of those given; ``None`` without either.
@@ -179,6 +178,7 @@ def cycle_limit(period_s: float, max_cycles: int | None, duration_s: float | Non
             raise RtConfigError("max_cycles", max_cycles, "an integer >= 1")
         limit = max_cycles if limit is None else min(limit, max_cycles)
     return limit
+
 
 class ControlLoop:
     """Runs a callback at a fixed period against a driver, behind a watchdog.

@@ -179,7 +179,8 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
     # The force step is FRICTION_MARGIN friction bands at least: the position stiffness keeps
     # its displacement within STEP_REACH_FRACTION of the reach.
-    k_friction = (FRICTION_MARGIN * friction_band(plant_robot(robot), q, unit)
+    nominal_plant = plant_robot(robot)
+    k_friction = (FRICTION_MARGIN * friction_band(nominal_plant, q, unit)
                   / (STEP_REACH_FRACTION * reach))
     gains, chosen = search_gains(robot, task, design_plant_model(robot, armature), reach,
                                  k_friction)
@@ -194,7 +195,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
 
     pos_axes = task.position_axes
     force_row = pos_axes.index(force_axis_world)
-    plant = plant_robot(robot, variant)
+    plant = nominal_plant if variant == "nominal" else plant_robot(robot, variant)
     band = friction_band(plant, robot.q_home, unit)
     force = unit * max(float(imp.stiffness[force_row]) * disp, FRICTION_MARGIN * band)
     hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
