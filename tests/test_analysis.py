@@ -62,10 +62,10 @@ from rt.sim import PlantConfig, SimulatedArm  # noqa: E402
 
 _design = importlib.import_module("controller.validation.design")
 
-def _lagged_plant(robot, seed=0):
-    """The analysis's plant: the controller's model exactly plus the 20 Hz torque lag; no
-    friction, no noise (a linear plant whose growth rate can be read off)."""
-    cfg = PlantConfig(physics_dt=1e-4, torque_lag_hz=20.0, armature=0.0, friction_scale=0.0,
+def _lagged_plant(robot, seed=0, armature=0.0):
+    """The analysis's plant: the controller's model exactly plus the 20 Hz torque lag (and
+    ``armature``); no friction, no noise (a linear plant whose growth rate can be read off)."""
+    cfg = PlantConfig(physics_dt=1e-4, torque_lag_hz=20.0, armature=armature, friction_scale=0.0,
                       viscous_scale=0.0, linearity_error=0.0, encoder_resolution=0.0,
                       velocity_noise=0.0, force_noise=0.0, force_resolution=0.0)
     return SimulatedArm(robot, cfg, seed=seed)
@@ -190,11 +190,7 @@ def test_static_stiffness_predicts_the_conventional_force_step(name):
                                                setup.posture_stiffness))
     # The analysis's plant with the armature the gains were designed for (a 7-DOF wrist
     # without its rotor inertia is not what the design checked).
-    cfg = PlantConfig(physics_dt=1e-4, torque_lag_hz=20.0, armature=setup.armature,
-                      friction_scale=0.0, viscous_scale=0.0, linearity_error=0.0,
-                      encoder_resolution=0.0, velocity_noise=0.0, force_noise=0.0,
-                      force_resolution=0.0)
-    arm = SimulatedArm(robot, cfg)
+    arm = _lagged_plant(robot, armature=setup.armature)
     arm.tau_actuator[:] = pin.computeGeneralizedGravity(robot.model, robot.model.createData(),
                                                         arm.q)
     ctrl.reset(arm.q, np.zeros(robot.nv))
