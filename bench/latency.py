@@ -22,7 +22,8 @@ timing, as the rt loop does. Allocations per cycle are measured separately with 
 ``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
 of any Python implementation built on the same calls. ``ours_qp_allocation`` is our cycle with
 the proxsuite QP torque allocation on (issue 6) under limits tight enough that about half the
-cycles saturate (``qp_saturated_fraction``), beside ``ours_clip_tight`` with the same limits.
+cycles saturate (``qp_saturated_fraction``), beside ``ours_python_qp_allocation`` (the Python
+law with the same QP) and ``ours_clip_tight`` (clipping under the same limits).
 """
 
 from __future__ import annotations
@@ -77,6 +78,7 @@ LABELS = {
     "cpp_floor": "the same law in C++ against Pinocchio (bench/cpp/law.cpp, g++ -O3)",
     "python_pin_calls": "ours's Pinocchio calls alone from Python, no law (not cross-checked)",
     "ours_qp_allocation": "ours with the proxsuite QP torque allocation under tight limits",
+    "ours_python_qp_allocation": "ours_python with the same QP allocation",
     "ours_clip_tight": "ours with per-joint clipping under the same tight limits",
 }
 #: Untimed cycles of the C++ floor before each of its blocks (a new process each time).
@@ -289,10 +291,12 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     from controller.allocation import AllocationConfig
 
     tight = np.maximum(0.5 * np.abs(ref).max(axis=0), 1e-3)
-    qp_ctrl = make_controller(robot, torque_limit=tight, backend="python",
-                              allocation=AllocationConfig(torque_limit=tight, policy="qp"))
+    qp = AllocationConfig(torque_limit=tight, policy="qp")
+    qp_ctrl = make_controller(robot, torque_limit=tight, backend="auto", allocation=qp)
     timed_only["ours_qp_allocation"] = qp_ctrl
-    timed_only["ours_clip_tight"] = make_controller(robot, torque_limit=tight, backend="python")
+    timed_only["ours_python_qp_allocation"] = make_controller(
+        robot, torque_limit=tight, backend="python", allocation=qp)
+    timed_only["ours_clip_tight"] = make_controller(robot, torque_limit=tight, backend="auto")
     qp_sat = []
     qp_ctrl.reset(inputs.q[0], inputs.v[0])
     for k in range(len(inputs)):

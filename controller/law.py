@@ -84,7 +84,7 @@ class ImpedanceController:
 
     Args:
         robot: The controller's nominal model, control frame and sensor frame.
-        task: Which task coordinates are controlled.
+        task: The task coordinates controlled: a :class:`TaskSpace` or its spec ("xz", "pose").
         impedance: Target impedance (one value, or one per task axis).
         compensator: PD/PID gains; defaults to the paper's 2.0 Hz / ζ 0.7 design.
         mode: ``"conventional"`` (U_c = 0), ``"pd"`` or ``"pid"``.
@@ -120,18 +120,18 @@ class ImpedanceController:
             None (default): per-joint clipping to ``torque_limit``, allocation-free.
         backend: ``"auto"`` (default; ``$IMPEDANCE_PID_BACKEND`` overrides it) or ``"native"``:
             the C++ cycle of :mod:`controller.native` (built on first use, cached) where it is
-            built and supports the options; ``"python"``: this module's law, the reference.
-            The native cycle has the same checks, errors, state and
-            read-only torque view, torques equal to the Python law's within 1e-12 N·m
-            (tests/test_native.py). Where it cannot run (no compiler, a failed build, a
-            ``schedule`` or an ``allocation``, not ported) the Python law runs and a warning
-            says why, once per reason. :attr:`backend` tells which one runs.
+            built; ``"python"``: this module's law, the reference. The native cycle has every
+            option (the schedule and the allocation too), the same checks, errors, state and
+            read-only torque view, torques equal to the Python law's within 1e-12 N·m, and
+            with the QP allocation to the solver's tolerance (tests/test_native.py). Where it
+            cannot run (no compiler, a failed build) the Python law runs and a warning says
+            why, once per reason. :attr:`backend` tells which one runs.
     """
 
     def __init__(
         self,
         robot: Robot,
-        task: TaskSpace,
+        task: TaskSpace | str,
         impedance: TargetImpedance,
         compensator: CompensatorGains | None = None,
         mode: str = "pid",
@@ -151,6 +151,17 @@ class ImpedanceController:
             backend = os.environ.get("IMPEDANCE_PID_BACKEND", "auto")
         if backend not in _BACKENDS:
             raise InvalidGainError("backend", backend, f"must be one of {', '.join(_BACKENDS)}")
+        if isinstance(task, str):
+            task = TaskSpace.parse(task)
+        for name, value, kind in (("robot", robot, Robot), ("task", task, TaskSpace),
+                                  ("impedance", impedance, TargetImpedance),
+                                  ("compensator", compensator, (CompensatorGains, type(None))),
+                                  ("schedule", schedule, (GainSchedule, type(None))),
+                                  ("allocation", allocation, (AllocationConfig, type(None)))):
+            if not isinstance(value, kind):
+                want = " or ".join(k.__name__ for k in (kind if isinstance(kind, tuple) else (kind,)))
+                raise ConfigError(name, f"must be a {want.replace('NoneType', 'None')}, got "
+                                        f"{type(value).__name__} {value!r:.80}")
         model = robot.model
         self.robot = robot
         self.model = model

@@ -61,7 +61,8 @@ FAULTS = {1: FaultReason.STALE_STATE, 2: FaultReason.NONFINITE_STATE,
           5: FaultReason.DEADLINE_MISSES, 6: FaultReason.DRIVER_FAULT,
           7: FaultReason.CALLBACK_ERROR, 8: FaultReason.DRIVER_FAULT}
 _CTRL_STATUS = {2: "a non-finite intermediate (z)", 3: "a non-finite torque",
-                4: "an input outside the controller's checks (implausible q, v or wrench)"}
+                4: "an input outside the controller's checks (implausible q, v or wrench)",
+                5: "the allocator's J M^-1 is not finite", 6: "a non-finite allocated torque"}
 
 
 def _detail(code: int, a: float, b: float, stale_cycles: int) -> str:

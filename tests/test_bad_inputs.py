@@ -504,3 +504,25 @@ def test_update_with_the_new_checks_retains_nothing(name):
         tracemalloc.stop()
     assert now - base <= 0
     assert peak - base < 4096
+
+
+@pytest.mark.parametrize("field,kw", [
+    ("robot", {"robot": "artra2"}),
+    ("task", {"task": ("x", "z")}),
+    ("task", {"task": "xw"}),
+    ("impedance", {"impedance": 2.0}),
+    ("compensator", {"compensator": {"kp": 1.0}}),
+    ("schedule", {"schedule": 1.0}),
+    ("allocation", {"allocation": {"torque_limit": 10.0}}),
+])
+def test_a_wrong_type_of_argument_is_refused_naming_it(field, kw):
+    args = {"robot": load_robot("artra2"), "task": "xz", "impedance": PAPER, **kw}
+    with pytest.raises(ConfigError) as e:
+        ImpedanceController(args.pop("robot"), args.pop("task"), args.pop("impedance"), **args)
+    assert field in str(e.value)
+
+
+def test_a_task_spec_string_is_the_task_space_it_names():
+    robot = load_robot("artra2")
+    ctrl = ImpedanceController(robot, "xz", PAPER)
+    assert ctrl.task == TaskSpace.position("xz")

@@ -27,7 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 STATS = ("n", "p50", "p99", "p99_9", "max")
 LEAN = ("lean_python", "lean_python_float", "lean_mujoco", "lean_mujoco_float")
 FIRST = ("naive_first_attempt", "mujoco_first_attempt")
-TIMED_ONLY = ("python_pin_calls", "ours_qp_allocation", "ours_clip_tight")
+TIMED_ONLY = ("python_pin_calls", "ours_qp_allocation", "ours_python_qp_allocation",
+              "ours_clip_tight")
 
 
 def _env() -> dict[str, str]:

@@ -5,6 +5,7 @@ ones load it from the cache. No test skips: a machine that runs the test extra h
 nanobind and the headers, and a failed build is a failure here.
 """
 
+import copy
 import math
 import tracemalloc
 import warnings
@@ -23,6 +24,7 @@ from controller import (
     load_robot,
     native,
 )
+from controller.allocation import AllocationConfig
 from controller.schedule import GainSchedule
 
 TOL = 1e-12  # [N·m]
@@ -46,8 +48,9 @@ def pair(robot, task, mode="pid", **kw):
                                          frequency_hz=np.linspace(1.0, 1.4, n),
                                          damping_ratio=np.linspace(0.2, 0.5, n))
     comp = CompensatorGains.design(imp, frequency_hz=2.0, damping_ratio=0.7)
-    made = [ImpedanceController(robot, TaskSpace.parse(task), imp, comp, mode=mode,
-                                backend=b, **kw) for b in ("python", "native")]
+    made = [ImpedanceController(robot, TaskSpace.parse(task), imp, comp, mode=mode, backend=b,
+                                **{k: copy.deepcopy(x) for k, x in kw.items()})  # a schedule each
+            for b in ("python", "native")]
     assert made[0].backend == "python" and made[1].backend == "native"
     return made
 
@@ -234,21 +237,178 @@ def test_native_update_allocates_nothing(robots):
     assert sum(s.size_diff for s in grown) < 1024, grown[:5]
 
 
-def test_unported_options_keep_the_python_law_and_say_why(robots):
+def test_a_failed_build_keeps_the_python_law_and_says_why_once(robots, monkeypatch):
     robot = robots["artra2"]
     imp = TargetImpedance.from_frequency(inertia=[1.2, 2.0], frequency_hz=[1.2, 1.0],
                                          damping_ratio=[0.2, 0.4])
     from controller import law
 
+    def refused():
+        raise native.NativeUnavailable("no C++17 compiler (g++ or c++ on PATH, or $CXX)")
+
+    monkeypatch.setattr(native, "load", refused)
     law._native_warned.clear()
-    with pytest.warns(native.NativeFallbackWarning, match="gain schedule"):
-        ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, backend="auto",
-                                   schedule=GainSchedule())
+    with pytest.warns(native.NativeFallbackWarning, match=r"no C\+\+17 compiler"):
+        ctrl = ImpedanceController(robot, TaskSpace.position("xz"), imp, backend="auto")
     assert ctrl.backend == "python"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # said once, not again
-        ImpedanceController(robot, TaskSpace.position("xz"), imp, backend="native",
-                            schedule=GainSchedule())
+        ImpedanceController(robot, TaskSpace.position("xz"), imp, backend="native")
+    law._native_warned.clear()
+
+
+def contact_inputs(robot, rng, steps):
+    """:func:`inputs` with a contact force along a fixed direction: free, a ramp to 25 N, steady
+    (with a 10 N step), a release, every 600 cycles: every phase of a gain schedule."""
+    direction = np.array([0.3, -0.5, 0.8]) / math.sqrt(0.98)
+    for k, q, v, w, dt in inputs(robot, rng, steps):
+        t = k % 600
+        f = (0.3 if t < 100 or t >= 450 else 25.0 * (t - 100) / 50 if t < 150
+             else 25.0 + 10.0 * (300 <= t < 310) if t < 400 else 25.0 * (450 - t) / 50)
+        w = w * 0.002
+        w[:3] += f * direction
+        yield k, q, v, w, dt
+
+
+def schedule():
+    return GainSchedule(transient_scale=0.3, contact_scale=1.5, steady_time=0.05, rise_time=0.1)
+
+
+@pytest.mark.parametrize("name,task", [("artra2", "zx"), ("artra3", "xyz"), ("ur5", "pose"),
+                                       ("panda", "xyz")])
+def test_native_equal_with_a_gain_schedule_through_contact_and_mode_switches(robots, name, task):
+    robot = robots[name]
+    py, nat = pair(robot, task, "pid", schedule=schedule(), switch_time=0.05)
+    phases = set()
+    worst = 0.0
+    for k, q, v, w, dt in contact_inputs(robot, np.random.default_rng(4), 2400):
+        if k == 0:
+            py.reset(q, v)
+            nat.reset(q, v)
+        for at, mode in ((500, "pd"), (900, "pid"), (1300, "conventional"), (1310, "pid")):
+            if k == at:
+                py.set_mode(mode)
+                nat.set_mode(mode)
+        worst = max(worst, float(np.max(np.abs(py.update(q, v, w, dt) - nat.update(q, v, w, dt)))))
+        a, b = py._schedule, nat._schedule
+        assert (a.phase, a.transients) == (b.phase, b.transients), k
+        assert abs(a.scale - b.scale) <= 1e-12 and abs(a.force - b.force) <= 1e-12 * (1 + a.force)
+        assert nat.gain_scale == b.scale and py.saturated == nat.saturated, k
+        phases.add(a.phase)
+        if k % 200 == 0:
+            compare_state(py, nat)
+    assert worst <= TOL
+    assert phases == {"free", "transient", "steady"} and py._schedule.transients >= 8
+
+
+def test_native_schedule_state_is_the_schedule_objects(robots):
+    robot = robots["artra3"]
+    _, nat = pair(robot, "xyz", "pid", schedule=schedule())
+    sched = nat._schedule
+    seq = list(contact_inputs(robot, np.random.default_rng(2), 290))  # to steady contact
+    nat.reset(seq[0][1], seq[0][2])
+    for _, q, v, w, dt in seq:
+        nat.update(q, v, w, dt)
+    assert sched.phase == "steady" and nat.gain_scale == sched.scale > 1.0
+    nat.reset(seq[0][1], seq[0][2])  # the Python reset writes the state the native cycle reads
+    assert (sched.phase, sched.scale, nat.gain_scale) == ("free", 1.0, 1.0)
+    with pytest.raises(AttributeError, match="contact_scale is fixed"):
+        sched.contact_scale = 3.0
+
+
+def test_native_refusal_puts_the_schedule_back(robots):
+    robot = robots["ur5"]
+    py, nat = pair(robot, "xyz", "pid", schedule=schedule())
+    seq = list(contact_inputs(robot, np.random.default_rng(6), 200))
+    for c in (py, nat):
+        c.reset(seq[0][1], seq[0][2])
+        for _, q, v, w, dt in seq[:130]:  # in contact, the scale ramping
+            c.update(q, v, w, dt)
+    _, q, v, w, dt = seq[130]
+    for c in (py, nat):
+        c._limit[:] = 1e308
+        c._gc[:] = c._gain_from[:] = c._gain_to[:] = 1e306
+        c._scale_gains()
+    before = [(c._cycle.copy(), c.gain_scale, c._schedule.phase, c._schedule.force) for c in (py, nat)]
+    for c, was in zip((py, nat), before):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            with pytest.raises(InvalidStateError) as e:
+                c.update(q + 0.3, v + 5.0, w * 50.0, dt)
+        assert e.value.field == "tau"
+        assert np.array_equal(c._cycle, was[0])
+        assert (c.gain_scale, c._schedule.phase, c._schedule.force) == was[1:]
+
+
+def saturating_limit(robot, task, percentile=90.0):
+    """[N·m] a torque limit per joint that the free law exceeds in 1 − percentile of cycles."""
+    free, _ = pair(robot, task, "pid")
+    taus = []
+    for k, q, v, w, dt in inputs(robot, np.random.default_rng(11), 1500):
+        if k == 0:
+            free.reset(q, v)
+        taus.append(np.abs(free.update(q, v, w, dt)))
+    return np.maximum(np.percentile(np.array(taus), percentile, axis=0), 1e-3)
+
+
+#: [N·m] Python and native QP allocations are each solved to proxsuite's tolerance (eps_abs =
+#: 1e-9 on the normalised problem) by two builds of the solver (the Python binding's SIMD build,
+#: this extension's): they agree to that tolerance, not to rounding (measured: ≤ 4.4e-7).
+QP_TOL = 1e-5
+
+
+@pytest.mark.parametrize("policy", ["clip", "qp"])
+@pytest.mark.parametrize("name,task", [("artra2", "zx"), ("artra3", "xyz"), ("ur5", "pose"),
+                                       ("panda", "xyz")])
+def test_native_equal_with_torque_allocation(robots, name, task, policy):
+    robot = robots[name]
+    limit = saturating_limit(robot, task)
+    rate = limit * 200.0 if policy == "clip" else None  # [N·m/s]
+    cfg = AllocationConfig(torque_limit=limit, policy=policy, torque_rate_limit=rate)
+    py, nat = pair(robot, task, "pid", allocation=cfg)
+    worst, qp_cycles = 0.0, 0
+    for k, q, v, w, dt in inputs(robot, np.random.default_rng(11), 1500):
+        if k == 0:
+            py.reset(q, v)
+            nat.reset(q, v)
+        if k == 700:
+            py.set_mode("pd")
+            nat.set_mode("pd")
+        worst = max(worst, float(np.max(np.abs(py.update(q, v, w, dt) - nat.update(q, v, w, dt)))))
+        a, b = py.allocation_status, nat.allocation_status
+        assert (a.saturated, a.used_qp, a.rate_limited) == (b.saturated, b.used_qp, b.rate_limited)
+        assert py.saturated == nat.saturated, k
+        if policy == "clip":
+            assert np.array_equal(a.active, b.active)
+        qp_cycles += b.used_qp
+        for name_ in ("commanded_torque", "commanded_task_acceleration", "inverse_inertia"):
+            x, y = getattr(py, name_), getattr(nat, name_)
+            assert np.max(np.abs(x - y)) <= 1e-9 * (1.0 + np.max(np.abs(x))) + QP_TOL, name_
+    assert worst <= (TOL if policy == "clip" else QP_TOL)
+    assert (qp_cycles > 20) == (policy == "qp")
+    nat.allocation_status.active[:] = True
+    nat._alloc.reset()  # the Python reset clears the status the native cycle writes, and its QP
+    assert not nat.allocation_status.saturated and not nat.allocation_status.active.any()
+
+
+def test_native_update_with_schedule_and_allocation_allocates_nothing(robots):
+    robot = robots["panda"]
+    cfg = AllocationConfig(torque_limit=saturating_limit(robot, "pose", 80.0), policy="qp")
+    _, nat = pair(robot, "pose", schedule=schedule(), allocation=cfg)
+    seq = list(contact_inputs(robot, np.random.default_rng(1), 400))
+    nat.reset(seq[0][1], seq[0][2])
+    for _, q, v, w, dt in seq[:100]:
+        nat.update(q, v, w, dt)
+    tracemalloc.start()
+    snap0 = tracemalloc.take_snapshot()
+    for _, q, v, w, dt in seq[100:]:
+        nat.update(q, v, w, dt)
+    snap1 = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = [s for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0
+             and "tracemalloc" not in str(s.traceback)]
+    assert sum(s.size_diff for s in grown) < 1024, grown[:5]
+    assert nat.allocation_status.used_qp or nat.cycles == 400
 
 
 def test_backend_must_be_known(robots):

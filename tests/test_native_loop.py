@@ -166,6 +166,49 @@ def test_a_replayed_sequence_runs_the_cycle_as_update_does():
         np.testing.assert_allclose(loop.tau[k], tau, rtol=0, atol=1e-12)
 
 
+def test_the_loop_runs_the_gain_schedule_and_the_qp_allocation_as_update_does():
+    from controller import CompensatorGains, ImpedanceController, TargetImpedance, load_robot
+    from controller.allocation import AllocationConfig
+    from controller.schedule import GainSchedule
+
+    robot = load_robot("artra2")
+    imp = TargetImpedance.from_frequency(inertia=[1.2, 2.0], frequency_hz=[1.2, 1.0],
+                                         damping_ratio=[0.3, 0.4])
+    comp = CompensatorGains.design(imp, frequency_hz=2.0, damping_ratio=0.7)
+    limit = np.array([60.0, 12.0])  # [N·m] the push below saturates both joints at times
+
+    def make(backend):
+        return ImpedanceController(
+            robot, "xz", imp, comp, mode="pid", backend=backend,
+            schedule=GainSchedule(transient_scale=0.3, steady_time=0.05, rise_time=0.1),
+            allocation=AllocationConfig(torque_limit=limit, policy="qp"))
+
+    rng = np.random.default_rng(9)
+    n = 600
+    q = robot.q_home + np.cumsum(rng.normal(0.0, 2e-4, (n, robot.nq)), axis=0)
+    v = rng.normal(0.0, 0.05, (n, robot.nv))
+    w = np.zeros((n, 6))
+    w[100:400, 0] = np.minimum(np.arange(300) * 0.5, 40.0)  # [N] a contact push along x
+    ctrl = make("native")
+    ctrl.reset(q[0], v[0])
+    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0)
+    res = loop.run(max_cycles=n)
+    assert res.cycles == n and not res.faults
+    assert ctrl._schedule.transients >= 1 and ctrl.allocation_status.iterations >= 0
+    twin, reference = make("native"), make("python")
+    for c in (twin, reference):
+        c.reset(q[0], v[0])
+    saturated = 0
+    for k in range(n):
+        dt = float(loop.periods[k])
+        np.testing.assert_allclose(loop.tau[k], twin.update(q[k], v[k], w[k], dt), rtol=0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(loop.tau[k], reference.update(q[k], v[k], w[k], dt), rtol=0,
+                                   atol=1e-5)  # [N·m] two builds of the QP solver: its tolerance
+        saturated += reference.saturated
+    assert 0 < saturated < n
+
+
 def test_bad_settings_are_refused():
     robot, ctrl = _controller()
     from controller import ImpedanceController

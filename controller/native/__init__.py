@@ -9,8 +9,7 @@ command, the compiler's version, Pinocchio's, NumPy's and Python's versions:
 a second process wait for the first one's build instead of compiling the same thing twice.
 
 :func:`load` returns the extension module, or raises :class:`NativeUnavailable` with the reason
-(no compiler, missing headers, a failed build); :func:`unsupported` names the options of a
-controller the native cycle does not implement. The controller falls back on the Python law and
+(no compiler, missing headers, a failed build). The controller falls back on the Python law and
 says why once per reason (:class:`NativeFallbackWarning`).
 """
 
@@ -32,6 +31,7 @@ from pathlib import Path
 import pinocchio as pin
 
 SOURCE = Path(__file__).with_name("impedance_native.cpp")
+ALLOCATION = Path(__file__).with_name("allocation.cpp")  # proxsuite: its own translation unit
 MODULE = "_impedance_native"
 DEFINES = [
     "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
@@ -90,13 +90,14 @@ def _commands(cxx: str, work: Path, out: Path) -> list[list[str]]:
         f"-I{prefix / 'include'}", f"-I{prefix / 'include' / 'eigen3'}",
         f"-I{numpy.get_include()}",
     ]
-    mod_o, nb_o = work / "module.o", work / "nb_combined.o"
+    mod_o, alloc_o, nb_o = work / "module.o", work / "allocation.o", work / "nb_combined.o"
     return [
         [cxx, *FLAGS, *DEFINES, *inc, "-c", str(SOURCE), "-o", str(mod_o)],
+        [cxx, *FLAGS, "-DNDEBUG", *inc, "-c", str(ALLOCATION), "-o", str(alloc_o)],
         [cxx, "-O2", *FLAGS[1:], "-DNB_DOMAIN=impedance_pid", "-DNDEBUG", *inc, "-c",
          str(Path(nanobind.source_dir()) / "nb_combined.cpp"), "-o", str(nb_o)],
-        [cxx, "-shared", str(mod_o), str(nb_o), "-o", str(out), f"-L{prefix / 'lib'}", *LIBS,
-         f"-Wl,-rpath,{prefix / 'lib'}"],
+        [cxx, "-shared", str(mod_o), str(alloc_o), str(nb_o), "-o", str(out),
+         f"-L{prefix / 'lib'}", *LIBS, f"-Wl,-rpath,{prefix / 'lib'}"],
     ]
 
 
@@ -111,6 +112,7 @@ def _missing() -> str | None:
     for path, fix in (
         (prefix / "include" / "pinocchio" / "multibody.hpp", "pip install pin"),
         (prefix / "include" / "eigen3" / "Eigen" / "Dense", "pip install cmeel-eigen"),
+        (prefix / "include" / "proxsuite" / "proxqp" / "dense" / "dense.hpp", "pip install proxsuite"),
         (prefix / "lib" / "libpinocchio_default.so", "pip install pin"),
     ):
         if not path.exists():
@@ -151,10 +153,10 @@ def _build(target: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="build-", dir=target.parent) as tmp:
         work = Path(tmp)
         tmp_out = work / target.name
-        compile_mod, compile_nb, link = _commands(cxx, work, tmp_out)
-        # The two translation units compile side by side (the Pinocchio one takes the longest).
+        *compiles, link = _commands(cxx, work, tmp_out)
+        # The translation units compile side by side (the Pinocchio one takes the longest).
         procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-                 for c in (compile_mod, compile_nb)]
+                 for c in compiles]
         errors = []
         for proc in procs:
             out, _ = proc.communicate()
@@ -206,12 +208,3 @@ def load() -> types.ModuleType:
         raise
     _module = module
     return module
-
-
-def unsupported(ctrl: object) -> str | None:
-    """Why the native cycle cannot run this controller (None: it can)."""
-    if getattr(ctrl, "_schedule", None) is not None:
-        return "the gain schedule (schedule=) is not ported to the native cycle"
-    if getattr(ctrl, "_alloc", None) is not None:
-        return "the torque allocation (allocation=) is not ported to the native cycle"
-    return None

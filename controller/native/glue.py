@@ -61,6 +61,7 @@ def _native_class(cls: type) -> type:
             "__doc__": cls.__doc__,
             "saturated": _field("saturated", bool), "cycles": _field("cycles", int),
             "_blend": _field("blend", float), "_ready": _field("ready", bool),
+            "_scale_now": _field("scale_now", float),
         })
         _classes[cls] = made
     return made
@@ -78,13 +79,11 @@ def attach(ctrl: ImpedanceController, warned: set[str]) -> None:
     """
     from controller import native
 
-    reason = native.unsupported(ctrl)
-    module = None
-    if reason is None:
-        try:
-            module = native.load()
-        except native.NativeUnavailable as exc:
-            reason = str(exc)
+    reason = None
+    try:
+        module = native.load()
+    except native.NativeUnavailable as exc:
+        module, reason = None, str(exc)
     if module is None:
         if reason not in warned:
             warned.add(str(reason))
@@ -108,7 +107,12 @@ def attach(ctrl: ImpedanceController, warned: set[str]) -> None:
             c.posture_stiffness, c._q_posture)
     nat.set_checks(MAX_JOINT_POSITION, MAX_JOINT_VELOCITY, MAX_WRENCH,
                    bool(c._state_check.unit_parts), UNIT_NORM_TOLERANCE)
-    state = {k: c.__dict__.pop(k) for k in ("saturated", "cycles", "_blend", "_ready")}
+    if c._schedule is not None:
+        _attach_schedule(nat, c)
+    if c._alloc is not None:
+        _attach_allocation(nat, c)
+    state = {k: c.__dict__.pop(k) for k in ("saturated", "cycles", "_blend", "_ready",
+                                            "_scale_now")}
     nat.set_glue(c, _slow, _refused, c._tau_view)
     c._native = nat
     c.__class__ = _native_class(type(c))
@@ -130,11 +134,18 @@ def _slow(ctrl: ImpedanceController, q: typing.Any, v: typing.Any, wrench: typin
     return typing.cast(np.ndarray, ctrl._native.checked_step(q, v, wrench, dt))
 
 
-def _refused(ctrl: ImpedanceController, status: int, blend0: float) -> typing.NoReturn:
-    """The native cycle found a non-finite z (2) or τ (3): the Python law's errors."""
-    scale = ctrl._scale_now
+def _refused(ctrl: ImpedanceController, status: int, blend0: float,
+             scale: float) -> typing.NoReturn:
+    """The native cycle found a non-finite z (2), τ (3), J M⁻¹ (5) or allocated τ (6): the
+    Python law's errors, after the Python law's roll-back (the mode ramp at ``blend0``, the
+    schedule's scale at ``scale``)."""
     if status == 2:
         raise ctrl._refuse(blend0, scale, nonfinite_block("update", ctrl._zf, _z_names()))
+    if status == 5:
+        raise ctrl._refuse(blend0, scale, InvalidStateError("J, Minv", "J M^-1 is not finite"))
+    if status == 6:
+        raise ctrl._refuse(blend0, scale, InvalidStateError(
+            "tau", f"the allocator returned a non-finite torque {ctrl._tau}"))
     rnea = np.asarray(ctrl._native.rnea_tau())
     raise ctrl._refuse(blend0, scale, InvalidStateError(
         "tau", f"non-finite torque {ctrl._tau} from the task force F = {ctrl._force} [N] and "
@@ -146,3 +157,119 @@ def _z_names() -> tuple[str, ...]:
     from controller.law import _Z_NAMES
 
     return _Z_NAMES
+
+
+# ----------------------------------------------------------------------------------------------
+# the gain schedule and the torque allocation: their state where the native cycle writes it
+# ----------------------------------------------------------------------------------------------
+_STATE_CASTS = (float, float, float, float, float, bool, int, float, int)  # GainSchedule._STATE
+_SCHEDULE_PARAMETERS = (
+    "free_scale", "transient_scale", "contact_scale", "contact_force", "release_ratio",
+    "rate_threshold", "steady_rate", "steady_time", "force_change", "rise_time", "_drop_rate",
+    "force_filter_hz", "oscillation_backoff")
+
+
+def _state_field(index: int, cast: typing.Callable[[typing.Any], typing.Any]) -> property:
+    def get(self: typing.Any) -> typing.Any:
+        return cast(self._native_state[index])
+
+    def put(self: typing.Any, value: typing.Any) -> None:
+        self._native_state[index] = value
+
+    return property(get, put)
+
+
+def _fixed_parameters(self: typing.Any, name: str, value: typing.Any) -> None:
+    if name in _SCHEDULE_PARAMETERS:
+        raise AttributeError(
+            f"GainSchedule.{name} is fixed: a native controller copied the schedule's "
+            "parameters when it was built; build a new GainSchedule and controller to change it")
+    object.__setattr__(self, name, value)
+
+
+def _attach_schedule(nat: typing.Any, c: ImpedanceController) -> None:
+    """The schedule's state in a buffer the native cycle updates (the object's attributes read
+    it), its parameters copied in and fixed; the controller's base rows scaled natively."""
+    from controller.schedule import GainSchedule
+
+    sched = c._schedule
+    assert sched is not None
+    if not hasattr(sched, "_native_state"):  # (a schedule shared by two controllers: once)
+        state = np.zeros(GainSchedule.STATE_SIZE)
+        sched.save_state(state)
+        for name in GainSchedule._STATE:
+            sched.__dict__.pop(name, None)
+        sched.__dict__["_native_state"] = state
+        base = type(sched)
+        sched.__class__ = type(base.__name__, (base,), {
+            "__module__": base.__module__, "__qualname__": base.__qualname__,
+            "__doc__": base.__doc__, "__setattr__": _fixed_parameters,
+            **{name: _state_field(i, cast)
+               for i, (name, cast) in enumerate(zip(GainSchedule._STATE, _STATE_CASTS))}})
+    none = float("nan")
+    params = [none if getattr(sched, k) is None else float(getattr(sched, k))
+              for k in _SCHEDULE_PARAMETERS]
+    nat.set_schedule(params, sched._native_state, c._schedule_saved, c._gc, c._imax_base)
+
+
+def _status_field(name: str, cast: typing.Callable[[typing.Any], typing.Any]) -> property:
+    def get(self: typing.Any) -> typing.Any:
+        return getattr(self._nat, name)
+
+    def put(self: typing.Any, value: typing.Any) -> None:
+        setattr(self._nat, name, cast(value))
+
+    return property(get, put)
+
+
+def _attach_allocation(nat: typing.Any, c: ImpedanceController) -> None:
+    """The allocator's settings and the controller's buffers to the native cycle; the status's
+    flags become properties on the native object, its ``reset`` also resets the native QP."""
+    alloc = c._alloc
+    assert alloc is not None
+    cfg = alloc.config
+    rate = [] if alloc.torque_rate_limit is None else [float(x) for x in alloc.torque_rate_limit]
+    active = alloc.status.active
+    nat.set_allocation(cfg.policy == "qp", rate, [float(x) for x in alloc._w_col[:, 0]],
+                       cfg.regularization, cfg.direction_weight, cfg.eps_abs, cfg.max_iter,
+                       cfg.max_iter_in, cfg.warm_start, c._tau_cmd, c._tau_prev, c._xdd_cmd,
+                       c._Minv, active.view(np.uint8))
+    status = _NativeAllocationStatus.__new__(_NativeAllocationStatus)
+    status._nat = nat
+    status.active = active
+    for name in ("saturated", "rate_limited", "used_qp", "solver_ok", "iterations"):
+        setattr(status, name, getattr(alloc.status, name))
+    alloc.status = status
+    alloc._native_cycle = nat
+    alloc.__class__ = _native_allocator(type(alloc))
+
+
+def _native_reset(self: typing.Any) -> None:
+    self._native_cycle.alloc_reset()
+    super(type(self), self).reset()
+
+
+def _native_allocator(cls: type) -> type:
+    made = _classes.get(cls)
+    if made is None:
+        made = type(cls.__name__, (cls,), {
+            "__module__": cls.__module__, "__qualname__": cls.__qualname__,
+            "__doc__": cls.__doc__, "reset": _native_reset})
+        _classes[cls] = made
+    return made
+
+
+def _make_status_class() -> type:
+    from controller.allocation import AllocationStatus
+
+    return type("AllocationStatus", (AllocationStatus,), {
+        "__slots__": ("_nat",), "__module__": AllocationStatus.__module__,
+        "__doc__": AllocationStatus.__doc__,
+        "saturated": _status_field("alloc_saturated", bool),
+        "rate_limited": _status_field("alloc_rate_limited", bool),
+        "used_qp": _status_field("alloc_used_qp", bool),
+        "solver_ok": _status_field("alloc_solver_ok", bool),
+        "iterations": _status_field("alloc_iterations", int)})
+
+
+_NativeAllocationStatus = _make_status_class()

@@ -26,6 +26,7 @@
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
+#include <pinocchio/algorithm/aba.hpp>
 #include <pinocchio/spatial.hpp>
 
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
@@ -36,10 +37,14 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 
+#include "allocation.hpp"
+#include "schedule.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <ctime>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -49,6 +54,7 @@ using Eigen::Index;
 
 using Buf = nb::ndarray<double, nb::c_contig, nb::device::cpu>;
 using In1 = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
+using Mask = nb::ndarray<uint8_t, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 
 // z blocks (controller/law.py): [Ẍ, Ẋ, X, F_e, δ, δ̇, ∫e, Ẍ_d, Ẋ_d, X_d, c]
 enum { Z_ACC, Z_VEL, Z_POS, Z_FEXT, Z_DEL, Z_DELV, Z_INT, Z_ACCD, Z_VELD, Z_POSD, Z_CORR, NZ };
@@ -77,8 +83,22 @@ struct Native {
   // the glue: the controller (a reference cycle the garbage collector sees: tp_traverse below),
   // its slow path and refusal (module functions), the read-only torque view update returns
   nb::object owner, slow_fn, refused_fn, tau_view;
+  // the gain schedule (schedule=): its state in the GainSchedule's buffer, the base compensator
+  // rows and integral bound the scale multiplies (the controller's _gc, _imax_base), the scale
+  // in effect (the controller's _scale_now) and the state saved at the start of the cycle
+  bool sched_on = false;
+  Schedule sched;
+  Buf sched_b, sched_saved_b, gcbase_b, imaxbase_b;
+  double scale_now = 1.0;
+  // the torque allocation (allocation=): τ_cmd, τ_prev, Ẍ_cmd and M⁻¹ in the controller's
+  // buffers, the status's `active` mask; the status's flags here (glue: properties)
+  std::unique_ptr<Allocation> alloc;
+  AllocStatus ast;
+  Buf cmd_b, prev_b, xdd_b, minv_b;
+  Mask active_b;
+  pin::Data data_minv;
   // own buffers
-  Eigen::VectorXd q, v, tmp, ws;
+  Eigen::VectorXd q, v, tmp, t2, ws;
   pin::Data::Matrix6x J6;
   Eigen::Matrix<double, 6, 1> w;
 
@@ -120,6 +140,7 @@ struct Native {
     q = Eigen::VectorXd::Zero(nq);
     v = Eigen::VectorXd::Zero(nv);
     tmp = Eigen::VectorXd::Zero(nv);
+    t2 = Eigen::VectorXd::Zero(nv);
     ws = Eigen::VectorXd::Zero(6);
     J6 = pin::Data::Matrix6x::Zero(6, nv);
   }
@@ -141,6 +162,95 @@ struct Native {
   }
 
   static double norm2(const Eigen::VectorXd& x) { return x.squaredNorm(); }
+
+  void set_schedule(const std::vector<double>& params, Buf state, Buf saved_state, Buf gcbase,
+                    Buf imaxbase) {
+    if (state.size() != Schedule::SIZE || saved_state.size() != Schedule::SIZE ||
+        gcbase.size() != size_t(3 * n) || imaxbase.size() != size_t(n))
+      throw std::invalid_argument("impedance_native: schedule buffer sizes");
+    sched_b = state;
+    sched_saved_b = saved_state;
+    gcbase_b = gcbase;
+    imaxbase_b = imaxbase;
+    sched.set(params, sched_b.data());
+    sched_on = true;
+  }
+
+  void set_allocation(bool qp, std::vector<double> rate, std::vector<double> weight,
+                      double regularization, double direction_weight, double eps_abs,
+                      int max_iter, int max_iter_in, bool warm_start, Buf cmd, Buf prev, Buf xdd,
+                      Buf minv, Mask active) {
+    if (cmd.size() != size_t(nv) || prev.size() != size_t(nv) || xdd.size() != size_t(n) ||
+        minv.size() != size_t(nv * nv) || active.size() != size_t(nv))
+      throw std::invalid_argument("impedance_native: allocation buffer sizes");
+    AllocParams p;
+    p.qp = qp;
+    p.rate = std::move(rate);
+    p.weight = std::move(weight);
+    p.regularization = regularization;
+    p.direction_weight = direction_weight;
+    p.eps_abs = eps_abs;
+    p.max_iter = max_iter;
+    p.max_iter_in = max_iter_in;
+    p.warm_start = warm_start;
+    alloc = std::make_unique<Allocation>(nv, n, std::move(p));
+    cmd_b = cmd;
+    prev_b = prev;
+    xdd_b = xdd;
+    minv_b = minv;
+    active_b = active;
+    data_minv = pin::Data(model);
+  }
+
+  void alloc_reset() {
+    if (alloc) alloc->reset();
+  }
+
+  // ImpedanceController._scale_gains: effective rows s · base, integral bound limit / (s K_i).
+  void scale_gains() {
+    double* gain = gain_b.data() + 3 * n;
+    const double* base = gcbase_b.data();
+    for (int i = 0; i < 3 * n; ++i) gain[i] = base[i] * scale_now;
+    double *imax = imax_b.data(), *imin = imin_b.data();
+    const double *ibase = imaxbase_b.data(), inv = 1.0 / scale_now;
+    for (int i = 0; i < n; ++i) {
+      imax[i] = ibase[i] * inv;
+      imin[i] = -imax[i];
+    }
+  }
+
+  // ImpedanceController._apply_schedule: the schedule on |F_e| (position axes); bumpless in
+  // the integral term (s_old K_i ∫e_old = s_new K_i ∫e_new).
+  void apply_schedule(double h) {
+    const double* f = zb(Z_FEXT);
+    double ff = 0.0;
+    for (int i = 0; i < npos; ++i) ff += f[i] * f[i];
+    const double s_new = sched.update(std::sqrt(ff), h);
+    if (s_new != scale_now) {
+      const double r = scale_now / s_new;
+      double* integ = zb(Z_INT);
+      for (int i = 0; i < n; ++i) integ[i] *= r;
+      scale_now = s_new;
+      scale_gains();
+    }
+  }
+
+  // What a refused cycle changed, put back (ImpedanceController._refuse, for the native loop,
+  // which has no Python to call): the cycle block, the mode ramp's rows, the schedule.
+  void roll_back(double blend0, double scale0) {
+    std::memcpy(cycle, saved, cycle_size * sizeof(double));
+    double* gc = (sched_on ? gcbase_b.data() : gain_b.data() + 3 * n);
+    if (blend != blend0) {
+      blend = blend0;
+      const double *from = from_b.data(), *to = to_b.data();
+      for (int i = 0; i < 3 * n; ++i) gc[i] = (to[i] - from[i]) * blend0 + from[i];
+    }
+    if (sched_on) {
+      std::memcpy(sched.s, sched_saved_b.data(), Schedule::SIZE * sizeof(double));
+      scale_now = scale0;
+      scale_gains();
+    }
+  }
 
   // StateCheck.check, then the cycle. Status 4: something the fast check does not accept (a
   // wrong type, dtype, shape, bound, a non-float dt ...): nothing has changed, and the caller
@@ -195,21 +305,21 @@ struct Native {
   // go to the Python glue (controller/native/glue.py), which raises naming the field.
   nb::object step(nb::handle q_h, nb::handle v_h, nb::handle w_h, nb::handle dt_h) {
     if (!ready || busy) return slow_fn(owner, q_h, v_h, w_h, dt_h);
-    const double blend0 = blend;
+    const double blend0 = blend, scale0 = scale_now;
     const int status = checked_update(q_h, v_h, w_h, dt_h);
     if (status == 4) return slow_fn(owner, q_h, v_h, w_h, dt_h);
-    return finish(status, blend0);
+    return finish(status, blend0, scale0);
   }
 
   // The cycle on inputs the Python checks accepted (the glue's slow path).
   nb::object checked_step(const In1& q_in, const In1& v_in, const In1& w_in, double dt) {
-    const double blend0 = blend;
-    return finish(update(q_in, v_in, w_in, dt, blend, saturated), blend0);
+    const double blend0 = blend, scale0 = scale_now;
+    return finish(update(q_in, v_in, w_in, dt, blend, saturated), blend0, scale0);
   }
 
-  nb::object finish(int status, double blend0) {
+  nb::object finish(int status, double blend0, double scale0) {
     if (status > 1) {
-      refused_fn(owner, status, blend0);  // raises InvalidStateError
+      refused_fn(owner, status, blend0, scale0);  // raises InvalidStateError
       throw std::runtime_error("impedance_native: the refused cycle did not raise");
     }
     saturated = status == 1;
@@ -264,6 +374,7 @@ struct Native {
   int cycle_on_inputs(double dt, double blend_in, bool saturated) {
     blend = blend_in;
     std::memcpy(saved, cycle, cycle_size * sizeof(double));
+    if (sched_on) std::memcpy(sched_saved_b.data(), sched.s, Schedule::SIZE * sizeof(double));
     double* gain = gain_b.data();
 
     double h = 0.0;
@@ -339,7 +450,8 @@ struct Native {
       const Eigen::Vector3d c = pin::log3(Rm);
       for (int i = 0; i < 3; ++i) corr[3 + i] = (c[i] - d_rot[i]) - eps[i];
     }
-    double* gc = gain + 3 * n;  // K_p, K_v, K_i rows (no schedule: the gain rows themselves)
+    // the base K_p, K_v, K_i rows: without a schedule the gain rows themselves
+    double* gc = sched_on ? gcbase_b.data() : gain + 3 * n;
     if (h > 0.0) {
       if (blend < 1.0) {
         const double s = std::min(1.0, blend + h / switch_time);
@@ -352,7 +464,9 @@ struct Native {
           if (!any_ki)
             for (int i = 0; i < n; ++i) integ[i] = 0.0;
         }
+        if (sched_on) scale_gains();
       }
+      if (sched_on) apply_schedule(h);
       bool ki_on = false;
       for (int i = 0; i < n; ++i) ki_on |= gain[5 * n + i] != 0.0;
       if (ki_on && !saturated) {
@@ -390,12 +504,48 @@ struct Native {
     double ss = 0.0;
     for (int j = 0; j < nv; ++j) ss += tau[j] * tau[j];
     if (!std::isfinite(ss)) return 3;
+    if (alloc) return allocate(dt);
     const double *lim = lim_b.data(), *nlim = nlim_b.data();
     bool sat = false;
     for (int j = 0; j < nv; ++j) sat |= std::abs(tau[j]) - lim[j] > 0.0;
     if (sat)
       for (int j = 0; j < nv; ++j) tau[j] = std::max(std::min(tau[j], lim[j]), nlim[j]);
     return sat ? 1 : 0;
+  }
+
+  // ImpedanceController._allocate: τ from the allocator, Ẍ_cmd = Ẍ + J M̂⁻¹ (τ_cmd − rnea + Jᵀ F_e)
+  // for its direction-first QP. Status 0/1 (saturated), 5 (J M⁻¹ not finite), 6 (a non-finite τ).
+  int allocate(double dt) {
+    double *cmd = cmd_b.data(), *prev = prev_b.data(), *xdd = xdd_b.data(), *Minv = minv_b.data();
+    for (int j = 0; j < nv; ++j) cmd[j] = tau[j];
+    pin::computeMinverse(model, data_minv, q);
+    for (int i = 0; i < nv; ++i)
+      for (int j = 0; j < nv; ++j) Minv[i * nv + j] = i <= j ? data_minv.Minv(i, j) : data_minv.Minv(j, i);
+    const double* fext = zb(Z_FEXT);
+    for (int j = 0; j < nv; ++j) {
+      double s = 0.0;
+      for (int i = 0; i < n; ++i) s += fext[i] * J[i * nv + j];
+      tmp[j] = (cmd[j] - data.tau[j]) + s;
+    }
+    for (int j = 0; j < nv; ++j) {
+      double s = 0.0;
+      for (int k = 0; k < nv; ++k) s += Minv[j * nv + k] * tmp[k];
+      t2[j] = s;  // M̂⁻¹ (τ_cmd − rnea + Jᵀ F_e)
+    }
+    const double* zacc = zb(Z_ACC);
+    for (int i = 0; i < n; ++i) {
+      double x = 0.0;
+      for (int j = 0; j < nv; ++j) x += J[i * nv + j] * t2[j];
+      xdd[i] = x + zacc[i];
+    }
+    const int r = alloc->allocate(cmd, J, Minv, prev, dt, lim_b.data(), nlim_b.data(), xdd,
+                                  tau, active_b.data(), ast);
+    if (r < 0) return 5;
+    double ss = 0.0;
+    for (int j = 0; j < nv; ++j) ss += tau[j] * tau[j];
+    if (!std::isfinite(ss)) return 6;
+    for (int j = 0; j < nv; ++j) prev[j] = tau[j];
+    return ast.saturated ? 1 : 0;
   }
 
   std::vector<double> rnea_tau() const {
@@ -492,6 +642,20 @@ NB_MODULE(_impedance_native, mod) {
       .def("time_cycles", &Native::time_cycles)
       .def("set_checks", &Native::set_checks)
       .def("rnea_tau", &Native::rnea_tau)
+      .def("set_schedule", &Native::set_schedule)
+      .def("set_allocation", &Native::set_allocation)
+      .def("alloc_reset", &Native::alloc_reset)
+      .def_rw("scale_now", &Native::scale_now)
+      .def_prop_rw("alloc_saturated", [](Native& s) { return s.ast.saturated; },
+                   [](Native& s, bool x) { s.ast.saturated = x; })
+      .def_prop_rw("alloc_rate_limited", [](Native& s) { return s.ast.rate_limited; },
+                   [](Native& s, bool x) { s.ast.rate_limited = x; })
+      .def_prop_rw("alloc_used_qp", [](Native& s) { return s.ast.used_qp; },
+                   [](Native& s, bool x) { s.ast.used_qp = x; })
+      .def_prop_rw("alloc_solver_ok", [](Native& s) { return s.ast.solver_ok; },
+                   [](Native& s, bool x) { s.ast.solver_ok = x; })
+      .def_prop_rw("alloc_iterations", [](Native& s) { return s.ast.iterations; },
+                   [](Native& s, long long x) { s.ast.iterations = x; })
       .def_rw("blend", &Native::blend)
       .def_rw("ready", &Native::ready)
       .def_rw("saturated", &Native::saturated)

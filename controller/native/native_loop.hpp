@@ -286,16 +286,10 @@ struct Loop {
       for (int i = 0; i < nq; ++i) c->q[i] = st[i_q + i];
       for (int i = 0; i < nv; ++i) c->v[i] = st[i_q + nq + i];
       for (int i = 0; i < 6; ++i) c->ws[i] = st[i_q + nq + nv + i];
-      const double blend0 = c->blend;
+      const double blend0 = c->blend, scale0 = c->scale_now;
       ctrl_status = c->checked_cycle(dt);
       if (ctrl_status > 1) {  // refused: put the cycle back, as the Python law does
-        std::memcpy(c->cycle, c->saved, c->cycle_size * sizeof(double));
-        if (c->blend != blend0) {
-          c->blend = blend0;
-          const double *from = c->from_b.data(), *to = c->to_b.data();
-          double* gc = c->gain_b.data() + 3 * c->n;
-          for (int i = 0; i < 3 * c->n; ++i) gc[i] = (to[i] - from[i]) * blend0 + from[i];
-        }
+        c->roll_back(blend0, scale0);
         fault(F_CONTROLLER, k, double(ctrl_status), 0.0);
       } else {
         c->saturated = ctrl_status == 1;
