@@ -279,6 +279,46 @@ def time_cycles(
     return out
 
 
+def time_rows(law: Any, inputs: InputSequence, warmup: int, cycles: int) -> np.ndarray:
+    """Time ``law.update`` alone on the pre-split rows: ``cycles`` calls after ``warmup``.
+
+    The arguments are fetched before the first clock read, so the interval holds the call and
+    one ``perf_counter_ns`` (as the C++ floor's holds ``law.update`` and one
+    ``steady_clock::now``): no closure frame, no indexing.
+
+    Returns:
+        Per-call durations [ns], shape (cycles,).
+    """
+    q, v, w, dt = list(inputs.q), list(inputs.v), list(inputs.wrench), inputs.dt
+    n = len(q)
+    update = law.update
+    clock = time.perf_counter_ns
+    for k in range(warmup):
+        update(q[k % n], v[k % n], w[k % n], dt)
+    out = np.empty(cycles, dtype=np.int64)
+    k = warmup
+    for i in range(cycles):
+        s = k % n
+        a, b, c = q[s], v[s], w[s]
+        t0 = clock()
+        update(a, b, c, dt)
+        out[i] = clock() - t0
+        k += 1
+    return out
+
+
+
+def clock_overhead_ns(samples: int = 10000) -> float:
+    """The median of empty ``perf_counter_ns`` intervals [ns]: what every interval timed from
+    Python holds beyond the call (the C++ floor reports its own ``steady_clock``'s)."""
+    clock = time.perf_counter_ns
+    out = np.empty(samples, dtype=np.int64)
+    for i in range(samples):
+        t0 = clock()
+        out[i] = clock() - t0
+    return float(np.median(out))
+
+
 @dataclass
 class Skipped:
     """A benchmark part that could not run, with the reason and how to fix it."""

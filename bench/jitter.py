@@ -1,7 +1,8 @@
 """Loop jitter: wake-up latency of our rt loop beside ``cyclictest``, same period and priority.
 
-For each period (1 kHz and 4 kHz), in the same invocation and one after the other (so they do not
-compete for the two cores): ``cyclictest`` (Debian's ``rt-tests``: one thread, ``clock_nanosleep``
+For each period (1 kHz and 4 kHz), in the same invocation, taking turns in ``SEGMENTS`` segments
+(one at a time, so they do not compete for the two cores; the order rotated each segment, so a
+disturbance of the shared host that lasts seconds falls on every tool alike): ``cyclictest`` (Debian's ``rt-tests``: one thread, ``clock_nanosleep``
 on absolute deadlines, ``SCHED_FIFO`` at the given priority, memory locked), then our
 ``rt.loop.ControlLoop`` (``ours``: the Python loop, its callback the controller's ``update``)
 running the real controller cycle (artra3, PID) against a replay driver with the same priority
@@ -21,6 +22,7 @@ import os
 import re
 import shutil
 import subprocess
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -28,17 +30,21 @@ import numpy as np
 from bench.common import Skipped, make_controller, make_inputs, percentiles_us
 
 PERIODS_S = (1e-3, 2.5e-4)
+#: Segments per period and tool: the tools take turns (cyclictest, ours, native, then rotated),
+#: so that a disturbance lasting seconds on the shared host falls on all of them alike.
+SEGMENTS = 10
 DEFAULT_PRIORITY = 80
 HIST_MAX_US = 5000
 STAT_KEYS = ("p50", "p99", "p99_9", "max")
 INSTALL_HINT = "cyclictest not found: apt-get install rt-tests"
 
 
-def parse_cyclictest(text: str, period_us: float | None = None) -> dict[str, Any]:
+def parse_cyclictest(text: str | list[str], period_us: float | None = None) -> dict[str, Any]:
     """Percentiles from cyclictest's histogram output (``-q -h N``).
 
     Args:
-        text: cyclictest's standard output.
+        text: cyclictest's standard output, or the outputs of several runs (segments of one
+            measurement): their histograms are added.
         period_us: The period [µs]: counts the wake-ups a period or more late
             (``wakeups_past_next_deadline``, the closest cyclictest has to a missed deadline).
 
@@ -46,27 +52,35 @@ def parse_cyclictest(text: str, period_us: float | None = None) -> dict[str, Any
         ``{"n", "p50", "p99", "p99_9", "max", "mean", "overflows"}`` [µs].
 
     Raises:
-        ValueError: When the output holds no histogram.
+        ValueError: When an output holds no histogram.
     """
-    bins: list[tuple[int, int]] = []
-    for line in text.splitlines():
-        m = re.match(r"^(\d+)\s+(\d+)\s*$", line)
-        if m:
-            bins.append((int(m.group(1)), int(m.group(2))))
+    counts: dict[int, int] = {}
+    overflows, max_us, weighted_avg, runs_n = 0, 0, 0.0, 0
+    for one in [text] if isinstance(text, str) else text:
+        bins = [(int(m.group(1)), int(m.group(2))) for m in
+                (re.match(r"^(\d+)\s+(\d+)\s*$", line) for line in one.splitlines()) if m]
+        if not bins:
+            raise ValueError("no histogram in cyclictest output")
 
-    def header(name: str) -> int | None:
-        m = re.search(rf"# {name}:\s+(\d+)", text)
-        return int(m.group(1)) if m else None
+        def header(name: str, out: str = one) -> int | None:
+            m = re.search(rf"# {name}:\s+(\d+)", out)
+            return int(m.group(1)) if m else None
 
-    if not bins:
-        raise ValueError("no histogram in cyclictest output")
-    lat = np.array([b[0] for b in bins], dtype=float)
-    cnt = np.array([b[1] for b in bins], dtype=np.int64)
-    overflows = header("Histogram Overflows") or 0
-    max_us = header("Max Latencies")
-    avg_us = header("Avg Latencies")
-    if max_us is None:
-        max_us = int(lat[cnt > 0].max()) if cnt.any() else 0
+        for lat_us, c in bins:
+            counts[lat_us] = counts.get(lat_us, 0) + c
+        over = header("Histogram Overflows") or 0
+        top = header("Max Latencies")
+        if top is None:
+            top = max((b for b, c in bins if c > 0), default=0)
+        avg = header("Avg Latencies")
+        n_one = sum(c for _, c in bins) + over
+        if avg is not None:
+            weighted_avg += avg * n_one
+        runs_n += n_one
+        overflows += over
+        max_us = max(max_us, top)
+    lat = np.array(sorted(counts), dtype=float)
+    cnt = np.array([counts[k] for k in sorted(counts)], dtype=np.int64)
     if overflows:
         lat = np.append(lat, float(max_us))
         cnt = np.append(cnt, overflows)
@@ -80,7 +94,7 @@ def parse_cyclictest(text: str, period_us: float | None = None) -> dict[str, Any
     return {
         "n": total, "p50": pct(50.0), "p99": pct(99.0), "p99_9": pct(99.9),
         "wakeups_past_next_deadline": late,
-        "max": float(max_us), "mean": float(avg_us) if avg_us is not None else None,
+        "max": float(max_us), "mean": weighted_avg / runs_n if runs_n else None,
         "overflows": int(overflows),
     }
 
@@ -89,21 +103,24 @@ def run_cyclictest(period_s: float, duration_s: float, priority: int) -> dict[st
     """Run cyclictest with the given period, priority and duration.
 
     Returns:
-        Its statistics, or ``{"skipped": reason}``.
+        ``{"output": its standard output (parse_cyclictest reads it), "command": ...}``, or
+        ``{"skipped": reason}``.
     """
     exe = shutil.which("cyclictest")
     if exe is None:
         return Skipped(INSTALL_HINT).to_json()
-    loops = max(1, int(round(duration_s / period_s)))
-    args = [exe, "-m", "-t", "1", "-p", str(priority), "-i", str(int(round(period_s * 1e6))),
-            "-l", str(loops), "-q", "-h", str(HIST_MAX_US)]
+    args = _cyclictest_command(exe, period_s, duration_s, priority)
     proc = subprocess.run(args, capture_output=True, text=True, timeout=duration_s * 5 + 30)
     if proc.returncode != 0:
         return Skipped(f"cyclictest failed ({proc.returncode}): {proc.stderr.strip()[-500:]}",
                        {"command": " ".join(args)}).to_json()
-    stats = parse_cyclictest(proc.stdout, period_s * 1e6)
-    stats["command"] = " ".join(args)
-    return stats
+    return {"output": proc.stdout, "command": " ".join(args)}
+
+
+def _cyclictest_command(exe: str, period_s: float, duration_s: float, priority: int) -> list[str]:
+    loops = max(1, int(round(duration_s / period_s)))
+    return [exe, "-m", "-t", "1", "-p", str(priority), "-i", str(int(round(period_s * 1e6))),
+            "-l", str(loops), "-q", "-h", str(HIST_MAX_US)]
 
 
 def _replay_driver(nq: int, nv: int, inputs: Any) -> Any:
@@ -164,25 +181,43 @@ def run_our_loop(period_s: float, duration_s: float, priority: int,
     loop = ControlLoop(driver, period_s, watchdog=None, realtime=rt_cfg,
                        record_capacity=cycles + 16)
     result = loop.run(callback, max_cycles=cycles)
-    return {
-        **_loop_timing(loop, result, period_s),
-        "robot": robot_name,
-        "task": str(ctrl.task),
-    }
+    return {**_loop_samples(loop, result), "robot": robot_name, "task": str(ctrl.task)}
 
 
-def _loop_timing(loop: Any, result: Any, period_s: float) -> dict[str, Any]:
-    """Wake-up latency percentiles, misses, late wake-ups, skipped periods, compute time and
-    the real-time settings of one run of a loop (Python or native: the same recorder)."""
+def _loop_samples(loop: Any, result: Any) -> dict[str, Any]:
+    """The per-cycle wake-up latency and compute time of one run (segment) of a loop, its
+    missed deadlines and skipped periods, and what the real-time settings achieved."""
     arrays = loop.recorder.arrays()
     return {
-        **percentiles_us(arrays["wake_latency_ns"]),
+        "wake_latency_ns": np.asarray(arrays["wake_latency_ns"]).copy(),
+        "compute_ns": np.asarray(arrays["compute_ns"]).copy(),
         "missed_deadlines": int(result.timing["missed_deadlines"]),
-        "wakeups_past_next_deadline": int(np.sum(arrays["wake_latency_ns"] >= period_s * 1e9)),
         "skipped_periods": int(result.timing.get("skipped_periods", 0)),
-        "compute_us": percentiles_us(arrays["compute_ns"]),
         "realtime": result.realtime.as_dict(),
     }
+
+
+def _loop_timing(segments: list[dict[str, Any]], period_s: float) -> dict[str, Any]:
+    """Wake-up latency percentiles, misses, late wake-ups, skipped periods, compute time and
+    the real-time settings over the segments of one loop (Python or native: the same recorder)."""
+    wake = np.concatenate([g["wake_latency_ns"] for g in segments])
+    out = {
+        **percentiles_us(wake),
+        "missed_deadlines": sum(g["missed_deadlines"] for g in segments),
+        "wakeups_past_next_deadline": int(np.sum(wake >= period_s * 1e9)),
+        "skipped_periods": sum(g["skipped_periods"] for g in segments),
+        "compute_us": percentiles_us(np.concatenate([g["compute_ns"] for g in segments])),
+        "realtime": segments[-1]["realtime"],
+        "segments": len(segments),
+    }
+    for key in ("robot", "task", "dropped_records"):
+        if key in segments[-1]:
+            out[key] = segments[-1][key] if key != "dropped_records" else sum(
+                g[key] for g in segments)
+    faults = [f for g in segments for f in g.get("faults", [])]
+    if "faults" in segments[-1]:
+        out["faults"] = faults
+    return out
 
 
 def run_native_loop(period_s: float, duration_s: float, priority: int,
@@ -208,7 +243,7 @@ def run_native_loop(period_s: float, duration_s: float, priority: int,
                       realtime=RealtimeConfig(fifo_priority=priority, lock_memory=True))
     result = loop.run(max_cycles=cycles)
     return {
-        **_loop_timing(loop, result, period_s),
+        **_loop_samples(loop, result),
         "faults": [f.as_dict() for f in result.faults],
         "dropped_records": result.timing["dropped_records"],
         "robot": robot_name,
@@ -235,23 +270,43 @@ def run(quick: bool = False, duration_s: float | None = None,
         The ``jitter`` section.
     """
     duration = duration_s if duration_s is not None else (2.0 if quick else 10.0)
+    segments = 2 if quick else SEGMENTS
     out: dict[str, Any] = {
-        "config": {"duration_s": duration, "priority": priority, "quick": quick,
-                   "euid": os.geteuid(), "cpus": os.cpu_count()},
+        "config": {"duration_s": duration, "segments": segments, "priority": priority,
+                   "quick": quick, "euid": os.geteuid(), "cpus": os.cpu_count()},
         "periods": {},
     }
     if shutil.which("cyclictest") is None:
         out["cyclictest_missing"] = INSTALL_HINT
+    tools: dict[str, Callable[[float, float, int], Any]] = {
+        "cyclictest": run_cyclictest, "ours": run_our_loop, "native_loop": run_native_loop}
     for period in PERIODS_S:
         key = f"{1.0 / period:g}Hz"
-        ct = run_cyclictest(period, duration, priority)
-        ours = run_our_loop(period, duration, priority)
-        nat = run_native_loop(period, duration, priority)
+        runs: dict[str, list[Any]] = {name: [] for name in tools}
+        for k in range(segments):  # the order rotated by one each segment
+            names = list(tools)[k % len(tools):] + list(tools)[: k % len(tools)]
+            for name in names:
+                runs[name].append(tools[name](period, duration / segments, priority))
+        stats = {name: _merge(name, got, period) for name, got in runs.items()}
+        ct, ours, nat = stats["cyclictest"], stats["ours"], stats["native_loop"]
         out["periods"][key] = {"period_us": period * 1e6, "cyclictest": ct, "ours": ours,
                                "native_loop": nat,
                                "ratio_ours_to_cyclictest": _ratio(ours, ct),
                                "ratio_native_loop_to_cyclictest": _ratio(nat, ct)}
     return out
+
+
+def _merge(name: str, got: list[Any], period_s: float) -> dict[str, Any]:
+    """One tool's statistics over its segments (the first skip, if any segment skipped)."""
+    skipped = [g for g in got if isinstance(g, dict) and "skipped" in g]
+    if skipped:
+        return skipped[0]
+    if name == "cyclictest":
+        st = parse_cyclictest([g["output"] for g in got], period_s * 1e6)
+        st["command"] = got[0]["command"] + f" (one of {len(got)} segments)"
+        st["segments"] = len(got)
+        return st
+    return _loop_timing(got, period_s)
 
 
 def format_report(section: dict[str, Any]) -> str:

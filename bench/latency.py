@@ -29,7 +29,6 @@ law with the same QP) and ``ours_clip_tight`` (clipping under the same limits).
 from __future__ import annotations
 
 import gc
-import time
 import tracemalloc
 from collections.abc import Callable
 from typing import Any
@@ -49,11 +48,13 @@ from bench.baselines import (
 from bench.common import (
     InputSequence,
     Skipped,
+    clock_overhead_ns,
     gc_paused,
     make_controller,
     make_inputs,
     params_from_controller,
     percentiles_us,
+    time_rows,
 )
 
 ROBOTS = ("artra3", "ur5", "panda")
@@ -139,34 +140,6 @@ def row_stepper(law: Any, inputs: InputSequence) -> Callable[[int], Any]:
         return update(q[k], v[k], w[k], dt)
 
     return step
-
-
-def time_rows(law: Any, inputs: InputSequence, warmup: int, cycles: int) -> np.ndarray:
-    """Time ``law.update`` alone on the pre-split rows: ``cycles`` calls after ``warmup``.
-
-    The arguments are fetched before the first clock read, so the interval holds the call and
-    one ``perf_counter_ns`` (as the C++ floor's holds ``law.update`` and one
-    ``steady_clock::now``): no closure frame, no indexing.
-
-    Returns:
-        Per-call durations [ns], shape (cycles,).
-    """
-    q, v, w, dt = list(inputs.q), list(inputs.v), list(inputs.wrench), inputs.dt
-    n = len(q)
-    update = law.update
-    clock = time.perf_counter_ns
-    for k in range(warmup):
-        update(q[k % n], v[k % n], w[k % n], dt)
-    out = np.empty(cycles, dtype=np.int64)
-    k = warmup
-    for i in range(cycles):
-        s = k % n
-        a, b, c = q[s], v[s], w[s]
-        t0 = clock()
-        update(a, b, c, dt)
-        out[i] = clock() - t0
-        k += 1
-    return out
 
 
 def _run_sequence(law: Any, inputs: InputSequence) -> np.ndarray:
@@ -324,12 +297,15 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         order = list(steps)
         if not isinstance(exe, Skipped):
             order.append("cpp_floor")
+        clocks: dict[str, list[float]] = {"python": [], "cpp": []}
         with gc_paused():
             for b in range(blocks):
+                clocks["python"].append(clock_overhead_ns(1000))
                 for key in order[b % len(order):] + order[: b % len(order)]:
                     if key == "cpp_floor":
                         out = cpp.run(exe, "time", CPP_WARMUP, per_block)
                         samples["cpp_floor"].append(out["ns"])
+                        clocks["cpp"].append(float(out["clock_ns"]))
                     else:
                         samples[key].append(time_rows(laws[key], inputs, warmup, per_block))
 
@@ -344,6 +320,15 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
     for key, st in impls.items():
         if key != "ours" and "p50" in st and "same_as" not in st:
             ratio[key] = {s: st[s] / ours[s] for s in STAT_KEYS}
+    clock_ns = {k: float(np.median(v)) for k, v in clocks.items() if v}
+    floor: dict[str, float] = {}
+    if "p50" in impls.get("cpp_floor", {}):
+        fl = impls["cpp_floor"]["p50"]
+        floor["ours_to_cpp_floor_p50"] = ours["p50"] / fl
+        # Net of each timer's own cost (an empty interval: perf_counter_ns ~0.16 µs here,
+        # steady_clock ~0.03 µs), which the call does not spend.
+        floor["ours_to_cpp_floor_p50_net_of_clock"] = (
+            (ours["p50"] - 1e-3 * clock_ns["python"]) / (fl - 1e-3 * clock_ns["cpp"]))
     allocations = {
         key: allocations_per_cycle(steps[key], len(inputs), alloc_cycles)
         for key in laws if key not in timed_only
@@ -357,6 +342,8 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         "mode": ctrl.mode,
         "implementations": impls,
         "ratio_to_ours": ratio,
+        "clock_overhead_ns": clock_ns,
+        **floor,
         "agreement_max_abs_tau_Nm": agreement,
         "saturated_fraction_ours": float(np.mean(np.abs(ref) >= ctrl.torque_limit - 1e-12, axis=0).max()),
         "qp_saturated_fraction": float(np.mean(qp_sat)),
@@ -418,7 +405,11 @@ def format_report(section: dict[str, Any]) -> str:
             lines.append("    ours / lean baseline at p50 (> 1: ours slower): " + ", ".join(
                 f"{k} {ours_p50 / p50:.2f}x" for k, p50 in lean))
         if "p50" in cpp:
-            lines.append(f"    ours / C++ floor at p50: {ours_p50 / cpp['p50']:.1f}x")
+            net = r.get("ours_to_cpp_floor_p50_net_of_clock")
+            clk = r.get("clock_overhead_ns", {})
+            ntxt = (f"; net of each timer's own cost (perf_counter_ns {clk['python']:.0f} ns, "
+                    f"steady_clock {clk['cpp']:.0f} ns): {net:.2f}x") if net is not None else ""
+            lines.append(f"    ours / C++ floor at p50: {ours_p50 / cpp['p50']:.2f}x{ntxt}")
         calls = r["implementations"].get("python_pin_calls", {})
         if "p50" in calls:
             lines.append(f"    ours / its Pinocchio calls alone (Python binding floor) at p50: "

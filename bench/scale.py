@@ -2,7 +2,9 @@
 
 Every arm of ``load_robot`` (2 to 9 DOF), with a 3-D position task and, for arms with six or more
 joints, a 6-D pose task (2-DOF arms: the 2-D ``xz`` task). Ours and the C++ floor are timed in
-the same run (interleaved per configuration); the table shows how the cost grows with nv.
+the same run (in alternating blocks per configuration; ours is ``update`` on its default backend,
+timed as the latency benchmark times it: the call alone, the arguments fetched before the clock);
+the table shows how the cost grows with nv.
 The lines fitted to it are per task kind (position: 2-D/3-D, pose: 6-D), since the pose rows
 exist only from six joints on and a single line over both would read the task's size as a cost
 per joint.
@@ -22,8 +24,7 @@ from bench.common import (
     make_inputs,
     params_from_controller,
     percentiles_us,
-    stepper,
-    time_cycles,
+    time_rows,
 )
 
 
@@ -46,6 +47,8 @@ def run(quick: bool = False) -> dict[str, Any]:
 
     cycles = 1000 if quick else 10000
     warmup = 200 if quick else 1000
+    blocks = 2 if quick else 5
+    per_block = cycles // blocks
     exe = cpp_floor.ensure_built(allow_build=not quick)
     rows: list[dict[str, Any]] = []
     for name in robot_names():
@@ -54,23 +57,28 @@ def run(quick: bool = False) -> dict[str, Any]:
         for task in _tasks_for(robot.nv):
             ctrl = make_controller(robot, task)
             ctrl.reset(inputs.q[0], inputs.v[0])
-            step = stepper(ctrl, inputs)
-            with gc_paused():
-                ns = time_cycles(step, len(inputs), warmup, cycles)
+            ours, floor = [], []
+            with cpp_floor.Prepared(robot.model, params_from_controller(ctrl), inputs) as cpp:
+                # ours and the floor in alternating blocks: a load change falls on both
+                with gc_paused():
+                    for _ in range(blocks):
+                        ours.append(time_rows(ctrl, inputs, warmup, per_block))
+                        if not isinstance(exe, Skipped):
+                            floor.append(cpp.run(exe, "time", warmup, per_block)["ns"])
             row: dict[str, Any] = {
                 "robot": name, "nq": robot.nq, "nv": robot.nv, "task": task,
-                "task_dim": int(ctrl.task.dim), "ours": percentiles_us(ns),
+                "task_dim": int(ctrl.task.dim), "backend": ctrl.backend,
+                "ours": percentiles_us(np.concatenate(ours)),
             }
             if isinstance(exe, Skipped):
                 row["cpp_floor"] = exe.to_json()
             else:
-                params = params_from_controller(ctrl)
-                out = cpp_floor.run(exe, robot.model, params, inputs, "time", warmup, cycles)
-                row["cpp_floor"] = percentiles_us(out["ns"])
+                row["cpp_floor"] = percentiles_us(np.concatenate(floor))
                 row["ratio_ours_to_cpp_p50"] = row["ours"]["p50"] / row["cpp_floor"]["p50"]
             rows.append(row)
     rows.sort(key=lambda r: (r["nv"], r["task_dim"], r["robot"]))
-    return {"config": {"cycles": cycles, "warmup": warmup, "quick": quick}, "rows": rows,
+    return {"config": {"cycles": cycles, "warmup": warmup, "blocks": blocks, "quick": quick},
+            "rows": rows,
             "fit_p50_us_vs_nv_per_task_kind": _fit(rows)}
 
 

@@ -28,6 +28,7 @@
 #include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/spatial.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -227,6 +228,15 @@ int main(int argc, char** argv) {
       ns[static_cast<size_t>(i)] =
           std::chrono::duration_cast<std::chrono::nanoseconds>(t1 - t0).count();
     }
+    // The timer's own cost: the median of empty intervals (two now() calls back to back).
+    std::vector<long long> empty(10000);
+    for (auto& x : empty) {
+      const auto t0 = std::chrono::steady_clock::now();
+      const auto t1 = std::chrono::steady_clock::now();
+      x = std::chrono::duration_cast<std::chrono::nanoseconds>(t1 - t0).count();
+    }
+    std::nth_element(empty.begin(), empty.begin() + empty.size() / 2, empty.end());
+    std::printf("\"clock_ns\": %lld, ", empty[empty.size() / 2]);
     std::printf("\"sink\": %.17g, \"ns\": [", sink);
     for (long i = 0; i < cycles; ++i) std::printf("%s%lld", i ? "," : "", ns[static_cast<size_t>(i)]);
     std::printf("]");
