@@ -53,6 +53,7 @@ def _response(args: argparse.Namespace, imp: Any, t: np.ndarray, x: np.ndarray,
 def run_native(args: argparse.Namespace) -> dict[str, Any]:
     """``impedance run`` on the native loop runner; the report (``--json`` content)."""
     from bench.run_cmd import _build_controller, apply_rt_defaults, loop_report, make_arm
+    from rt.monitors import MonitorConfig
     from rt.native_loop import NativeLoop
     from rt.realtime import RealtimeConfig
     from rt.shm_driver import ArmServerConfig, ShmDriver
@@ -85,7 +86,8 @@ def run_native(args: argparse.Namespace) -> dict[str, Any]:
         ctrl.reset(st.q, st.v)
         loop = NativeLoop(ctrl, period, drv, overrun_policy=args.overrun,
                           stale_cycles=args.stale_cycles, max_consecutive_misses=args.max_misses,
-                          torque_limit=robot.torque_limit, realtime=loop_rt)
+                          torque_limit=robot.torque_limit, realtime=loop_rt,
+                          monitor=MonitorConfig(period_s=period))  # as the Python loop's
         if not args.quiet:
             sys.stderr.write(f"impedance run --loop native: {args.robot}, mode {args.mode}, "
                              f"{args.rate:g} Hz, {args.duration:g} s, load {args.load:g} kg at "

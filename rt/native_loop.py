@@ -18,16 +18,18 @@ extension (``controller/native/native_loop.hpp``):
   for ``stale_cycles`` cycles, an arm-side fault status, a command echo that is not the one
   written, an input the controller refuses (implausible, or a non-finite intermediate: the cycle
   is rolled back as the Python law rolls it back), a non-finite torque or one beyond the
-  watchdog's limit, ``max_consecutive_misses`` deadline misses in a row;
+  watchdog's limit, ``max_consecutive_misses`` deadline misses in a row; with ``monitor=`` the
+  latching sensor monitors of :class:`rt.monitors.MonitoredWatchdog` (an encoder glitch, whose
+  q never becomes the stop's; a force beyond the sensor's range; a stuck force sensor);
 - after the first fault, stop category 0 whatever the fault: the brake flag and zero torque on an
   arm with brakes; on an arm without them a joint spring-damper about the last trusted
   configuration plus the model's gravity there (gravity alone on a sample that is not trusted).
 
 What the Python watchdog (:class:`rt.watchdog.Watchdog`, :class:`rt.monitors.MonitoredWatchdog`)
 does and this one does not: stop categories 1 and 2 (the controlled stop, :class:`JointStop`, the
-hold, the brakes after rest), the sensor plausibility monitors (force range and rate, encoder
-jumps, a stuck sensor), the server-process liveness check (here a dead server shows as a stale
-sample), recovery (``Watchdog.reset``).
+hold, the brakes after rest), the monitors' non-latching responses (the force-spike hold, the
+saturation and stall events), the server-process liveness check (here a dead server shows as a
+stale sample), recovery (``Watchdog.reset``).
 
 Python configures the loop, starts it, and drains the per-cycle records (cycle, deadline,
 wake-up, end of cycle, sample sequence number, controller status, skipped periods, flags; the
@@ -47,6 +49,7 @@ import numpy as np
 from rt.clock import NS_PER_S
 from rt.errors import RtConfigError
 from rt.loop import LoopResult, OverrunPolicy, cycle_limit
+from rt.monitors import MonitorConfig, MonitorReason
 from rt.realtime import RealtimeConfig, RealtimeReport, RealtimeSession
 from rt.timing import TimingRecorder
 from rt.watchdog import FaultReason, FaultRecord
@@ -56,10 +59,12 @@ R_CYCLE, R_DEADLINE, R_WAKE, R_DONE, R_SEQ, R_STATUS, R_SKIPPED, R_FLAGS = range
 #: Record flags.
 RF_MISSED, RF_FAULTED, RF_BRAKE, RF_STALE_READ = 1, 2, 4, 8
 #: Native fault codes and the watchdog's reasons they are reported under.
-FAULTS = {1: FaultReason.STALE_STATE, 2: FaultReason.NONFINITE_STATE,
-          3: FaultReason.NONFINITE_TORQUE, 4: FaultReason.TORQUE_LIMIT,
-          5: FaultReason.DEADLINE_MISSES, 6: FaultReason.DRIVER_FAULT,
-          7: FaultReason.CALLBACK_ERROR, 8: FaultReason.DRIVER_FAULT}
+FAULTS: dict[int, Any] = {
+    1: FaultReason.STALE_STATE, 2: FaultReason.NONFINITE_STATE, 3: FaultReason.NONFINITE_TORQUE,
+    4: FaultReason.TORQUE_LIMIT, 5: FaultReason.DEADLINE_MISSES, 6: FaultReason.DRIVER_FAULT,
+    7: FaultReason.CALLBACK_ERROR, 8: FaultReason.DRIVER_FAULT,
+    10: MonitorReason.ENCODER_GLITCH, 11: MonitorReason.FORCE_RANGE,
+    12: MonitorReason.FORCE_STUCK}
 _CTRL_STATUS = {2: "a non-finite intermediate (z)", 3: "a non-finite torque",
                 4: "an input outside the controller's checks (implausible q, v or wrench)",
                 5: "the allocator's J M^-1 is not finite", 6: "a non-finite allocated torque"}
@@ -86,6 +91,13 @@ def _detail(code: int, a: float, b: float, stale_cycles: int) -> str:
             return f"arm side reports status {int(a)}"
     if code == 7:
         return f"the native cycle refused the sample: {_CTRL_STATUS.get(int(a), int(a))}"
+    if code == 10:
+        return (f"encoder glitch: q[{int(a)}] moved {b:+.6g} rad, beyond |Δq − vΔt| allowed; "
+                "the glitched q is not the stop's")
+    if code == 11:
+        return f"|f| = {a:.6g} N beyond the sensor range {b:g} N"
+    if code == 12:
+        return f"wrench identical for {int(a)} samples (limit {int(b)}): a stuck force sensor"
     if code == 8:
         return (f"command echo: the arm applied command {int(a)} with a torque this loop did "
                 f"not write (tau[{int(b)}], or a command number beyond the last written)")
@@ -116,6 +128,11 @@ class NativeLoop:
         record_capacity: Records the ring holds between two drains (rounded up to a power of 2).
         hold_stiffness, hold_damping: The category-0 hold of an arm without brakes
             [N·m/rad, N·m·s/rad].
+        monitor: The sensor monitors' thresholds (:class:`rt.monitors.MonitorConfig`): the
+            native loop runs its latching checks — an encoder glitch, a force beyond the
+            sensor's range, a stuck force sensor — with the same thresholds and faults as
+            :class:`rt.monitors.MonitoredWatchdog` (its spike hold, saturation and stall events
+            are the Python loop's only). None (default): off.
 
     Raises:
         RtConfigError: A controller not on the native backend, or an invalid setting.
@@ -127,7 +144,7 @@ class NativeLoop:
                  torque_limit: float | np.ndarray | None = None,
                  fault_hold_cycles: int | None = None, realtime: RealtimeConfig | None = None,
                  record_capacity: int = 1 << 16, hold_stiffness: float = 300.0,
-                 hold_damping: float = 20.0) -> None:
+                 hold_damping: float = 20.0, monitor: MonitorConfig | None = None) -> None:
         if getattr(controller, "backend", None) != "native":
             raise RtConfigError("controller", getattr(controller, "backend", controller),
                                 "an ImpedanceController on the native backend (backend='native')")
@@ -162,6 +179,15 @@ class NativeLoop:
                                 -1 if fault_hold_cycles is None else int(fault_hold_cycles),
                                 [float(x) for x in limit], float(hold_stiffness),
                                 float(hold_damping))
+        if monitor is not None:
+            if not isinstance(monitor, MonitorConfig):
+                raise RtConfigError("monitor", monitor, "a rt.monitors.MonitorConfig or None")
+            self._loop.set_monitors(
+                -1.0 if monitor.force_range_n is None else float(monitor.force_range_n),
+                0 if monitor.stuck_cycles is None else int(monitor.stuck_cycles),
+                -1.0 if monitor.encoder_jump_rad is None else float(monitor.encoder_jump_rad),
+                float(monitor.period_s))
+        self.monitor = monitor
         cpus = self.realtime.cpus
         self._loop.set_realtime(self.realtime.fifo_priority or 0, cpus[0] if cpus else -1)
         if driver is None:

@@ -209,6 +209,62 @@ def test_the_loop_runs_the_gain_schedule_and_the_qp_allocation_as_update_does():
     assert 0 < saturated < n
 
 
+def _replay_rows(robot, n, rng):
+    """A smooth replayed sequence at 1 kHz: q consistent with v, a noisy wrench."""
+    v = np.zeros((n, robot.nv))
+    v[:, 0] = 0.2 * np.sin(np.arange(n) * 1e-3 * 2 * np.pi)  # [rad/s]
+    q = robot.q_home + np.cumsum(v * 1e-3, axis=0)
+    w = rng.normal(0.0, 0.5, (n, 6))  # [N, N·m] a live sensor's noise
+    return q, v, w
+
+
+@pytest.mark.parametrize("fault,reason", [
+    ("glitch", "encoder_glitch"), ("range", "force_out_of_range"), ("stuck", "force_sensor_stuck")])
+def test_the_native_monitors_latch_as_the_python_ones(fault, reason):
+    from rt.monitors import MonitorConfig
+
+    robot, ctrl = _controller()
+    q, v, w = _replay_rows(robot, 600, np.random.default_rng(5))
+    if fault == "glitch":
+        q[300:, 1] += 0.05  # [rad] an encoder jump of 50 mrad (limit 20 mrad)
+    elif fault == "range":
+        w[300, 2] = 900.0  # [N] beyond the 500 N range
+    else:
+        w[250:] = w[250]  # the wrench frozen from cycle 250 (limit 50 samples)
+    ctrl.reset(q[0], v[0])
+    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0,
+                      monitor=MonitorConfig(period_s=1e-3))
+    res = loop.run(max_cycles=600)
+    assert [f.reason.value for f in res.faults] == [reason], res.faults
+    first = res.faults[0].cycle
+    assert first == {"glitch": 300, "range": 300, "stuck": 250 + 50}[fault]
+    flags = loop.records_i[:, R_FLAGS]
+    assert not np.any(flags[:first] & RF_FAULTED) and np.all(flags[first:] & RF_FAULTED)
+    if fault == "glitch":  # the stop holds about the last q before the glitch, not the glitched
+        tau = loop.tau[first + 5]
+        pulled = tau - loop.tau[first - 1]
+        assert np.isfinite(tau).all() and np.max(np.abs(pulled)) > 1.0
+    # The Python MonitoredWatchdog on the same samples: the same fault, the same cycle.
+    from rt.driver import RobotState
+    from rt.monitors import MonitoredWatchdog
+    from rt.watchdog import WatchdogConfig
+
+    wd = MonitoredWatchdog(robot.nq, robot.nv, WatchdogConfig(torque_limit=1e3, stop_category=0),
+                           monitor=MonitorConfig(period_s=1e-3, spike_threshold_n=None))
+    state = RobotState(robot.nq, robot.nv)
+    for k in range(600):
+        state.q[:], state.v[:], state.wrench[:] = q[k], v[k], w[k]
+        state.t, state.seq = k * 1e-3, k
+        if not wd.check_state(state, k):
+            break
+    assert (wd.faults[0].reason.value, wd.faults[0].cycle) == (reason, first)
+    # the same sequence without monitors runs to the end
+    ctrl.reset(q[0], v[0])
+    res = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]),
+                     max_consecutive_misses=0).run(max_cycles=600)
+    assert not res.faults or fault == "glitch" and res.faults[0].reason.value != reason
+
+
 def test_bad_settings_are_refused():
     robot, ctrl = _controller()
     from controller import ImpedanceController
