@@ -21,13 +21,18 @@ extension (``controller/native/native_loop.hpp``):
   watchdog's limit, ``max_consecutive_misses`` deadline misses in a row; with ``monitor=`` the
   latching sensor monitors of :class:`rt.monitors.MonitoredWatchdog` (an encoder glitch, whose
   q never becomes the stop's; a force beyond the sensor's range; a stuck force sensor);
-- after the first fault, stop category 0 whatever the fault: the brake flag and zero torque on an
-  arm with brakes; on an arm without them a joint spring-damper about the last trusted
-  configuration plus the model's gravity there (gravity alone on a sample that is not trusted).
+- after the first fault, on an arm with brakes stop category 0 whatever the fault (the brake flag
+  and zero torque); on an arm without them :class:`controller.stop.JointStop`'s controlled stop
+  and hold, natively (the same maths: every joint decelerated to rest from the last trusted
+  sample, then a joint PID about the stopped configuration with the model's gravity, its
+  integral starting from the static load the arm carried — the written torque through
+  rt.watchdog's low-pass), as :class:`rt.watchdog.Watchdog` does for a category-0 fault on
+  such an arm; zero torque if no sample was ever trusted.
 
 What the Python watchdog (:class:`rt.watchdog.Watchdog`, :class:`rt.monitors.MonitoredWatchdog`)
-does and this one does not: stop categories 1 and 2 (the controlled stop, :class:`JointStop`, the
-hold, the brakes after rest), the monitors' non-latching responses (the force-spike hold, the
+does and this one does not: stop categories 1 and 2 on an arm with brakes (the controlled stop
+before the brakes, or instead of them), the restart of the hold when the brakes let go, the
+monitors' non-latching responses (the force-spike hold, the
 saturation and stall events), the server-process liveness check (here a dead server shows as a
 stale sample), recovery (``Watchdog.reset``).
 
@@ -46,13 +51,14 @@ from typing import Any
 
 import numpy as np
 
+from controller.stop import StopGains
 from rt.clock import NS_PER_S
 from rt.errors import RtConfigError
 from rt.loop import LoopResult, OverrunPolicy, cycle_limit
 from rt.monitors import MonitorConfig, MonitorReason
 from rt.realtime import RealtimeConfig, RealtimeReport, RealtimeSession
 from rt.timing import TimingRecorder
-from rt.watchdog import FaultReason, FaultRecord
+from rt.watchdog import STATIC_LOAD_TIME_S, FaultReason, FaultRecord
 
 #: Integer fields of a record.
 R_CYCLE, R_DEADLINE, R_WAKE, R_DONE, R_SEQ, R_STATUS, R_SKIPPED, R_FLAGS = range(8)
@@ -115,7 +121,8 @@ class NativeLoop:
             command sequence, echo ring and brake flag are carried on and handed back), or None
             with ``replay`` given.
         replay: Instead of a driver, rows ``(q, v, wrench)`` read one per cycle (cyclically);
-            commands go nowhere. For benchmarks of the loop itself.
+            commands go nowhere (recorded only), as to an arm without brakes. For benchmarks
+            and tests of the loop itself.
         overrun_policy: ``"skip"`` or ``"catch_up"``.
         stale_cycles: Cycles a sequence number may stay unchanged before a fault.
         max_consecutive_misses: Deadline misses in a row before a fault (0: off).
@@ -126,8 +133,9 @@ class NativeLoop:
         realtime: ``fifo_priority`` and the first of ``cpus`` apply to the loop thread; the rest
             to the process while :meth:`run` runs.
         record_capacity: Records the ring holds between two drains (rounded up to a power of 2).
-        hold_stiffness, hold_damping: The category-0 hold of an arm without brakes
-            [N·m/rad, N·m·s/rad].
+        stop_gains: The gains of the stop of an arm without brakes
+            (:class:`controller.stop.StopGains`; default: its defaults): the controlled stop
+            and hold of :class:`controller.stop.JointStop`, natively.
         monitor: The sensor monitors' thresholds (:class:`rt.monitors.MonitorConfig`): the
             native loop runs its latching checks — an encoder glitch, a force beyond the
             sensor's range, a stuck force sensor — with the same thresholds and faults as
@@ -143,8 +151,8 @@ class NativeLoop:
                  stale_cycles: int = 10, max_consecutive_misses: int = 5,
                  torque_limit: float | np.ndarray | None = None,
                  fault_hold_cycles: int | None = None, realtime: RealtimeConfig | None = None,
-                 record_capacity: int = 1 << 16, hold_stiffness: float = 300.0,
-                 hold_damping: float = 20.0, monitor: MonitorConfig | None = None) -> None:
+                 record_capacity: int = 1 << 16, stop_gains: StopGains | None = None,
+                 monitor: MonitorConfig | None = None) -> None:
         if getattr(controller, "backend", None) != "native":
             raise RtConfigError("controller", getattr(controller, "backend", controller),
                                 "an ImpedanceController on the native backend (backend='native')")
@@ -177,8 +185,15 @@ class NativeLoop:
         self._loop.set_schedule(period_ns, policy is OverrunPolicy.CATCH_UP)
         self._loop.set_watchdog(stale_cycles, max_consecutive_misses,
                                 -1 if fault_hold_cycles is None else int(fault_hold_cycles),
-                                [float(x) for x in limit], float(hold_stiffness),
-                                float(hold_damping))
+                                [float(x) for x in limit])
+        gains = StopGains() if stop_gains is None else stop_gains
+        if not isinstance(gains, StopGains):
+            raise RtConfigError("stop_gains", stop_gains, "a controller.stop.StopGains or None")
+        self.stop_gains = gains
+        self._loop.set_stop([float(gains.frequency_hz), float(gains.damping_ratio),
+                             float(gains.integral_ratio), float(gains.integral_bound_fraction),
+                             float(gains.decel_torque_fraction), float(gains.max_stop_time_s)],
+                            [float(x) for x in limit], STATIC_LOAD_TIME_S)
         if monitor is not None:
             if not isinstance(monitor, MonitorConfig):
                 raise RtConfigError("monitor", monitor, "a rt.monitors.MonitorConfig or None")

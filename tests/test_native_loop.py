@@ -147,6 +147,84 @@ def test_a_stale_state_stops_the_arm_with_the_brakes_and_zero_torque():
     assert brake != 0  # handed back to the driver: its next commands keep the brakes
 
 
+def test_the_stop_of_an_arm_without_brakes_is_joint_stop_natively():
+    """Replayed samples (no brakes): after the fault the torques are controller.stop.JointStop's
+    on the same samples, started from the same state and static load."""
+    from controller.stop import JointStop
+    from rt.monitors import MonitorConfig
+    from rt.watchdog import STATIC_LOAD_TIME_S
+
+    robot, ctrl = _controller()
+    q, v, w = _replay_rows(robot, 800, np.random.default_rng(3))
+    w[400, 2] = 900.0  # [N] beyond the sensor's range: the fault at cycle 400
+    v[450:460] = np.nan  # untrusted samples during the stop: the hold torque, integral frozen
+    ctrl.reset(q[0], v[0])
+    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0,
+                      monitor=MonitorConfig(period_s=1e-3))
+    res = loop.run(max_cycles=800)
+    first = res.faults[0].cycle
+    assert first == 400
+    # The reference: rt.watchdog's low-pass of the written torque, JointStop from cycle 399.
+    t = np.arange(800) * 1e-3
+    tau_static = loop.tau[0].copy()
+    for k in range(1, first):
+        dt = t[k] - t[k - 1]
+        tau_static += (loop.tau[k] - tau_static) * (dt / (STATIC_LOAD_TIME_S + dt))
+    stop = JointStop(robot, torque_limit=loop_limit(ctrl))
+    stop.start(q[first - 1], v[first - 1], tau_static)
+    want = np.zeros(robot.nv)
+    worst = 0.0
+    for k in range(first, 800):
+        dt = 0.0 if k == first else 1e-3
+        if np.all(np.isfinite(v[k])):
+            stop.torque(q[k], v[k], dt, want)
+        else:
+            stop.hold_torque(dt, want)
+        worst = max(worst, float(np.max(np.abs(loop.tau[k] - want))))
+        assert worst <= 1e-12, (k, loop.tau[k], want)
+    assert stop.stopped and np.max(np.abs(loop.tau[first:])) > 0.0
+
+
+def loop_limit(ctrl):
+    """[N·m] the native loop's default watchdog (and stop) torque limit: the controller's."""
+    return np.array(ctrl.torque_limit, dtype=float)
+
+
+class _BrakelessArm(_StallingArm):
+    """The stalling artra2 arm without holding brakes (no set_brake, no brake_engaged)."""
+
+    def __getattr__(self, name):
+        if name in ("set_brake", "brake_engaged"):
+            raise AttributeError(name)
+        return getattr(self._arm, name)
+
+
+def _brakeless_arm():
+    return _BrakelessArm()
+
+
+def test_an_arm_without_brakes_is_held_where_it_was_after_a_fault():
+    robot, ctrl = _controller()
+    cfg = ArmServerConfig(period_s=1e-3, max_missed_commands=1000,
+                          torque_limit=tuple(float(x) for x in robot.torque_limit))
+    with ShmDriver(_brakeless_arm, robot.nq, robot.nv, cfg) as drv:
+        assert not drv.has_brakes
+        _start(drv, ctrl)
+        loop = NativeLoop(ctrl, 1e-3, drv, stale_cycles=50, max_consecutive_misses=0)
+        res = loop.run(duration_s=3.0)
+    assert res.faults and res.faults[0].reason is FaultReason.STALE_STATE
+    ri = loop.records_i
+    after = ri[:, R_CYCLE] >= res.faults[0].cycle
+    assert not np.any(ri[:, R_FLAGS] & RF_BRAKE)
+    z = loop.extra[:, 2]  # [m] the endpoint's height, as the arm reports it
+    z0 = z[~after][-1]
+    moved = np.abs(z[after] - z0)
+    # Held: within a millimetre of where the last trusted sample had it, and not sinking
+    # (the last 0.5 s within 0.1 mm of each other).
+    assert np.all(np.isfinite(z)) and moved.max() < 1e-3, moved.max()
+    assert np.ptp(z[-500:]) < 1e-4, np.ptp(z[-500:])
+
+
 def test_a_replayed_sequence_runs_the_cycle_as_update_does():
     robot, ctrl = _controller()
     rng = np.random.default_rng(4)

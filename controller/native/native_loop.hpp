@@ -16,6 +16,7 @@
 // Records go through a lock-free single-producer (the loop thread) single-consumer (Python's
 // drain) ring: the producer never waits; a full ring drops the record and counts it.
 
+#include "joint_stop.hpp"
 #include <atomic>
 #include <cerrno>
 #include <cstdint>
@@ -75,7 +76,11 @@ struct Loop {
   int stale_cycles = 10, max_misses = 5, hold_cycles = -1;
   std::vector<double> wd_limit;  // the watchdog's torque limit
   bool has_brakes = true;
-  double hold_kp = 0.0, hold_kd = 0.0;
+  // the stop of an arm without brakes, and what it starts from
+  JointStopN jstop;
+  std::vector<double> v_good, tau_static;
+  bool have_static = false;
+  double t_static = 0.0, t_stop = 0.0, static_time_s = 0.2;
   // real time
   int fifo = 0, cpu = -1;
   // source: shm block (state_off / cmd_off: byte offsets of the seqlock regions) or replay
@@ -114,7 +119,7 @@ struct Loop {
   bool have_prev = false;
   int64_t same = 0, stuck_seq = -1;
   // work buffers
-  std::vector<double> st, tau_out, q_hold, g_hold;
+  std::vector<double> st, tau_out, q_hold;
   bool have_trusted = false;
 
   Loop(nb::object ctrl, Native* c_, size_t capacity, int nextra_)
@@ -128,7 +133,8 @@ struct Loop {
     tau_out.assign(nv, 0.0);
     q_hold.assign(nq, 0.0);
     prev_q.assign(nq, 0.0);
-    g_hold.assign(nv, 0.0);
+    v_good.assign(nv, 0.0);
+    tau_static.assign(nv, 0.0);
     faults.reserve(16);  // no allocation in the cycle, even at a fault
   }
   ~Loop() {
@@ -172,6 +178,7 @@ struct Loop {
     n_replay = int64_t(rows.shape(0));
     replay.assign(rows.data(), rows.data() + rows.size());
     shm = nullptr;
+    has_brakes = false;  // a replay is an arm without brakes: the stop's torques are recorded
     i_t = 0, i_seq = 1, i_status = 2, i_q = 3, nextra = 0;
     st.assign(size_t(3 + nq + nv + 6), 0.0);
     st[i_seq] = -1.0;
@@ -295,29 +302,44 @@ struct Loop {
     return suspect;
   }
 
-  // The stop (category 0): brakes and zero torque, or (no brakes) the hold about q_hold.
+  // The stop: on an arm with brakes category 0 (the brake flag, zero torque); without them the
+  // controlled stop and hold of JointStop from the last trusted sample (rt.watchdog's choice for
+  // a category-0 fault on such an arm), zero torque if no sample was ever trusted.
   void safe_torque(bool trusted) {
-    if (has_brakes) {
-      brake_flag = flag_brake;
+    if (has_brakes || !jstop.started) {
+      if (has_brakes) brake_flag = flag_brake;
       std::fill(tau_out.begin(), tau_out.end(), 0.0);
       return;
     }
-    for (int j = 0; j < nv; ++j) {
-      double t = g_hold[j];
-      if (trusted && nq == nv)
-        t += hold_kp * (q_hold[j] - st[i_q + j]) - hold_kd * st[i_q + nq + j];
-      const double lim = c->lim_b.data()[j];
-      tau_out[j] = std::isfinite(t) ? std::max(-lim, std::min(lim, t)) : 0.0;
-    }
+    const double t = st[i_t];
+    double dt = std::isfinite(t) && std::isfinite(t_stop) ? t - t_stop : 0.0;
+    dt = std::min(std::max(dt, 0.0), 0.05);  // a stale or reordered sample does not advance it
+    if (std::isfinite(t)) t_stop = t;
+    if (trusted)
+      jstop.torque(st.data() + i_q, st.data() + i_q + nq, dt, tau_out.data());
+    else
+      jstop.hold_torque(dt, tau_out.data());
   }
 
   void begin_stop() {
-    // The last trusted configuration (else the controller's model neutral one) and gravity there.
-    Eigen::VectorXd qh = Eigen::Map<Eigen::VectorXd>(q_hold.data(), nq);
-    if (!have_trusted) qh = pin::neutral(c->model);
-    const Eigen::VectorXd& g = pin::computeGeneralizedGravity(c->model, c->data, qh);
-    for (int j = 0; j < nv; ++j) g_hold[j] = g[j];
-    for (int i = 0; i < nq; ++i) q_hold[i] = qh[i];
+    if (has_brakes || !have_trusted) return;
+    jstop.start(q_hold.data(), v_good.data(), have_static ? tau_static.data() : nullptr);
+    t_stop = st[i_t];
+  }
+
+  // rt.watchdog's static load estimate: the written torque through a first-order low-pass of
+  // time constant STATIC_LOAD_TIME_S on the arm's clock.
+  void low_pass(double t) {
+    const double dt = t - t_static;
+    t_static = t;
+    if (!have_static) {
+      for (int j = 0; j < nv; ++j) tau_static[j] = tau_out[j];
+      have_static = true;
+      return;
+    }
+    if (!(dt > 0.0)) return;
+    const double a = dt / (static_time_s + dt);
+    for (int j = 0; j < nv; ++j) tau_static[j] += (tau_out[j] - tau_static[j]) * a;
   }
 
   // -- one cycle ------------------------------------------------------------------------------
@@ -363,12 +385,15 @@ struct Loop {
       }
       if (trusted) {
         for (int i = 0; i < nq; ++i) q_hold[i] = st[i_q + i];
+        for (int j = 0; j < nv; ++j) v_good[j] = st[i_q + nq + j];
         have_trusted = true;
       }
     }
     if (faulted()) {
       if (!was_faulted) begin_stop();
       safe_torque(trusted);
+    } else if (seq >= 0 && ctrl_status >= 0) {
+      low_pass(st[i_t]);  // the controller's torque, accepted and written
     } else if (seq < 0) {
       std::fill(tau_out.begin(), tau_out.end(), 0.0);
     }
@@ -495,6 +520,8 @@ struct Loop {
     faults.clear();
     stop_reason.clear();
     have_trusted = false;
+    have_static = false;
+    jstop.started = false;
     have_prev = false;  // the monitors' memory, as MonitoredWatchdog.reset
     same = 0;
     stuck_seq = -1;
@@ -545,15 +572,20 @@ struct Loop {
     catch_up = catch_up_;
   }
 
-  void set_watchdog(int stale, int max_misses_, int hold, std::vector<double> limit,
-                    double kp, double kd) {
+  void set_watchdog(int stale, int max_misses_, int hold, std::vector<double> limit) {
     if (int(limit.size()) != nv) throw std::invalid_argument("watchdog limit: nv values");
     stale_cycles = stale;
     max_misses = max_misses_;
     hold_cycles = hold;
     wd_limit = std::move(limit);
-    hold_kp = kp;
-    hold_kd = kd;
+  }
+
+  // JointStop's gains (StopGains' six values), its torque limit and STATIC_LOAD_TIME_S.
+  void set_stop(std::vector<double> gains, std::vector<double> limit, double static_time) {
+    if (gains.size() != 6 || int(limit.size()) != nv)
+      throw std::invalid_argument("set_stop: 6 gains, nv limits");
+    jstop.configure(c->model, gains, limit);
+    static_time_s = static_time;
   }
 
   void set_monitors(double force_range, int64_t stuck, double jump, double period_s) {
@@ -585,6 +617,7 @@ inline void bind_loop(nb::module_& mod) {
       .def("set_watchdog", &Loop::set_watchdog)
       .def("set_realtime", &Loop::set_realtime)
       .def("set_monitors", &Loop::set_monitors)
+      .def("set_stop", &Loop::set_stop)
       .def("start", &Loop::start)
       .def("stop", &Loop::stop)
       .def("join", &Loop::join)
