@@ -184,7 +184,7 @@ class JointStop:
             raise InvalidStateError("v", f"expected {model.nv} finite values for the stop")
         g = self.gains
         M = pin.crba(model, self.data, q)
-        m = np.diag(M).copy() + np.asarray(model.armature, dtype=float)
+        m = np.diag(M).copy()  # pin.crba includes the armature on the diagonal
         m = np.maximum(m, 1e-6)
         w = 2.0 * math.pi * g.frequency_hz
         self.kp[:] = m * w * w

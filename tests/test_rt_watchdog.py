@@ -366,3 +366,22 @@ def test_a_stale_link_during_a_controlled_stop_escalates_to_the_brakes():
     assert wd.category == 0 and driver.brake_requests == [True]
     assert any("escalated to category 0 (stale_state)" in w for _, w in wd.stop_events)
     np.testing.assert_array_equal(driver.last, 0.0)
+
+
+def test_the_stop_gains_use_the_inertia_diagonal_once_with_the_armature():
+    """K = M̂_jj ω² with M̂ Pinocchio's crba, which holds the rotor inertia (armature) already:
+    added again it made the stop stiffer and slower than declared on arms with armature."""
+    import math
+
+    import pinocchio as pin
+
+    from controller import load_robot
+    from controller.stop import JointStop, StopGains
+
+    robot = load_robot("artra2")
+    robot.model.armature[:] = [0.3, 0.1]  # [kg·m²]
+    stop = JointStop(robot, StopGains(frequency_hz=5.0))
+    q = robot.q_home
+    stop.start(q, np.zeros(robot.nv))
+    m = np.diag(pin.crba(robot.model, robot.model.createData(), q))  # the armature included
+    np.testing.assert_allclose(stop.kp, m * (2 * math.pi * 5.0) ** 2, rtol=1e-12)

@@ -58,7 +58,7 @@ struct JointStopN {
     const double w = 2.0 * M_PI * frequency_hz;
     double T = 0.0;
     for (int j = 0; j < nv; ++j) {
-      const double m = std::max(data.M(j, j) + model->armature[j], 1e-6);
+      const double m = std::max(data.M(j, j), 1e-6);  // crba: the armature included
       kp[j] = m * w * w;
       kd[j] = 2.0 * damping_ratio * w * m;
       ki[j] = kp[j] * (integral_ratio * w);

@@ -17,6 +17,7 @@
 // drain) ring: the producer never waits; a full ring drops the record and counts it.
 
 #include "joint_stop.hpp"
+#include "monitors.hpp"
 #include <atomic>
 #include <cerrno>
 #include <cstdint>
@@ -52,7 +53,8 @@ inline uint64_t load_acq(const uint64_t* p) { return __atomic_load_n(p, __ATOMIC
 // Fault codes (rt.native_loop.FAULTS names them with rt.watchdog.FaultReason's values).
 enum Fault {
   F_STALE = 1, F_NONFINITE_STATE, F_NONFINITE_TORQUE, F_TORQUE_LIMIT, F_DEADLINE_MISSES,
-  F_DRIVER, F_CONTROLLER, F_MISMATCH, F_READ_FAILED, F_ENCODER, F_FORCE_RANGE, F_FORCE_STUCK
+  F_DRIVER, F_CONTROLLER, F_MISMATCH, F_READ_FAILED, F_ENCODER = M_ENCODER,
+  F_FORCE_RANGE = M_FORCE_RANGE, F_FORCE_STUCK = M_FORCE_STUCK
 };
 // Record integer fields.
 enum { R_CYCLE, R_DEADLINE, R_WAKE, R_DONE, R_SEQ, R_STATUS, R_SKIPPED, R_FLAGS, NRI };
@@ -111,13 +113,8 @@ struct Loop {
   std::string stop_reason, rt_note;
   bool fifo_ok = false;
   std::vector<FaultRec> faults;
-  // the sensor monitors (rt.monitors.MonitoredWatchdog's latching checks; <= 0: off)
-  double mon_range = -1.0, mon_jump = -1.0, mon_period = 1e-3;
-  int64_t mon_stuck = 0;
-  std::vector<double> prev_q;
-  double prev_t = 0.0, last_raw[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
-  bool have_prev = false;
-  int64_t same = 0, stuck_seq = -1;
+  // the sensor monitors (rt.monitors.MonitoredWatchdog's latching checks)
+  SensorMonitors mon;
   // work buffers
   std::vector<double> st, tau_out, q_hold;
   bool have_trusted = false;
@@ -132,7 +129,7 @@ struct Loop {
     wd_limit.assign(nv, std::numeric_limits<double>::infinity());
     tau_out.assign(nv, 0.0);
     q_hold.assign(nq, 0.0);
-    prev_q.assign(nq, 0.0);
+    mon.prev_q.assign(nq, 0.0);
     v_good.assign(nv, 0.0);
     tau_static.assign(nv, 0.0);
     faults.reserve(16);  // no allocation in the cycle, even at a fault
@@ -254,54 +251,6 @@ struct Loop {
       }
   }
 
-  // MonitoredWatchdog's encoder glitch, stuck force sensor and force range, on a finite sample
-  // (the same thresholds and order). Returns true when q is suspect (an encoder glitch): it
-  // then never becomes the stop's q.
-  bool monitors(int64_t k, int64_t seq) {
-    const double *q = st.data() + i_q, *v = q + nq, *w = v + nv;
-    bool suspect = false;
-    if (mon_jump > 0.0 && have_prev && nq == nv) {
-      const double dt = st[i_t] - prev_t;
-      if (std::isfinite(dt) && dt >= 0.0) {
-        int jmax = 0;
-        double dmax = -1.0;
-        for (int j = 0; j < nq; ++j) {
-          const double d = std::abs((q[j] - prev_q[j]) - v[j] * dt);
-          if (d > dmax) {
-            dmax = d;
-            jmax = j;
-          }
-        }
-        const double gaps = std::max(1.0, dt / mon_period);  // a stall's gap allows more
-        if (dmax > mon_jump * gaps * gaps) {
-          suspect = true;
-          fault(F_ENCODER, k, double(jmax), q[jmax] - prev_q[jmax]);
-        }
-      }
-    }
-    if (!suspect) {
-      for (int j = 0; j < nq; ++j) prev_q[j] = q[j];
-      prev_t = st[i_t];
-      have_prev = true;
-    }
-    if (mon_stuck > 0 && seq != stuck_seq) {  // new samples only (a repeat is staleness)
-      stuck_seq = seq;
-      bool equal = true;
-      for (int i = 0; i < 6; ++i) equal &= w[i] == last_raw[i];
-      if (equal) {
-        if (++same >= mon_stuck) fault(F_FORCE_STUCK, k, double(same), double(mon_stuck));
-      } else {
-        same = 0;
-        for (int i = 0; i < 6; ++i) last_raw[i] = w[i];
-      }
-    }
-    if (mon_range > 0.0) {
-      const double f = std::hypot(w[0], w[1], w[2]);
-      if (f > mon_range) fault(F_FORCE_RANGE, k, f, mon_range);
-    }
-    return suspect;
-  }
-
   // The stop: on an arm with brakes category 0 (the brake flag, zero torque); without them the
   // controlled stop and hold of JointStop from the last trusted sample (rt.watchdog's choice for
   // a category-0 fault on such an arm), zero torque if no sample was ever trusted.
@@ -358,7 +307,12 @@ struct Loop {
     }
     if (st[i_status] != 0.0) fault(F_DRIVER, k, st[i_status], 0.0);
     else if (!faulted()) check_echo(k);
-    const bool suspect = finite && seq >= 0 && monitors(k, seq);
+    bool suspect = false;
+    if (finite && seq >= 0) {
+      Monitored found[3];
+      const int n = mon.check(st.data() + i_q, nq, nv, st[i_t], seq, found, &suspect);
+      for (int i = 0; i < n; ++i) fault(found[i].code, k, found[i].a, found[i].b);
+    }
     const bool trusted = finite && unchanged == 0 && seq >= 0 && !suspect;
     ctrl_status = -1;
     if (!faulted() && seq >= 0) {
@@ -522,9 +476,7 @@ struct Loop {
     have_trusted = false;
     have_static = false;
     jstop.started = false;
-    have_prev = false;  // the monitors' memory, as MonitoredWatchdog.reset
-    same = 0;
-    stuck_seq = -1;
+    mon.reset();  // the monitors' memory, as MonitoredWatchdog.reset
     stop_req = false;
     c->busy = true;
     running = true;
@@ -589,10 +541,10 @@ struct Loop {
   }
 
   void set_monitors(double force_range, int64_t stuck, double jump, double period_s) {
-    mon_range = force_range;
-    mon_stuck = stuck;
-    mon_jump = jump;
-    mon_period = period_s;
+    mon.range = force_range;
+    mon.stuck = stuck;
+    mon.jump = jump;
+    mon.period = period_s;
   }
 
   void set_realtime(int fifo_, int cpu_) {
