@@ -218,23 +218,28 @@ def test_native_reads_strided_inputs(robots):
     assert worst <= TOL
 
 
-def test_native_update_allocates_nothing(robots):
-    robot = robots["panda"]
-    _, nat = pair(robot, "pose")
-    rng = np.random.default_rng(1)
-    seq = list(inputs(robot, rng, 300, stalls=False))
-    nat.reset(seq[0][1], seq[0][2])
-    for _, q, v, w, dt in seq[:100]:
-        nat.update(q, v, w, dt)
+def assert_updates_retain_nothing(ctrl, seq, warmup=100):
+    """``ctrl.update`` over ``seq`` after ``warmup`` cycles retains under 1 kB (tracemalloc)."""
+    ctrl.reset(seq[0][1], seq[0][2])
+    for _, q, v, w, dt in seq[:warmup]:
+        ctrl.update(q, v, w, dt)
     tracemalloc.start()
     snap0 = tracemalloc.take_snapshot()
-    for _, q, v, w, dt in seq[100:]:
-        nat.update(q, v, w, dt)
+    for _, q, v, w, dt in seq[warmup:]:
+        ctrl.update(q, v, w, dt)
     snap1 = tracemalloc.take_snapshot()
     tracemalloc.stop()
     grown = [s for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0
              and "tracemalloc" not in str(s.traceback)]
     assert sum(s.size_diff for s in grown) < 1024, grown[:5]
+
+
+def test_native_update_allocates_nothing(robots):
+    robot = robots["panda"]
+    _, nat = pair(robot, "pose")
+    rng = np.random.default_rng(1)
+    seq = list(inputs(robot, rng, 300, stalls=False))
+    assert_updates_retain_nothing(nat, seq)
 
 
 def test_a_failed_build_keeps_the_python_law_and_says_why_once(robots, monkeypatch):
@@ -396,18 +401,7 @@ def test_native_update_with_schedule_and_allocation_allocates_nothing(robots):
     cfg = AllocationConfig(torque_limit=saturating_limit(robot, "pose", 80.0), policy="qp")
     _, nat = pair(robot, "pose", schedule=schedule(), allocation=cfg)
     seq = list(contact_inputs(robot, np.random.default_rng(1), 400))
-    nat.reset(seq[0][1], seq[0][2])
-    for _, q, v, w, dt in seq[:100]:
-        nat.update(q, v, w, dt)
-    tracemalloc.start()
-    snap0 = tracemalloc.take_snapshot()
-    for _, q, v, w, dt in seq[100:]:
-        nat.update(q, v, w, dt)
-    snap1 = tracemalloc.take_snapshot()
-    tracemalloc.stop()
-    grown = [s for s in snap1.compare_to(snap0, "filename") if s.size_diff > 0
-             and "tracemalloc" not in str(s.traceback)]
-    assert sum(s.size_diff for s in grown) < 1024, grown[:5]
+    assert_updates_retain_nothing(nat, seq)
     assert nat.allocation_status.used_qp or nat.cycles == 400
 
 

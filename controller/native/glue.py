@@ -42,12 +42,14 @@ if typing.TYPE_CHECKING:
 _warned: set[str] = set()
 
 
-def _field(name: str, cast: typing.Callable[[typing.Any], typing.Any]) -> property:
+def _field(name: str, cast: typing.Callable[[typing.Any], typing.Any],
+           holder: str = "_native") -> property:
+    """A property reading and writing ``name`` of the native object held in ``holder``."""
     def get(self: typing.Any) -> typing.Any:
-        return getattr(self._native, name)
+        return getattr(getattr(self, holder), name)
 
     def put(self: typing.Any, value: typing.Any) -> None:
-        setattr(self._native, name, cast(value))
+        setattr(getattr(self, holder), name, cast(value))
 
     return property(get, put)
 
@@ -212,16 +214,6 @@ def _attach_schedule(nat: typing.Any, c: ImpedanceController) -> None:
     nat.set_schedule(params, sched._native_state, c._schedule_saved, c._gc, c._imax_base)
 
 
-def _status_field(name: str, cast: typing.Callable[[typing.Any], typing.Any]) -> property:
-    def get(self: typing.Any) -> typing.Any:
-        return getattr(self._nat, name)
-
-    def put(self: typing.Any, value: typing.Any) -> None:
-        setattr(self._nat, name, cast(value))
-
-    return property(get, put)
-
-
 def _attach_allocation(nat: typing.Any, c: ImpedanceController) -> None:
     """The allocator's settings and the controller's buffers to the native cycle; the status's
     flags become properties on the native object, its ``reset`` also resets the native QP."""
@@ -265,11 +257,11 @@ def _make_status_class() -> type:
     return type("AllocationStatus", (AllocationStatus,), {
         "__slots__": ("_nat",), "__module__": AllocationStatus.__module__,
         "__doc__": AllocationStatus.__doc__,
-        "saturated": _status_field("alloc_saturated", bool),
-        "rate_limited": _status_field("alloc_rate_limited", bool),
-        "used_qp": _status_field("alloc_used_qp", bool),
-        "solver_ok": _status_field("alloc_solver_ok", bool),
-        "iterations": _status_field("alloc_iterations", int)})
+        "saturated": _field("alloc_saturated", bool, "_nat"),
+        "rate_limited": _field("alloc_rate_limited", bool, "_nat"),
+        "used_qp": _field("alloc_used_qp", bool, "_nat"),
+        "solver_ok": _field("alloc_solver_ok", bool, "_nat"),
+        "iterations": _field("alloc_iterations", int, "_nat")})
 
 
 _NativeAllocationStatus = _make_status_class()
