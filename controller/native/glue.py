@@ -54,22 +54,27 @@ def _field(name: str, cast: typing.Callable[[typing.Any], typing.Any],
     return property(get, put)
 
 
-def _native_class(cls: type) -> type:
-    """``cls`` with the bookkeeping as properties on the native object (one class per base)."""
+def _swapped(cls: type, members: typing.Callable[[], dict[str, typing.Any]]) -> type:
+    """The subclass of ``cls`` with ``members()`` that an object's ``__class__`` becomes when
+    its state moves into the native object (one per base class, named as the base)."""
     made = _classes.get(cls)
     if made is None:
         made = type(cls.__name__, (cls,), {
             "__module__": cls.__module__, "__qualname__": cls.__qualname__,
-            "__doc__": cls.__doc__,
-            "saturated": _field("saturated", bool), "cycles": _field("cycles", int),
-            "_blend": _field("blend", float), "_ready": _field("ready", bool),
-            "_scale_now": _field("scale_now", float),
-        })
+            "__doc__": cls.__doc__, **members()})
         _classes[cls] = made
     return made
 
 
 _classes: dict[type, type] = {}
+
+
+def _native_class(cls: type) -> type:
+    """``cls`` with the bookkeeping as properties on the native object."""
+    return _swapped(cls, lambda: {
+        "saturated": _field("saturated", bool), "cycles": _field("cycles", int),
+        "_blend": _field("blend", float), "_ready": _field("ready", bool),
+        "_scale_now": _field("scale_now", float)})
 
 
 def attach(ctrl: ImpedanceController, warned: set[str]) -> None:
@@ -202,10 +207,8 @@ def _attach_schedule(nat: typing.Any, c: ImpedanceController) -> None:
         for name in GainSchedule._STATE:
             sched.__dict__.pop(name, None)
         sched.__dict__["_native_state"] = state
-        base = type(sched)
-        sched.__class__ = type(base.__name__, (base,), {
-            "__module__": base.__module__, "__qualname__": base.__qualname__,
-            "__doc__": base.__doc__, "__setattr__": _fixed_parameters,
+        sched.__class__ = _swapped(type(sched), lambda: {
+            "__setattr__": _fixed_parameters,
             **{name: _state_field(i, cast)
                for i, (name, cast) in enumerate(zip(GainSchedule._STATE, _STATE_CASTS))}})
     none = float("nan")
@@ -233,22 +236,12 @@ def _attach_allocation(nat: typing.Any, c: ImpedanceController) -> None:
         setattr(status, name, getattr(alloc.status, name))
     alloc.status = status
     alloc._native_cycle = nat
-    alloc.__class__ = _native_allocator(type(alloc))
+    alloc.__class__ = _swapped(type(alloc), lambda: {"reset": _native_reset})
 
 
 def _native_reset(self: typing.Any) -> None:
     self._native_cycle.alloc_reset()
     super(type(self), self).reset()
-
-
-def _native_allocator(cls: type) -> type:
-    made = _classes.get(cls)
-    if made is None:
-        made = type(cls.__name__, (cls,), {
-            "__module__": cls.__module__, "__qualname__": cls.__qualname__,
-            "__doc__": cls.__doc__, "reset": _native_reset})
-        _classes[cls] = made
-    return made
 
 
 def _make_status_class() -> type:
