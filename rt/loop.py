@@ -361,6 +361,8 @@ class ControlLoop:
             sched.start(int(start_ns(now)))
         else:
             sched.start(int(start_ns))
+        if wd is not None:
+            wd.begin_run()
         while True:
             deadline = sched.deadline_ns
             clock.sleep_until_ns(deadline)

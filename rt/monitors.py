@@ -177,6 +177,11 @@ class MonitoredWatchdog(Watchdog):
         self._spike_times.clear()
         self._last_check_ns = -1
 
+    def begin_run(self) -> None:
+        """Forget when the previous sample was checked: the first sample of a run is no stall."""
+        super().begin_run()
+        self._last_check_ns = -1
+
     def event(self, reason: MonitorReason, cycle: int, t: float, detail: str) -> None:
         """Record a non-latching observation."""
         self.events.append(MonitorEvent(reason, cycle, float(t), detail))

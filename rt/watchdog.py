@@ -299,6 +299,13 @@ class Watchdog:
         """The fault that latched the stop, or None."""
         return self._c.faults[0] if self._c.faults else None
 
+    def begin_run(self) -> None:
+        """A run of the loop starts: checks that measure time between samples start afresh.
+
+        :class:`~rt.loop.ControlLoop` calls it when it puts deadline 0, so that a read before the
+        run, or the real-time set-up, is not taken for a stalled loop. Nothing else is cleared.
+        """
+
     def reset(self) -> None:
         """Clear the latch, the counters and the stop; release the brake request (the fault
         history is kept)."""

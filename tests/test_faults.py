@@ -221,3 +221,29 @@ def test_faults_parser_takes_the_plant():
     faults.add_parser(parser.add_subparsers())
     assert parser.parse_args(["faults"]).plant == "pinocchio"
     assert parser.parse_args(["faults", "--plant", "mujoco"]).plant == "mujoco"
+
+
+def test_a_read_before_the_run_is_not_a_stall_but_a_stall_inside_it_is():
+    from rt.clock import FakeClock
+    from rt.loop import ControlLoop
+    from rt.realtime import RealtimeConfig
+    from rt.testing import FakeDriver
+
+    clock = FakeClock()
+    wd = MonitoredWatchdog(2, 2, WatchdogConfig(torque_limit=10.0, stop_category=0),
+                           monitor=MonitorConfig(), clock=clock)
+    loop = ControlLoop(FakeDriver(), 1e-3, watchdog=wd, clock=clock,
+                       realtime=RealtimeConfig(freeze_gc=False))
+    loop.read_once()  # as a user does to reset the controller on the first sample
+    clock.advance(50_000_000)  # 50 ms of set-up before the run
+    n = [0]
+
+    def cb(state, period):
+        n[0] += 1
+        if n[0] == 10:
+            clock.advance(8_000_000)  # an 8-period stall inside the run
+        return np.zeros(2)
+
+    loop.run(cb, max_cycles=20)
+    stalls = [e for e in wd.events if e.reason is MonitorReason.STALL]
+    assert len(stalls) == 1 and stalls[0].cycle == 10, [e.as_dict() for e in wd.events]
