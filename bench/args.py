@@ -8,6 +8,8 @@ code 2, before the sub-command runs. Exit code 1 stays "the experiment ran and f
 - :func:`bounded_float`, :func:`positive_float`, :func:`nonnegative_float`: finite numbers (``nan``
   and ``inf`` are refused) within optional bounds, open or closed.
 - :func:`int_range`: integers within optional bounds.
+- :func:`float_list`: comma-separated finite numbers (``--home 0,1.2,-0.4``).
+- :func:`joint_lock`: ``NAME`` or ``NAME=VALUE`` (``--lock gripper --lock torso=0.1``).
 - :func:`output_file`, :func:`output_dir`: where ``--json`` / ``--npz`` / ``--plot`` write; the
   directory must exist or be creatable, and be writable, checked by creating (and removing) a
   probe file in the nearest existing directory, so that a run does not end, minutes later, in an
@@ -38,8 +40,10 @@ __all__ = [
     "FIGURE_SUFFIXES",
     "UsageError",
     "bounded_float",
+    "float_list",
     "input_file",
     "int_range",
+    "joint_lock",
     "nonnegative_float",
     "output_dir",
     "output_file",
@@ -129,6 +133,50 @@ def int_range(minimum: int | None = None, maximum: int | None = None, *,
         return value
 
     parse.__name__ = "int"
+    return parse
+
+
+def _finite(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def float_list(*, unit: str = "") -> Callable[[str], tuple[float, ...]]:
+    """Comma-separated finite numbers, at least one (``0,1.2,-0.4``)."""
+    what = f"comma-separated finite numbers{f' [{unit}]' if unit else ''}, e.g. 0,1.2,-0.4"
+
+    def parse(text: str) -> tuple[float, ...]:
+        parts = [p.strip() for p in text.split(",")]
+        values = [_finite(p) for p in parts]
+        if not parts or any(v is None for v in values):
+            bad = [p for p, v in zip(parts, values, strict=True) if v is None]
+            raise argparse.ArgumentTypeError(f"{text!r}: {bad} not finite numbers; give {what}")
+        return tuple(float(v) for v in values if v is not None)
+
+    parse.__name__ = "float list"
+    return parse
+
+
+def joint_lock() -> Callable[[str], tuple[str, float | None]]:
+    """``NAME`` (locked at its neutral value) or ``NAME=VALUE`` [rad or m]."""
+
+    def parse(text: str) -> tuple[str, float | None]:
+        name, sep, value = text.partition("=")
+        name = name.strip()
+        if not name:
+            raise argparse.ArgumentTypeError(f"{text!r}: give NAME or NAME=VALUE (a joint name)")
+        if not sep:
+            return name, None
+        v = _finite(value)
+        if v is None:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: the value of {name!r} must be a finite number [rad or m]")
+        return name, v
+
+    parse.__name__ = "joint lock"
     return parse
 
 

@@ -24,8 +24,10 @@ import numpy as np
 
 from bench.args import (
     UsageError,
+    float_list,
     input_file,
     int_range,
+    joint_lock,
     output_file,
     scheduler_address,
 )
@@ -260,6 +262,11 @@ def _jobs(args: argparse.Namespace) -> list[ArmJob]:
     variants = args.plant_variant or ["nominal"]
     if args.frame and not args.urdf:
         raise UsageError("--frame is the control frame of --urdf PATH, which is missing")
+    given = [f for f, v in (("--base", args.base), ("--lock", args.lock), ("--home", args.home),
+                            ("--torque-limit", args.torque_limit)) if v]
+    if given and not args.urdf:
+        raise UsageError(f"{', '.join(given)} set the arm of --urdf PATH, which is missing "
+                         "(for --urdf-dir, put them in a <stem>.toml next to the URDF)")
     if args.all:
         return all_jobs(seed=args.seed)
     if getattr(args, "urdf_dir", None):
@@ -272,8 +279,9 @@ def _jobs(args: argparse.Namespace) -> list[ArmJob]:
     if args.urdf:
         if not args.frame:
             raise UsageError("--urdf needs --frame FRAME")
-        return [ArmJob(urdf=str(args.urdf), frame=args.frame, variant=v, seed=args.seed)
-                for v in variants]
+        return [ArmJob(urdf=str(args.urdf), frame=args.frame, variant=v, seed=args.seed,
+                       base=args.base, home=args.home, lock=tuple(args.lock or ()),
+                       torque_limit=args.torque_limit) for v in variants]
     names = args.robot or ["artra2"]
     return [ArmJob(robot=n, variant=v, seed=args.seed) for n in names for v in variants]
 
@@ -329,6 +337,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"arm by short name (repeatable): {', '.join(robot_names())}")
     p.add_argument("--urdf", metavar="PATH", type=input_file(), help="any arm's URDF (with --frame)")
     p.add_argument("--frame", metavar="FRAME", help="control frame of --urdf")
+    p.add_argument("--base", metavar="LINK",
+                   help="--urdf: the link the arm starts from (default: the root)")
+    p.add_argument("--lock", action="append", metavar="NAME[=VALUE]", type=joint_lock(),
+                   help="--urdf: also lock this joint, at VALUE [rad or m] or its neutral value "
+                   "(repeatable; the joints off the chain are always locked)")
+    p.add_argument("--home", metavar="Q1,Q2,...", type=float_list(unit="rad or m"),
+                   help="--urdf: the home, one value per joint of the arm (default: automatic)")
+    p.add_argument("--torque-limit", metavar="T[,T2,...]", type=float_list(unit="N·m"),
+                   help="--urdf: torque limits, one or one per joint (default: the URDF's; "
+                   "where it has none, 2 × each joint's largest gravity torque, noted)")
     p.add_argument("--urdf-dir", metavar="DIR", type=input_dir(),
                    help="every URDF under DIR: one arm per chain ending in a moving leaf link, "
                    "or as named in <stem>.toml next to it (frame, base, home)")

@@ -25,15 +25,17 @@ class UrdfError(ImpedanceError, ValueError):
 class FrameNotFoundError(ImpedanceError, KeyError):
     """A frame name does not exist in the model; the message lists the frames that do."""
 
-    def __init__(self, name: str, frames: Iterable[str], source: str = "model") -> None:
+    def __init__(self, name: str, frames: Iterable[str], source: str = "model",
+                 role: str = "frame") -> None:
         self.name = name
         self.frames = sorted(set(frames))
         self.source = source
+        self.role = role
         super().__init__(name)
 
     def __str__(self) -> str:
         return (
-            f"frame {self.name!r} not found in {self.source}; "
+            f"{self.role} {self.name!r} not found in {self.source}; "
             f"available frames: {', '.join(self.frames)}"
         )
 

@@ -13,8 +13,9 @@ reach L (so that both halves are in m/rad), where the chain can reach rank 6 (nv
 its position rows, σ_r with r the largest rank they reach (a planar arm: 2). The search is
 :data:`HOME_SAMPLES` seeded uniform samples (plus the neutral configuration and a ±0.4 rad
 alternating bend), then a pattern search (coordinate steps of 0.2 rad halved to 0.025 rad)
-from the best two (:data:`REFINED`): deterministic for a seed, about 10³ evaluations (0.1–0.5 s
-on a loaded core). A revolute joint whose range exceeds a turn is searched over one turn
+from the best two (:data:`REFINED`); then, from the best, a second pattern search that keeps
+σ_min ≥ :data:`SIGMA_KEEP` × that best and minimises the gravity load within it (the torque left
+for the task). Deterministic for a seed, about 2·10³ evaluations (0.2–1 s on a loaded core). A revolute joint whose range exceeds a turn is searched over one turn
 (centred on 0 where the limits allow).
 
 A configuration that violates the gravity bound is never preferred to one that meets it; when
@@ -45,12 +46,77 @@ HOME_LIMIT_MARGIN = 0.05
 #: The automatic home keeps the gravity torque within this fraction of each rating (the rest is
 #: for the control: the force step, the disturbances and the acceleration).
 GRAVITY_FRACTION = 0.5
+#: The automatic home keeps at least this fraction of the best σ_min found and, within it, takes
+#: the configuration least loaded by gravity **[choice]**: the torque left over is what the
+#: task, a payload and the disturbances get (a wrist at 50 % of its rating for the last few %
+#: of σ_min saturated under 2–3 N at the endpoint: Talos's and Baxter's arms).
+SIGMA_KEEP = 0.7
 #: A singular value of a Jacobian counts for its rank above this fraction of the reach [m/rad].
 RANK_TOL = 1e-3
 #: Sampling range of a joint without position limits (continuous, unlimited prismatic).
 _UNLIMITED_REVOLUTE = math.pi  # [rad]
 _UNLIMITED_PRISMATIC = 0.1  # [m]
 _BIG = 1e10  # Pinocchio stores a missing limit as ±DBL_MAX
+
+
+#: A URDF joint without an effort limit gets this multiple of the largest gravity torque it can
+#: carry (:func:`derived_torque_limit`) **[choice]**: the shoulders of the bundled arms are rated
+#: 1.2–3.2 × that bound (UR5 1.9, Panda 1.2, xArm7 1.3, Kinova 1.6, Z1 1.4), their wrists far more.
+DERIVED_LIMIT_FACTOR = 2.0
+#: ... and at least this fraction of the arm's largest derived limit (a wrist that carries almost
+#: no gravity still has to move the tool).
+DERIVED_LIMIT_FLOOR = 0.25
+
+
+def stretched_gravity_bound(model: pin.Model) -> np.ndarray:
+    """An upper bound of |g_i(q)| over every configuration, per velocity index [N·m or N].
+
+    A revolute joint i carries at most ``|g| Σ_b m_b r_ib``: every body b it supports, at the
+    distance r_ib from its axis that the chain can reach at most (the joint placements' lengths
+    from i to b, plus each prismatic joint's largest travel on the way, plus b's centre of mass
+    lever). A prismatic joint carries at most the weight it supports. Joints with more than one
+    DOF get 0. Computed from the model's placements and inertias; no sampling.
+    """
+    g = float(np.linalg.norm(model.gravity.linear))
+    bound = np.zeros(model.nv)
+    for i in range(1, model.njoints):
+        if model.nvs[i] != 1:
+            continue
+        prismatic = "Prismatic" in model.joints[i].shortname()
+        total = 0.0
+        for b in model.subtrees[i]:
+            mass = float(model.inertias[b].mass)
+            if mass <= 0.0:
+                continue
+            if prismatic:
+                total += mass
+                continue
+            support = list(model.supports[b])
+            path = support[support.index(i) + 1:]
+            reach = float(np.linalg.norm(model.inertias[b].lever))
+            for k in path:
+                reach += float(np.linalg.norm(model.jointPlacements[k].translation))
+                if "Prismatic" in model.joints[k].shortname():
+                    iq = model.idx_qs[k]
+                    travel = max(abs(model.lowerPositionLimit[iq]), abs(model.upperPositionLimit[iq]))
+                    reach += travel if travel < _BIG else _UNLIMITED_PRISMATIC
+            total += mass * reach
+        bound[model.idx_vs[i]] = g * total
+    return bound
+
+
+def derived_torque_limit(model: pin.Model) -> np.ndarray:
+    """Torque limits for an arm whose URDF gives none [N·m or N], per velocity index.
+
+    ``DERIVED_LIMIT_FACTOR`` × :func:`stretched_gravity_bound`, at least ``DERIVED_LIMIT_FLOOR``
+    × the largest of them. An assumption for validation (``load_urdf(torque_limit="gravity")``),
+    never a rating: a controller on a real arm takes its datasheet's.
+    """
+    derived = DERIVED_LIMIT_FACTOR * stretched_gravity_bound(model)
+    top = float(np.max(derived)) if derived.size else 0.0
+    if top <= 0.0:
+        return derived
+    return np.maximum(derived, DERIVED_LIMIT_FLOOR * top)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,9 +242,11 @@ def automatic_home(model: pin.Model, frame_id: int, torque_limit: np.ndarray, *,
 
     evaluations = 0
 
+    sigma_cap = math.inf  # the first pass maximises σ; the second, σ capped, least gravity
+
     def score(theta: np.ndarray, qj: tuple[np.ndarray, np.ndarray] | None = None,
               ) -> tuple[float, float, float]:
-        """(feasible, σ, −gravity): compared lexicographically, larger is better."""
+        """(feasible, min(σ, cap), −gravity): compared lexicographically, larger is better."""
         nonlocal evaluations
         evaluations += 1
         q, J = jacobian(theta) if qj is None else qj
@@ -188,29 +256,37 @@ def automatic_home(model: pin.Model, frame_id: int, torque_limit: np.ndarray, *,
         g = pin.computeGeneralizedGravity(model, data, q)
         load = float(np.max(np.abs(g) / limit))
         feasible = load <= gravity_fraction
-        return (1.0 if feasible else 0.0, sigma if feasible else -load, -load)
+        return (1.0 if feasible else 0.0, min(sigma, sigma_cap) if feasible else -load, -load)
+
+    def refine(starts: list[np.ndarray]) -> tuple[np.ndarray, tuple[float, float, float]]:
+        """Pattern search (coordinate steps 0.2 halved to 0.025) from each start; the best."""
+        best_theta, best = starts[0], score(starts[0])
+        for theta in starts:
+            theta, s = theta.copy(), score(theta)
+            step = 0.2  # [rad or m]
+            while step >= 0.02:
+                improved = False
+                for k in range(model.nv):
+                    for sign in (1.0, -1.0):
+                        trial = theta.copy()
+                        trial[k] = min(max(trial[k] + sign * step, lo[k]), hi[k])
+                        if trial[k] == theta[k]:
+                            continue
+                        st = score(trial)
+                        if st > s:
+                            theta, s, improved = trial, st, True
+                if not improved:
+                    step /= 2
+            if s > best:
+                best_theta, best = theta, s
+        return best_theta, best
 
     scored = sorted(((score(t, qj), i) for i, (t, qj) in enumerate(zip(thetas, cached))),
                     reverse=True)
-    best_theta, best = thetas[scored[0][1]], scored[0][0]
-    for s, i in scored[:REFINED]:
-        theta = thetas[i].copy()
-        step = 0.2  # [rad or m]
-        while step >= 0.02:
-            improved = False
-            for k in range(model.nv):
-                for sign in (1.0, -1.0):
-                    trial = theta.copy()
-                    trial[k] = min(max(trial[k] + sign * step, lo[k]), hi[k])
-                    if trial[k] == theta[k]:
-                        continue
-                    st = score(trial)
-                    if st > s:
-                        theta, s, improved = trial, st, True
-            if not improved:
-                step /= 2
-        if s > best:
-            best_theta, best = theta, s
+    best_theta, best = refine([thetas[i] for _, i in scored[:REFINED]])
+    if best[0] > 0.0:  # feasible: keep SIGMA_KEEP of its σ, then unload
+        sigma_cap = SIGMA_KEEP * best[1]
+        best_theta, _ = refine([best_theta])
     q = pin.integrate(model, q0, best_theta)
     _, J = jacobian(best_theta)
     rows = np.vstack([J[:3], length * J[3:]]) if pose else J[:3]

@@ -20,9 +20,10 @@ decided:
 * **mimic joints** are loaded as mimic joints (``buildModelFromUrdf(..., mimic=True)``).
   Pinocchio 4.1 runs RNEA, CRBA and the Jacobians on them but not ABA nor ``computeMinverse``
   (the simulated plant, the QP allocation), and its Jacobians then have ``nvExtended`` columns,
-  not ``nv``: a mimic joint *on the chain* is refused with that reason; off the chain it is
-  locked with the rest (its placement follows its locked primary). ``mimic=False`` reads the
-  URDF as before, every mimic joint an independent one.
+  not ``nv``: a mimic joint *on the chain* is refused with that reason, unless its primary is
+  locked (``lock_joints=["gripper_joint"]``: a gripper held shut on the arm), when it is locked
+  with it; off the chain it is locked with the rest (its placement follows its locked primary).
+  ``mimic=False`` reads the URDF as before, every mimic joint an independent one.
 * **the home**: given (``home=`` joint values, ``q_home=`` a configuration) or automatic,
   :func:`controller.home.automatic_home` (σ_min of the task Jacobian maximised within the limits,
   gravity ≤ 50 % of each rating); :func:`controller.home.gravity_load` says when gravity at the
@@ -118,8 +119,10 @@ class Robot:
             ConfigError: a limit that is not finite, positive and at most
                 :data:`MAX_TORQUE_LIMIT` on every joint, naming them.
         """
+        if isinstance(limit, str):
+            raise ConfigError(self.name, f"torque_limit={limit!r}; valid: N·m values")
         return dataclasses.replace(
-            self, torque_limit=_torque_limit(self.urdf_path, self.model, limit))
+            self, torque_limit=_torque_limit(self.urdf_path, self.model, limit)[0])
 
     def __repr__(self) -> str:
         return (
@@ -387,7 +390,9 @@ def load_urdf(
         mimic: Load mimic joints as such (default). A mimic joint on the chain is refused
             (module docstring), one off the chain is locked. ``False``: independent joints.
         torque_limit: Per-joint torque limit [N·m] of the arm (after locking); required where
-            the URDF gives no effort.
+            the URDF gives no effort, unless ``"gravity"``: the URDF's limits, and where it
+            gives none :func:`controller.home.derived_torque_limit` (an assumption, with a note:
+            what the validation of an arm without ratings uses).
         name: Name to report (defaults to the file stem).
 
     The file is checked before Pinocchio parses it (:mod:`controller.urdf_check`: one tree, no
@@ -418,9 +423,9 @@ def load_urdf(
         raise UrdfError(path, "the model has no movable joint")
 
     frames = [f.name for f in full.frames]
-    for fname in (frame, sensor_frame, base):
+    for fname, role in ((frame, "frame"), (sensor_frame, "sensor frame"), (base, "base link")):
         if fname is not None and not full.existFrame(fname):
-            raise FrameNotFoundError(fname, frames, source=str(path))
+            raise FrameNotFoundError(fname, frames, source=str(path), role=role)
     joint_names = list(full.names)[1:]
     lock = dict(lock or {})
     unknown = [j for j in [*lock, *lock_joints] if j not in joint_names]
@@ -441,13 +446,17 @@ def load_urdf(
     for jid in arm_ids:
         if jid in asked:
             continue
+        if jid in mimics and _primary(full, jid) in asked:
+            asked.add(jid)  # a locked primary holds its mimic: both are locked
+            continue
         if jid in mimics:
             raise ConfigError(path, (
                 f"joint {full.names[jid]!r} mimics another joint and lies on the chain to "
                 f"{frame!r}: Pinocchio {pin.__version__} has no ABA nor computeMinverse for mimic "
                 "joints (the simulated plant, the QP allocation) and its Jacobians get nvExtended "
-                "columns; choose a frame before it, or load with mimic=False (independent "
-                "joints)"))
+                f"columns; lock its primary {full.names[_primary(full, jid)]!r} "
+                "(lock_joints), choose a frame before it, or load with mimic=False "
+                "(independent joints)"))
         kind = kinds[jid]
         if kind in _FLOATING_KINDS or full.joints[jid].nv > 1:
             what = _FLOATING_KINDS.get(kind, "multi-DOF")
@@ -471,8 +480,8 @@ def load_urdf(
         full.idx_qs[j]:full.idx_qs[j] + full.nqs[j]]) for j in locked_ids}
     locked_mimics = [full.names[j] for j in locked_ids if j in mimics]
     if locked_mimics:
-        notes.append(f"mimic joints {locked_mimics} locked (off the chain; their placement "
-                     "follows their locked primary)")
+        notes.append(f"mimic joints {locked_mimics} locked (their placement follows their "
+                     "locked primary)")
     if not arm:
         raise ConfigError(path, f"no joint left to move between {base or 'the root'!r} and "
                                 f"{frame!r} (locked: {list(locked_names)})")
@@ -491,7 +500,9 @@ def load_urdf(
     frame_id = _frame_id(model, frame)
     sensor_name = sensor_frame or frame
     sensor_id = _frame_id(model, sensor_name)
-    limit = _torque_limit(path, model, torque_limit)
+    limit, limit_note = _torque_limit(path, model, torque_limit)
+    if limit_note:
+        notes.append(limit_note)
     model.name = name or path.stem
 
     if q_home is not None:
@@ -537,6 +548,14 @@ def load_urdf(
     if not load.feasible:
         robot = dataclasses.replace(robot, notes=(*robot.notes, load.message))
     return robot
+
+
+def _primary(model: pin.Model, mimic_id: int) -> int:
+    """The joint a mimic joint follows (the one owning the configuration entry it reads)."""
+    idx_q = model.joints[mimic_id].extract().idx_q
+    return next(j for j in range(1, model.njoints)
+                if model.joints[j].shortname() != "JointModelMimic" and model.idx_qs[j] == idx_q
+                and model.nqs[j] > 0)
 
 
 def _chain_joints(path: Path, model: pin.Model, frame: str, base: str | None) -> list[int]:
@@ -660,10 +679,21 @@ def _frame_id(model: pin.Model, name: str) -> int:
 
 
 def _torque_limit(
-    path: Path, model: pin.Model, override: Sequence[float] | float | np.ndarray | None
-) -> np.ndarray:
-    if override is not None:
-        limit = np.broadcast_to(np.asarray(override, dtype=float), (model.nv,)).copy()
+    path: Path, model: pin.Model, override: Sequence[float] | float | np.ndarray | str | None
+) -> tuple[np.ndarray, str | None]:
+    """The arm's torque limits and, where some were derived, the note that says so."""
+    note = None
+    if isinstance(override, str):
+        if override != "gravity":
+            raise ConfigError(path, f"torque_limit={override!r}; valid: N·m values, 'gravity' "
+                                    "or None (the URDF's effort limits)")
+        limit = np.array(model.effortLimit, dtype=float)
+    elif override is not None:
+        try:
+            limit = np.broadcast_to(np.asarray(override, dtype=float), (model.nv,)).copy()
+        except ValueError:
+            raise ConfigError(path, f"torque_limit {override!r}: give one value or {model.nv} "
+                                    "(one per joint of the arm) [N·m]") from None
     else:
         limit = np.array(model.effortLimit, dtype=float)
     bad = [
@@ -672,6 +702,18 @@ def _torque_limit(
         for k in range(model.idx_vs[j], model.idx_vs[j] + model.nvs[j])
         if not (np.isfinite(limit[k]) and limit[k] > 0.0)
     ]
+    if bad and override == "gravity":
+        from controller.home import DERIVED_LIMIT_FACTOR, derived_torque_limit  # noqa: PLC0415
+
+        missing = ~(np.isfinite(limit) & (limit > 0.0))
+        limit[missing] = derived_torque_limit(model)[missing]
+        note = (f"joints {bad} have no effort limit in the URDF: assumed "
+                f"{np.round(limit[missing], 3).tolist()} N·m ({DERIVED_LIMIT_FACTOR:g} × the "
+                "largest gravity torque each can carry; give torque_limit= for the real ratings)")
+        bad = [] if np.all(limit > 0.0) else bad
+    if bad and override is not None and not isinstance(override, str):
+        raise ConfigError(path, f"torque_limit {np.asarray(override, dtype=float).tolist()} "
+                                f"[N·m] is not positive and finite for joints {bad}")
     if bad:
         raise ConfigError(
             path,
@@ -691,4 +733,4 @@ def _torque_limit(
             f"<= {MAX_TORQUE_LIMIT:g} N·m",
         )
     limit.flags.writeable = False
-    return limit
+    return limit, note

@@ -165,6 +165,45 @@ def test_mimic_joints_are_mimic_locked_off_the_chain_refused_on_it():
         load_urdf(PANDA, frame="panda_hand_tcp", lock={"panda_finger_joint2": 0.01})
 
 
+def test_a_locked_gripper_drive_locks_the_mimic_joints_on_the_chain_with_it():
+    pr2 = ERD / "pr2_description/urdf/pr2.urdf"
+    frame = "l_gripper_l_finger_tip_link"
+    with pytest.raises(ConfigError, match="lock its primary 'l_gripper_l_finger_joint'"):
+        load_urdf(pr2, frame=frame)
+    arm = load_urdf(pr2, frame=frame, lock_joints=["l_gripper_l_finger_joint"], home="neutral")
+    assert arm.nv == 8  # the torso lift and the seven arm joints
+    assert {"l_gripper_l_finger_joint", "l_gripper_l_finger_tip_joint"} <= set(arm.locked)
+    assert not any(arm.model.joints[j].shortname() == "JointModelMimic"
+                   for j in range(1, arm.model.njoints))
+    right = load_urdf(PANDA, frame="panda_rightfinger", lock_joints=["panda_finger_joint1"],
+                      home="neutral")
+    assert right.nv == 7 and set(right.locked) == {"panda_finger_joint1", "panda_finger_joint2"}
+
+
+def test_an_arm_without_effort_limits_gets_derived_ones_only_when_asked():
+    path = ERD / "double_pendulum_description/urdf/double_pendulum.urdf"
+    with pytest.raises(ConfigError, match="no positive, finite effort limit"):
+        load_urdf(path, frame="link2")
+    arm = load_urdf(path, frame="link2", torque_limit="gravity")
+    from controller.home import stretched_gravity_bound
+
+    bound = stretched_gravity_bound(arm.model)
+    np.testing.assert_allclose(arm.torque_limit, np.maximum(2 * bound, 0.25 * 2 * bound.max()))
+    assert any("no effort limit in the URDF: assumed" in n for n in arm.notes)
+    # The bound is an upper bound of the gravity torque over configurations.
+    rng = np.random.default_rng(0)
+    data = arm.model.createData()
+    worst = max(np.max(np.abs(pin.computeGeneralizedGravity(arm.model, data, q)) / bound)
+                for q in rng.uniform(-np.pi, np.pi, (500, arm.model.nq)))
+    assert 0.5 < worst <= 1.0
+    # Limits the URDF gives are kept.
+    ur5 = load_urdf(UR5, frame="tool0", torque_limit="gravity", home="neutral")
+    np.testing.assert_array_equal(ur5.torque_limit, load_urdf(UR5, frame="tool0",
+                                                              home="neutral").torque_limit)
+    with pytest.raises(ConfigError, match="valid: N·m values, 'gravity'"):
+        load_urdf(path, frame="link2", torque_limit="rated")
+
+
 # ------------------------------------------------------------------------------------------
 # continuous joints and the posture term
 # ------------------------------------------------------------------------------------------

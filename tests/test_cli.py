@@ -57,6 +57,9 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--robot": ("no_such_arm", ""),
         "--urdf": ("@missing", "@dir"),
         "--urdf-dir": ("@missing", "@file"),
+        "--lock": ("", "=0.1", "elbow=nan", "elbow=up"),
+        "--home": ("", "0,,1", "0,x", "inf"),
+        "--torque-limit": ("", "10,nan", "ten"),
         "--plant": ("bullet",),
         "--plant-variant": ("heavier",),
         "--json": ("@proc", "@under_file", "@dir"),
@@ -143,7 +146,8 @@ GOOD: dict[str, dict[str, tuple[str, ...]]] = {
                 "--env-damping-ratio": ("0",), "--k-max": ("1e9",), "--sim-refinements": ("0",)},
 }
 #: Flags only the library can check (a frame exists only in its URDF): see the library tests.
-CHECKED_AFTER_PARSING = {"validate": {"--frame", "--match"}}  # --match: no arm matched
+# --match: no arm matched; --frame, --base: not in the URDF (both below)
+CHECKED_AFTER_PARSING = {"validate": {"--frame", "--base", "--match"}}
 CASES = [(cmd, flag, value) for cmd, flags in BAD.items() for flag, values in flags.items()
          for value in values]
 GOOD_CASES = [(cmd, flag, value) for cmd, flags in GOOD.items() for flag, values in flags.items()
@@ -241,6 +245,15 @@ def test_types_name_what_is_valid():
     (["validate", "--urdf", "@file", "--frame", "tool"], "file is empty"),
     (["validate", "--urdf", "@urdf"], "--urdf needs --frame FRAME"),
     (["validate", "--frame", "tool"], "--frame is the control frame of --urdf"),
+    (["validate", "--home", "0,0"], "--home set the arm of --urdf PATH, which is missing"),
+    (["validate", "--urdf", "@urdf", "--frame", "tool", "--base", "no_link"],
+     "base link 'no_link' not found"),
+    (["validate", "--urdf", "@urdf", "--frame", "tool", "--lock", "wrist"],
+     "cannot lock unknown joints ['wrist']"),
+    (["validate", "--urdf", "@urdf", "--frame", "tool", "--home", "0,0,0"],
+     "home must be 2 finite joint values (shoulder_pitch, elbow)"),
+    (["validate", "--urdf", "@urdf", "--frame", "tool", "--torque-limit", "10,-1"],
+     "is not positive and finite for joints ['elbow']"),
     (["contact", "--frequency", "500"], "error dynamics must be faster"),
     (["bench", "--compare", "@file", "@file"], "is not a JSON report"),
 ])

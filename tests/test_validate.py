@@ -342,10 +342,11 @@ def _erd_arm(label):
 
 
 def test_the_force_step_stays_within_a_third_of_the_reach_where_friction_sizes_it():
-    """UR5's URDF at the paper's 79 N/m: two friction bands (29 N) would step 0.37 m of a
-    0.58 m reach, into the workspace boundary; the design raises the stiffness instead."""
+    """Kinova Gen2's URDF at the paper's 79 N/m: two friction bands (13.6 N) would step
+    0.17 m of a 0.26 m reach, into the workspace boundary; the design raises the stiffness
+    instead."""
     d = importlib.import_module("controller.validation.design")
-    robot = _erd_arm("ur5_robot")
+    robot = _erd_arm("kinova")
     setup = d.design(robot)
     step = np.linalg.norm(setup.force) / setup.impedance.stiffness[setup.force_axis]
     assert step <= d.STEP_REACH_FRACTION * setup.reach * (1 + 1e-9)

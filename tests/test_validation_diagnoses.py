@@ -217,6 +217,34 @@ def test_a_toml_next_to_the_urdf_names_frame_and_home(tmp_path):
     assert bad.refused == "arm.toml: 'frame' (a string) is required"
 
 
+def test_a_toml_locks_joints_and_gives_torque_limits(tmp_path):
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text((URDF_DIR / "artra3.urdf").read_text())
+    (tmp_path / "arm.toml").write_text(
+        'frame = "tool"\nlock = {shoulder_yaw = 0.2}\ntorque_limit = [40, 30]\n')
+    (job,) = jobs_for_urdf(urdf)
+    robot = job.load()
+    assert robot.locked == ("shoulder_yaw",) and robot.nv == 2
+    np.testing.assert_allclose(robot.torque_limit, [40, 30])
+    (tmp_path / "arm.toml").write_text('frame = "tool"\nlock = 3\n')
+    (bad,) = jobs_for_urdf(urdf)
+    assert bad.refused.startswith("arm.toml: 'lock' must be")
+
+
+def test_discovery_locks_grippers_and_refuses_a_mimic_of_a_missing_joint():
+    from controller.robots import example_robot_data_dir
+
+    erd = example_robot_data_dir()
+    (panda,) = jobs_for_urdf(erd / "panda_description/urdf/panda.urdf")  # fingers: one arm
+    assert panda.lock == (("panda_finger_joint1", None),)
+    assert panda.load().nv == 7
+    pr2 = {j.frame: j for j in jobs_for_urdf(erd / "pr2_description/urdf/pr2.urdf")}
+    assert pr2["l_gripper_l_finger_tip_frame"].load().nv == 8
+    (alex,) = jobs_for_urdf(erd / "alex_description/urdf/alex_psyonic_hands.urdf")
+    assert alex.refused == ("joint 'Left_index_q2' mimics 'index_q1', which the URDF does not "
+                            "have (Pinocchio refuses the file)")
+
+
 def test_cli_urdf_dir_records_pass_fail_and_refused_with_reasons(tiny_battery, urdf_dir,
                                                                   tmp_path, capsys):
     from bench.cli import main
@@ -280,3 +308,23 @@ def test_an_unknown_plant_is_refused_with_the_choices(pendulum):
 def test_readme_and_docs_name_the_library_home():
     root = Path(__file__).resolve().parents[1]
     assert "controller.validation" in (root / "docs" / "VALIDATION.md").read_text()
+
+
+def test_cli_sets_the_base_locks_home_and_torque_limits_of_a_urdf(capsys):
+    from bench import cli
+    from bench.validate import jobs_from_args
+
+    parser = cli.build_parser()
+    urdf = str(URDF_DIR / "artra3.urdf")
+    args = parser.parse_args(["validate", "--urdf", urdf, "--frame", "tool", "--lock",
+                              "shoulder_yaw=0.1", "--home", "0.3,0.6", "--torque-limit", "90,40"])
+    (job,) = jobs_from_args(args)
+    robot = job.load()
+    assert robot.locked == ("shoulder_yaw",) and robot.locked_values["shoulder_yaw"] == (0.1,)
+    np.testing.assert_allclose(robot.q_home, [0.3, 0.6])
+    np.testing.assert_allclose(robot.torque_limit, [90, 40])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["validate", "--urdf", urdf, "--frame", "tool", "--lock", "a=up"])
+    assert "the value of 'a' must be a finite number" in capsys.readouterr().err
+    with pytest.raises(Exception, match="--home set the arm of --urdf PATH"):
+        jobs_from_args(parser.parse_args(["validate", "--home", "1,2"]))

@@ -34,6 +34,11 @@ class ArmJob:
             automatic home (well-conditioned, gravity within the ratings).
         name: Name to report (default: the short name or the URDF's stem).
         base: The chain's base link (default: the URDF's root).
+        lock: Joints locked besides those off the chain: ``(name, value)`` pairs, value None for
+            the joint's neutral value (a gripper's drive joint, with the joints that mimic it).
+        torque_limit: The arm's torque limits [N·m] (one, or one per joint after locking);
+            default: the URDF's, and where it gives none the derived ones of
+            ``load_urdf(torque_limit="gravity")`` (noted in the record).
         refused: Why this arm cannot be validated (found before loading: a floating base, no
             movable chain, a file that is not a URDF): the battery does not run.
     """
@@ -47,6 +52,8 @@ class ArmJob:
     home: tuple[float, ...] | None = None
     name: str | None = None
     base: str | None = None
+    lock: tuple[tuple[str, float | None], ...] = ()
+    torque_limit: tuple[float, ...] | None = None
     refused: str | None = None
 
     @property
@@ -67,7 +74,11 @@ class ArmJob:
         # The loader takes the chain from the root (or ``base``) to the frame, locks the rest
         # and, without ``home``, picks a well-conditioned home (controller.robots.load_urdf).
         return load_urdf(self.urdf, frame=self.frame, base=self.base, home=self.home,
-                         name=self.name)
+                         name=self.name,
+                         lock={j: v for j, v in self.lock if v is not None},
+                         lock_joints=[j for j, v in self.lock if v is None],
+                         torque_limit="gravity" if self.torque_limit is None
+                         else self.torque_limit)
 
 
 def all_jobs(seed: int = 0) -> list[ArmJob]:

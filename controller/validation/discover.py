@@ -4,10 +4,14 @@ Every ``*.urdf`` under DIR (recursively, sorted) gives one :class:`ArmJob` per a
 
 * by default one arm per *chain*: each link with no child joint (a leaf) that at least one
   revolute, continuous or prismatic joint moves is a control frame; leaves moved by the same
-  joints (a camera and a tool on one link) are one arm, the deepest leaf named first;
+  joints (a camera and a tool on one link) are one arm, the deepest leaf named first. A
+  gripper or hand is not an arm: the joints other joints mimic (its drive) and their mimic
+  joints are locked at neutral (:func:`gripper_joints`), so the fingers of one hand are the
+  leaves of one arm, the arm that carries the hand;
 * or the arms named in a small TOML file next to the URDF (``<stem>.toml``), read with
-  :mod:`tomllib`: ``frame = "tool0"`` (required), ``base = "link"`` (recorded), ``home = [q1,
-  ...]`` at the top level for one arm, or one ``[[arm]]`` table per arm.
+  :mod:`tomllib`: ``frame = "tool0"`` (required), ``base = "link"``, ``home = [q1, ...]``,
+  ``lock = ["joint", ...]`` or ``lock = {joint = value}``, ``torque_limit = [N·m, ...]`` (or one
+  number) at the top level for one arm, or one ``[[arm]]`` table per arm.
 
 A file that cannot be an arm is a job with ``refused`` set and a one-line reason (not XML, no
 ``<robot>``, a floating or planar root joint, no movable chain, a bad TOML): the sweep records
@@ -33,12 +37,31 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
+def gripper_joints(root: ET.Element) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(drives, mimics)``: the joints that ``<mimic>`` joints follow, and those joints.
+
+    URDFs use ``<mimic>`` for the coupled fingers of grippers and hands; the drive and its
+    mimics are locked for an arm's validation (a mimic joint on the chain would be refused:
+    :func:`controller.load_urdf`).
+    """
+    mimics, drives = [], set()
+    for j in root.findall("joint"):
+        m = j.find("mimic")
+        if m is not None and m.get("joint"):
+            mimics.append(j.get("name", ""))
+            drives.add(m.get("joint", ""))
+    return tuple(sorted(drives)), tuple(sorted(mimics))
+
+
 def chains(root: ET.Element) -> list[tuple[str, tuple[str, ...]]]:
     """``(leaf link, moving joints from the root to it)`` per arm of a URDF's tree.
 
     One entry per distinct set of moving joints (the deepest leaf, then by name), leaving out
-    the chains another chain continues.
+    the chains another chain continues. A gripper's joints (:func:`gripper_joints`) do not
+    count as moving.
     """
+    drives, mimics = gripper_joints(root)
+    gripper = set(drives) | set(mimics)
     parent_of: dict[str, tuple[str, str, str]] = {}  # child link -> (parent link, joint, type)
     parents = set()
     for j in root.findall("joint"):
@@ -57,7 +80,7 @@ def chains(root: ET.Element) -> list[tuple[str, tuple[str, ...]]]:
             seen.add(link)
             link, joint, kind = parent_of[link]
             depth += 1
-            if kind in MOVING:
+            if kind in MOVING and joint not in gripper:
                 moving.append(joint)
         if not moving:
             continue
@@ -99,8 +122,37 @@ def _from_toml(path: Path, toml: Path, name: str) -> list[ArmJob]:
                 jobs.append(_refused(path, label, f"{toml.name}: 'home' must be a list of numbers"))
                 continue
             home = tuple(float(x) for x in home)
-        jobs.append(ArmJob(urdf=str(path), frame=frame, name=label, base=base, home=home))
+        try:
+            lock = _toml_lock(arm.get("lock", ()))
+            limit = _toml_limit(arm.get("torque_limit"))
+        except ValueError as exc:
+            jobs.append(_refused(path, label, f"{toml.name}: {exc}"))
+            continue
+        jobs.append(ArmJob(urdf=str(path), frame=frame, name=label, base=base, home=home,
+                           lock=lock, torque_limit=limit))
     return jobs
+
+
+def _number(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _toml_lock(value: object) -> tuple[tuple[str, float | None], ...]:
+    if isinstance(value, dict) and all(_number(v) for v in value.values()):
+        return tuple((str(k), float(v)) for k, v in value.items())
+    if isinstance(value, list | tuple) and all(isinstance(k, str) for k in value):
+        return tuple((k, None) for k in value)
+    raise ValueError("'lock' must be a list of joint names or a table {joint = value}")
+
+
+def _toml_limit(value: object) -> tuple[float, ...] | None:
+    if value is None:
+        return None
+    if _number(value):
+        return (float(value),)
+    if isinstance(value, list) and value and all(_number(x) for x in value):
+        return tuple(float(x) for x in value)
+    raise ValueError("'torque_limit' must be a number or a list of numbers [N·m]")
 
 
 def jobs_for_urdf(path: Path, name: str | None = None) -> list[ArmJob]:
@@ -117,15 +169,24 @@ def jobs_for_urdf(path: Path, name: str | None = None) -> list[ArmJob]:
         if j.get("type") in FLOATING:
             return [_refused(path, name, f"floating base: joint {j.get('name')!r} is "
                              f"{j.get('type')} (a moving root); give the arm a fixed base")]
+    names = {j.get("name") for j in root.findall("joint")}
+    for j in root.findall("joint"):
+        m = j.find("mimic")
+        if m is not None and m.get("joint") not in names:
+            return [_refused(path, name, f"joint {j.get('name')!r} mimics {m.get('joint')!r}, "
+                             "which the URDF does not have (Pinocchio refuses the file)")]
     if toml.is_file():
         return _from_toml(path, toml, name)
     found = chains(root)
     if not found:
         return [_refused(path, name, "no movable chain: no link below a revolute, continuous "
-                         "or prismatic joint")]
+                         "or prismatic joint" + (" other than a gripper's (mimic) joints"
+                                                 if any(gripper_joints(root)) else ""))]
+    lock = tuple((j, None) for j in gripper_joints(root)[0])
     if len(found) == 1:
-        return [ArmJob(urdf=str(path), frame=found[0][0], name=name)]
-    return [ArmJob(urdf=str(path), frame=leaf, name=f"{name}:{leaf}") for leaf, _ in found]
+        return [ArmJob(urdf=str(path), frame=found[0][0], name=name, lock=lock)]
+    return [ArmJob(urdf=str(path), frame=leaf, name=f"{name}:{leaf}", lock=lock)
+            for leaf, _ in found]
 
 
 def urdf_dir_jobs(directory: str | Path, seed: int = 0, plant: str = "pinocchio"
