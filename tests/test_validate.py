@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bench import validate as val
-from controller import analysis, load_robot
+from controller import analysis, load_robot, load_urdf
 from controller.validation import battery
 
 SHORT = {"HOLD_S": 1.5, "FORCE_S": 1.8, "TRACK_S": 1.0, "TRACK_REST_S": 0.6, "SINGULAR_S": 0.9}
@@ -181,6 +181,32 @@ def test_hold_disturbance_and_force_step_exceed_the_friction_band(name, variant)
     assert np.linalg.norm(setup.force) >= val.FRICTION_MARGIN * band - 1e-12
     np.testing.assert_allclose(setup.hold_disturbance / np.linalg.norm(setup.hold_disturbance),
                                unit)
+
+
+def test_a_redundant_chain_frees_only_the_joints_the_task_needs():
+    """PR2's torso lift carries the upper body (60 N of friction); its arm alone spans xyz."""
+    from controller.robots import example_robot_data_dir
+    from controller.validation.design import BAND_MOBILITY, friction_band
+
+    pr2 = load_urdf(example_robot_data_dir() / "pr2_description/urdf/pr2.urdf",
+                    frame="l_gripper_l_finger_tip_frame", lock_joints=["l_gripper_l_finger_joint"])
+    plant = val.plant_robot(pr2)
+    unit = np.array([0.0, 0.0, -1.0])
+    rows = (0, 1, 2)
+    every = friction_band(plant, pr2.q_home, unit)
+    band = friction_band(plant, pr2.q_home, unit, rows)
+    assert every > 50.0 and band < 0.1 * every  # 60.2 N -> 3.3 N
+    # The joints freed at that force give the task the mobility the rule asks for.
+    J = val._jacobian(plant.model, plant.model.createData(), pr2.q_home, pr2.frame_id)[:3]
+    lever = np.abs(unit @ J)
+    free = band * lever >= plant.model.friction - 1e-12
+    assert not free[0]  # the torso lift stays stuck
+    sv = np.linalg.svd(J[:, free], compute_uv=False)
+    assert sv[2] >= BAND_MOBILITY * np.linalg.svd(J, compute_uv=False)[2]
+    # A chain that needs every loaded joint gets the band without rows.
+    artra = load_robot("artra3")
+    ap = val.plant_robot(artra)
+    assert friction_band(ap, artra.q_home, unit, rows) == friction_band(ap, artra.q_home, unit)
 
 
 def test_hold_and_force_step_move_a_light_arm_measurably(short_battery):
@@ -355,6 +381,27 @@ def test_the_force_step_stays_within_a_third_of_the_reach_where_friction_sizes_i
     paper = d.design(load_robot("artra2"))
     np.testing.assert_allclose(paper.impedance.stiffness, 2.0 * (2 * np.pi) ** 2)
     assert paper.gain_rule == "the paper's target inertia"
+
+
+def test_the_singular_approach_stays_where_the_arm_can_hold_itself():
+    """Talos's arm stretched sideways needed its shoulder's whole rating; Kinova's one-joint
+    lines reach only σ_min/σ_max 0.15, the line to its upright neutral pose 0."""
+    import pinocchio as pin
+
+    from controller.home import GRAVITY_FRACTION
+
+    d = importlib.import_module("controller.validation.design")
+    for robot in (_erd_arm("talos_left_arm"), load_robot("kinova")):
+        setup = d.design(robot)
+        model, data = robot.model, robot.model.createData()
+        delta = pin.difference(model, robot.q_home, setup.q_singular)
+        for s in np.linspace(0.0, 1.0, 21):  # the approach's whole path, not only its end
+            g = pin.computeGeneralizedGravity(model, data, pin.integrate(model, robot.q_home,
+                                                                         s * delta))
+            assert np.max(np.abs(g) / robot.torque_limit) <= GRAVITY_FRACTION + 1e-9
+    sv = np.linalg.svd(val._jacobian(model, data, setup.q_singular, robot.frame_id)[:3],
+                       compute_uv=False)
+    assert sv[-1] / sv[0] < d.SINGULAR_COND
 
 
 def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():

@@ -31,6 +31,8 @@ import pinocchio as pin
 
 from controller import CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace
 from controller.analysis import Stability, _jacobian, mass_matrix, stability_of, task_inertia
+from controller.checks import chain_reach
+from controller.home import GRAVITY_FRACTION
 from controller.errors import ConfigError
 from controller.robots import URDF_DIR
 from controller.task import task_fit, task_for  # noqa: F401 (task_for: re-exported)
@@ -137,6 +139,10 @@ FRICTION_MARGIN = 2.0
 #: about home where the stiffness is defined (UR5's URDF, 0.37 m of a 0.58 m reach at 1 Hz,
 #: ran into its workspace boundary at 0.25 m and read 48 % stiffer).
 STEP_REACH_FRACTION = 0.3
+#: :func:`friction_band` of a redundant chain: the joints freed first must give the task at
+#: least this fraction of the whole chain's σ_min **[choice]** (less, and the few free joints
+#: would move far to follow the force: not the stiffness of the arm).
+BAND_MOBILITY = 0.5
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
@@ -180,7 +186,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     # The force step is FRICTION_MARGIN friction bands at least: the position stiffness keeps
     # its displacement within STEP_REACH_FRACTION of the reach.
     nominal_plant = plant_robot(robot)
-    k_friction = (FRICTION_MARGIN * friction_band(nominal_plant, q, unit)
+    k_friction = (FRICTION_MARGIN * friction_band(nominal_plant, q, unit, task.rows)
                   / (STEP_REACH_FRACTION * reach))
     gains, chosen = search_gains(robot, task, design_plant_model(robot, armature), reach,
                                  k_friction)
@@ -196,7 +202,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     pos_axes = task.position_axes
     force_row = pos_axes.index(force_axis_world)
     plant = nominal_plant if variant == "nominal" else plant_robot(robot, variant)
-    band = friction_band(plant, robot.q_home, unit)
+    band = friction_band(plant, robot.q_home, unit, task.rows)
     force = unit * max(float(imp.stiffness[force_row]) * disp, FRICTION_MARGIN * band)
     hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
     stroke = np.zeros(3)
@@ -418,17 +424,37 @@ def pick(results: list[tuple[Gains, Any]]) -> tuple[Gains, Any] | Gains:
     return min(results, key=lambda r: r[0].stability.radius)[1]
 
 
-def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> np.ndarray:
-    """The most singular configuration reachable by moving one joint from home.
+#: The singular approach moves one joint where that brings σ_min/σ_max of the task Jacobian
+#: below this **[choice]** (the registered arms: 0.0006–0.08, Kinova 0.15); otherwise also the line
+#: to the neutral configuration (Kinova and Talos stretched upright or hanging: 0.0 and 0.06).
+SINGULAR_COND = 0.1
 
-    Scans each joint over its limits (at most ±``span`` rad from home) and returns the
-    configuration of smallest ``σ_min(J_task) / σ_max(J_task)``.
+
+def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> np.ndarray:
+    """The most singular configuration reachable on a straight joint-space line from home.
+
+    The lines: each joint alone over its limits (at most ±``span`` rad from home), both ways;
+    where none gets below :data:`SINGULAR_COND`, also the line to the neutral configuration
+    (where many arms hang stretched: singular and unloaded). Each is scanned outwards from home (41 points per side) and the configuration of
+    smallest ``σ_min(J_task) / σ_max(J_task)`` is returned. A line ends where gravity exceeds
+    :data:`controller.home.GRAVITY_FRACTION` of a rating (or the home's own load, if larger), as
+    the home's search does: the approach (which follows the same line) tests the law at a
+    singularity, not an arm that cannot hold itself there (Talos's arm stretched sideways
+    needed its shoulder's whole 22 N·m and saturated on 53 % of the run).
     """
     model = robot.model
     data = model.createData()
-    rows = task.rows
     q0 = robot.q_home
-    best, best_q = np.inf, q0.copy()
+    limit = np.asarray(robot.torque_limit, dtype=float)
+
+    def load(q: np.ndarray) -> float:
+        return float(np.max(np.abs(pin.computeGeneralizedGravity(model, data, q)) / limit))
+
+    def cond(q: np.ndarray) -> float:
+        sv = np.linalg.svd(_jacobian(model, data, q, robot.frame_id)[task.rows], compute_uv=False)
+        return float(sv[-1] / sv[0])
+
+    lines = []  # (direction, steps along it outwards from home, one side per list)
     for j in range(1, model.njoints):
         if model.nvs[j] != 1:
             continue
@@ -437,15 +463,29 @@ def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> 
         if model.nqs[j] == 1:
             lo = max(lo, float(model.lowerPositionLimit[iq]) - float(q0[iq]) + 0.02)
             hi = min(hi, float(model.upperPositionLimit[iq]) - float(q0[iq]) - 0.02)
-        for dq in np.linspace(lo, hi, 41):
-            step = np.zeros(model.nv)
-            step[iv] = dq
-            q = pin.integrate(model, q0, step)
-            s = np.linalg.svd(_jacobian(model, data, q, robot.frame_id)[rows], compute_uv=False)
-            c = s[-1] / s[0]
-            if c < best - 1e-9 or (abs(c - best) <= 1e-9 and abs(dq) < 1e-12):
-                best, best_q = c, q
-    return best_q
+        unit = np.zeros(model.nv)
+        unit[iv] = 1.0
+        grid = np.linspace(lo, hi, 41)
+        lines += [(unit, grid[grid > 0.0]), (unit, grid[grid < 0.0][::-1])]
+    to_neutral = (pin.difference(model, q0, pin.neutral(model)), np.linspace(0.0, 1.0, 41)[1:])
+
+    allowed = max(GRAVITY_FRACTION, load(q0))  # a home already beyond it: no worse than home
+
+    def scan(lines: list[tuple[np.ndarray, np.ndarray]], best: tuple[float, np.ndarray]):
+        for direction, steps in lines:
+            for s in steps:
+                q = pin.integrate(model, q0, s * direction)
+                if load(q) > allowed:
+                    break
+                c = cond(q)
+                if c < best[0] - 1e-9:
+                    best = (c, q)
+        return best
+
+    best = scan(lines, (cond(q0), q0.copy()))
+    if best[0] > SINGULAR_COND:  # the neutral line only where one joint does not get there
+        best = scan([to_neutral], best)
+    return best[1]
 
 
 def plant_friction(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
@@ -478,21 +518,52 @@ def plant_robot(robot: Robot, variant: str = "nominal") -> Robot:
     return apply_variant(dataclasses.replace(robot, model=model), variant)
 
 
-def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray) -> float:
-    """The endpoint force along ``unit`` that breaks every loaded joint of ``plant`` free at q [N].
+def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray,
+                  rows: tuple[int, ...] | None = None) -> float:
+    """The endpoint force along ``unit`` that frees enough joints of ``plant`` at q [N].
 
-    Joint i carries ``|uᵀ J_i|`` N·m per N (J: world-aligned position Jacobian); the loaded
-    joints are those carrying at least 20 % of the most loaded one's share. The band is the
-    largest ``coulomb_i / |uᵀ J_i|`` over them (Coulomb = static friction in the simulator).
+    Joint i carries ``|uᵀ J_i|`` N·m per N (J: world-aligned position Jacobian) and breaks free
+    at ``b_i = coulomb_i / |uᵀ J_i|`` (Coulomb = static friction in the simulator); the loaded
+    joints are those carrying at least 20 % of the most loaded one's share. Without ``rows``
+    the band frees every loaded joint: the largest b_i. With the task's ``rows`` (of the 6-D
+    Jacobian, the angular ones × the chain's reach), a redundant chain needs only the loaded
+    joints of smallest b_i (any joint the force loads, prismatic or revolute: the 20 % share
+    compares N with N·m) whose columns give the task at least :data:`BAND_MOBILITY` of the
+    whole chain's σ_min there: the endpoint then has the task's mobility with the others stuck,
+    and the realised stiffness is K_o (``J_freeᵀ (F − K_o Δx) = 0`` with ``J_free`` of full
+    row rank). A lift or torso joint that carries the whole upper body (PR2's: 60 N of
+    friction) no longer sets the force for the arm above it. Never more than without
+    ``rows``: a non-redundant chain gets the largest b_i of its loaded joints, as before.
     """
     model = plant.model
-    J = _jacobian(model, model.createData(), q, plant.frame_id)[:3]
-    lever = np.abs(unit @ J)
+    J6 = _jacobian(model, model.createData(), q, plant.frame_id)
+    lever = np.abs(unit @ J6[:3])
     coulomb = np.array(model.friction, dtype=float)
-    loaded = lever >= 0.2 * float(np.max(lever))
-    if not loaded.any() or float(np.max(lever)) <= 0.0:
+    top = float(np.max(lever)) if lever.size else 0.0
+    if top <= 0.0:
         return 0.0
-    return float(np.max(coulomb[loaded] / lever[loaded]))
+    loaded = np.flatnonzero(lever >= 0.2 * top)
+    breakaway = coulomb[loaded] / lever[loaded]
+    every = float(np.max(breakaway))
+    if rows is None:
+        return every
+    _, reach = chain_reach(model, plant.frame_id)
+    scale = np.ones(6)
+    scale[3:] = reach if math.isfinite(reach) and reach > 0 else 1.0
+    Jt = (scale[:, None] * J6)[list(rows)]
+    dim = len(rows)
+    whole = np.linalg.svd(Jt, compute_uv=False)
+    if whole.size < dim or whole[dim - 1] <= 0.0:
+        return every
+    carrying = np.flatnonzero(lever > 1e-9 * top)
+    b = coulomb[carrying] / lever[carrying]
+    order = np.argsort(b, kind="stable")
+    for n in range(dim, len(order) + 1):
+        free = carrying[order[:n]]
+        sv = np.linalg.svd(Jt[:, free], compute_uv=False)
+        if sv.size >= dim and sv[dim - 1] >= BAND_MOBILITY * whole[dim - 1]:
+            return min(float(b[order[n - 1]]), every)
+    return every
 
 
 def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
