@@ -223,6 +223,28 @@ def format_table(results: Iterable[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def format_markdown(results: Iterable[dict[str, Any]]) -> str:
+    """The results as a Markdown table (docs/VALIDATION.md): passes first, then failures, then
+    refusals, each by name; the counts above it. Takes the records of a run or of its JSON."""
+    rows = sorted(results, key=lambda r: (("pass", "fail", "refused").index(
+        r.get("status") or ("pass" if r["passed"] else "fail")), r["name"]))
+    counts = {k: sum((r.get("status") or ("pass" if r["passed"] else "fail")) == k for r in rows)
+              for k in ("pass", "fail", "refused")}
+    out = [f"{len(rows)} arms: {counts['pass']} pass, {counts['fail']} fail, "
+           f"{counts['refused']} refused", "",
+           "| arm | DOF | locked | task | status | K err % | PID/conv SSE | τ/limit | reason |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        status = r.get("status") or ("pass" if r["passed"] else "fail")
+        ratio = (r.get("sse_ratio") or {}).get("pid")
+        reason = (r.get("reason") or "").replace("|", "\\|")
+        out.append(f"| {r['name']} | {r['nv'] if r.get('nv') is not None else '—'} "
+                   f"| {len(r.get('locked') or ())} | {r.get('task') or '—'} | {status} "
+                   f"| {_num(r.get('stiffness_error_pct'), 2)} | {_num(ratio, 3)} "
+                   f"| {_num(r.get('peak_tau_ratio'), 2)} | {reason} |")
+    return "\n".join(out)
+
+
 def format_reasons(results: Iterable[dict[str, Any]]) -> str:
     """One line per arm that did not pass: ``STATUS name: reason``."""
     return "\n".join(f"{r.get('status', 'fail').upper():<8} {r['name']}: {r.get('reason')}"
@@ -324,6 +346,11 @@ def main(args: argparse.Namespace) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(to_json(results), indent=2))
         print(f"wrote {path}")
+    if args.markdown:
+        path = Path(args.markdown)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(format_markdown(results) + "\n")
+        print(f"wrote {path}")
     return 0 if not failures else 1
 
 
@@ -361,6 +388,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--all", action="store_true",
                    help="every arm plus every variant of the paper's arm (artra3, artra2)")
     p.add_argument("--json", metavar="PATH", type=output_file(), help="write the results as JSON")
+    p.add_argument("--markdown", metavar="PATH", type=output_file(),
+                   help="write the results as a Markdown table (docs/VALIDATION.md's)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", type=scheduler_address(),
                    help="run on a Dask distributed cluster instead of the local process pool")
     p.add_argument("--jobs", type=int_range(1, 256), default=None,

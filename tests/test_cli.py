@@ -63,6 +63,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--plant": ("bullet",),
         "--plant-variant": ("heavier",),
         "--json": ("@proc", "@under_file", "@dir"),
+        "--markdown": ("@proc", "@under_file", "@dir"),
         "--scheduler": ("localhost", "tcp://host", "tcp://host:99999", "http://host:8786", ""),
         "--jobs": (*INTS, "0", "257"),
         "--seed": (*INTS, str(2**32)),

@@ -313,8 +313,13 @@ def test_cli_writes_the_issue_json_schema(tiny_battery, tmp_path, capsys):
     from bench.cli import main
 
     path = tmp_path / "v.json"
-    code = main(["validate", "--robot", "double_pendulum", "--json", str(path), "--jobs", "1"])
+    table = tmp_path / "v.md"
+    code = main(["validate", "--robot", "double_pendulum", "--json", str(path), "--jobs", "1",
+                 "--markdown", str(table)])
     doc = json.loads(path.read_text())
+    # The Markdown table (docs/VALIDATION.md's) is the same from the run and from its JSON.
+    assert table.read_text() == val.format_markdown(doc["arms"]) + "\n"
+    assert "| double_pendulum | 2 | 0 | " in table.read_text()
     (arm,) = doc["arms"]
     for key in ("name", "nv", "task_dim", "stable", "stiffness_error_pct", "sse_m",
                 "peak_tau_ratio", "passed"):
@@ -402,6 +407,35 @@ def test_the_singular_approach_stays_where_the_arm_can_hold_itself():
     sv = np.linalg.svd(val._jacobian(model, data, setup.q_singular, robot.frame_id)[:3],
                        compute_uv=False)
     assert sv[-1] / sv[0] < d.SINGULAR_COND
+
+
+def test_the_posture_holds_the_null_space_against_the_gravity_error():
+    """Alex's arm: its wrist roll (0.07 N·m/rad at 0.2 Hz) let the null space give way to the
+    plant's 10 % heavier links, 0.13 rad in the PID hold (the 0.1 rad check failed). The design
+    predicts the deflection and stiffens the posture until it is 0.05 rad; the hold agrees."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("alex_nub_hands:leftNub")
+    setup = d.design(robot)
+    assert "posture ×" in setup.gain_rule and setup.stability.radius < d.STABLE_RADIUS
+    predicted = d.null_space_deflection(robot, setup.task, setup.posture_stiffness)
+    assert np.max(np.abs(predicted)) <= d.NULL_DEFLECTION_RAD * (1 + 1e-9)
+    # The prediction against the plant (10 % heavier, friction, lag, noise) on a PID hold.
+    arm = d.plant_for(robot, setup, "nominal", 0)
+    arm.reset(robot.q_home)
+    arm.disturbance_force = setup.hold_disturbance.copy()
+    trace = battery.closed_loop(d.controller_for(robot, setup, "pid"), arm, battery.HOLD_S)
+    drift = np.max(np.abs(trace.q - trace.q[0]))
+    assert trace.finite and drift < battery.NULL_DRIFT_MAX_RAD
+    # Without the stiffening, the same hold fails the check (the design's figure is the cause).
+    soft = dataclasses.replace(setup, posture_stiffness=setup.posture_stiffness
+                               / _posture_scale(setup.gain_rule))
+    arm.reset(robot.q_home)
+    trace = battery.closed_loop(d.controller_for(robot, soft, "pid"), arm, battery.HOLD_S)
+    assert np.max(np.abs(trace.q - trace.q[0])) > battery.NULL_DRIFT_MAX_RAD
+
+
+def _posture_scale(rule):
+    return float(rule.split("posture × ")[1].split(" ")[0])
 
 
 def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():

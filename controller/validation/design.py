@@ -6,18 +6,13 @@ the target impedance (the paper's 2.0 kg, 1.0 Hz, ζ 0.4, halved until the accel
 stable), the compensator, the null-space terms of a redundant task, the force step and the
 unsensed hold disturbance sized from the plant's friction band (:func:`friction_band`,
 :func:`hold_direction`), the stroke of the slow trajectory and the singular configuration the
-battery approaches (:func:`singular_configuration`). The plant (:func:`plant_for`) is the arm
-built differently from that model: friction (:func:`plant_friction`), the variant of
-:mod:`controller.variants`, masses +10 %, armature, the 20 Hz torque lag, noisy sensors.
+battery approaches (:func:`singular_configuration`). The plant (:mod:`controller.validation.plant`) is
+the arm built differently from that model.
 
 Unlike the control law (``controller`` proper: no time, no I/O, no simulator),
 ``controller.validation`` depends on ``rt``'s plants (:class:`rt.sim.SimulatedArm`, and
 :class:`rt.mujoco_sim.MujocoArm` for ``plant="mujoco"``): it is what a user calls to validate
 the law on an arm from Python. ``impedance validate`` (``bench/validate.py``) is its command.
-
-Timing **[choice]**: control at 1 kHz, plant physics at ``PHYSICS_DT`` = 5e-4 s (coarser than the
-simulator's default 1e-4 s, to keep a full ``--all`` sweep to minutes; the 20 Hz torque lag's
-8 ms time constant still spans 16 physics steps, two per control cycle; see docs/VALIDATION.md).
 """
 
 from __future__ import annotations
@@ -31,21 +26,25 @@ import pinocchio as pin
 
 from controller import CompensatorGains, ImpedanceController, Robot, TargetImpedance, TaskSpace
 from controller.analysis import Stability, _jacobian, mass_matrix, stability_of, task_inertia
-from controller.checks import chain_reach
 from controller.home import GRAVITY_FRACTION
-from controller.errors import ConfigError
 from controller.robots import URDF_DIR
 from controller.task import task_fit, task_for  # noqa: F401 (task_for: re-exported)
-from controller.variants import apply_variant, scale_link_masses
-from rt.sim import PlantConfig, SimulatedArm
-
-#: Control period [s] (1 kHz) and plant integration step [s] (see the module docstring).
-CONTROL_DT = 1e-3
-PHYSICS_DT = 5e-4
-#: Link masses and inertias of every plant relative to the model (PlantConfig.mass_scale).
-PLANT_MASS_SCALE = 1.1
-#: The plants :func:`plant_for` builds.
-PLANTS = ("pinocchio", "mujoco")
+from controller.validation.plant import (  # noqa: F401 (re-exported: the old home of these)
+    ARMATURE_FRACTION,
+    BAND_MOBILITY,
+    CONTROL_DT,
+    FRICTION_GRAVITY_FRACTION,
+    PHYSICS_DT,
+    PLANT_MASS_SCALE,
+    PLANTS,
+    URDF_FRICTION_SCALE,
+    friction_band,
+    hold_direction,
+    plant_for,
+    plant_friction,
+    plant_robot,
+)
+from controller.variants import scale_link_masses
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,20 +115,6 @@ DAMPING_HZ = 0.5
 #: orientation with the posture term alone: K_q at this frequency, D critically damped at it.
 FALLBACK_POSTURE_HZ = 1.0
 DAMPING_ZETA = 1.0
-#: The plant's reflected rotor inertia on arms without a documented value: this fraction of the
-#: nominal joint-space inertia diagonal at home (the paper's arm: 0.04 kg·m², SPEC §4).
-ARMATURE_FRACTION = 0.2
-#: Plant friction where the URDF gives none [choice]: Coulomb FRICTION_GRAVITY_FRACTION of the
-#: arm's gravity-torque scale g_s = max_i |g_i(q_home)| (at least 1e-3 × the largest rated torque),
-#: shared out in proportion to each joint's rated torque, and the same figure per rad/s viscous.
-#: 5 % is the paper's arm as simulated here: 4.08 N·m × 0.25 = 1.02 N·m sliding friction under
-#: joint torque feedback against a 20.2 N·m shoulder gravity torque. A fraction of the *rated*
-#: torque is not used: the URDF ratings of the SO arms (10–35 N·m for 0.5–0.6 kg) and of the UR3
-#: (330 N·m) are far above what gravity loads them with, so friction would lock them.
-FRICTION_GRAVITY_FRACTION = 0.05
-#: URDF Coulomb friction is the open-loop figure; under joint torque feedback it is this fraction
-#: (as bench/paper.py: sliding friction with the paper's torque loop).
-URDF_FRICTION_SCALE = 0.25
 #: The battery's disturbances exceed the plant's friction band (the endpoint force that breaks
 #: every loaded joint free) by this factor: the unsensed hold disturbance is FRICTION_MARGIN
 #: bands, the sensed force step at least that.
@@ -139,10 +124,6 @@ FRICTION_MARGIN = 2.0
 #: about home where the stiffness is defined (UR5's URDF, 0.37 m of a 0.58 m reach at 1 Hz,
 #: ran into its workspace boundary at 0.25 m and read 48 % stiffer).
 STEP_REACH_FRACTION = 0.3
-#: :func:`friction_band` of a redundant chain: the joints freed first must give the task at
-#: least this fraction of the whole chain's σ_min **[choice]** (less, and the few free joints
-#: would move far to follow the force: not the stiffness of the arm).
-BAND_MOBILITY = 0.5
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
@@ -159,8 +140,9 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
       its rating through Jᵀ at home, so the integrator can hold a real payload but never winds
       up past saturation.
     * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii (2π·0.2 Hz)²`` and
-      ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home
-      (docs/VALIDATION.md).
+      ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home, K_q
+      scaled up where the null space would give way more than :data:`NULL_DEFLECTION_RAD` to
+      a 10 % gravity error (:func:`null_space_deflection`; docs/VALIDATION.md).
     """
     model = robot.model
     data = model.createData()
@@ -281,8 +263,8 @@ class Gains:
 
 #: A candidate is taken when every mode's spectral radius is below this (a decay time under
 #: 2 s, half the battery's hold: slower modes read as drift; the xArm7's pose at 2.7 s failed
-#: the hold where its position task at 0.4 s passes). Where none is, the first whose modes all decay; where
-#: none does, the least unstable one, and the battery refuses the arm.
+#: the hold where its position task at 0.4 s passes). Where none is, the first whose modes all
+#: decay; where none does, the least unstable one, and the battery refuses the arm.
 STABLE_RADIUS = 1.0 - 5e-4
 #: Halvings of the paper's target inertia tried before the task-inertia candidates.
 PAPER_HALVINGS = 6
@@ -333,6 +315,36 @@ def gravity_stiffness_floor(robot: Robot, task: TaskSpace, M: np.ndarray) -> np.
     MinvJt = np.linalg.solve(M, J.T)
     J_bar = MinvJt @ np.linalg.inv(J @ MinvJt)
     return GRAVITY_STIFFNESS_MARGIN * np.diag(J_bar.T @ G_abs @ J_bar)
+
+
+#: The posture springs hold a redundant task's null space within this **[choice]** against the
+#: gravity-model error the design allows for: ĝ off by PLANT_MASS_SCALE − 1 (10 %). Half the
+#: battery's NULL_DRIFT_MAX_RAD; the other half is for friction and the hold's transient.
+NULL_DEFLECTION_RAD = 0.05
+
+
+def null_space_deflection(robot: Robot, task: TaskSpace, k_q: np.ndarray,
+                          gravity_error: float = PLANT_MASS_SCALE - 1.0) -> np.ndarray:
+    """The joint deflection [rad] at which the posture springs K_q balance a gravity-model
+    error of ``gravity_error`` × ĝ(q_home), with the task held.
+
+    The PID integral holds the task (J Δq = 0), so Δq = N z with N an orthonormal basis of
+    null(J). The task force Jᵀ F has no part in the null space (Nᵀ Jᵀ = 0), so the null-space
+    part of the static balance is ``Nᵀ (K_q N z − gravity_error ĝ) = 0``. Alex's wrist roll,
+    0.07 N·m/rad, lets the arm's shoulder fall 0.08 rad that way and rolls 0.17 rad (0.10 and
+    0.13 rad measured in the battery's hold). Analysis only (the SVD is not in the law).
+    """
+    model = robot.model
+    J = _jacobian(model, model.createData(), robot.q_home, robot.frame_id)[task.rows]
+    _, sv, Vt = np.linalg.svd(J)
+    rank = int(np.sum(sv > 1e-9 * max(float(sv[0]), 1e-300)))
+    N = Vt[rank:].T
+    if N.shape[1] == 0:
+        return np.zeros(robot.nv)
+    g = pin.computeGeneralizedGravity(model, model.createData(), robot.q_home)
+    z = np.linalg.lstsq(N.T @ (np.asarray(k_q, float)[:, None] * N), N.T @ (gravity_error * g),
+                        rcond=None)[0]
+    return N @ z
 
 
 def _impedance(m_o: np.ndarray, hz: float, floor: np.ndarray) -> TargetImpedance:
@@ -391,6 +403,18 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     # of a plant 10 % heavier against a 2e-3 N·m/rad posture at 0.2 Hz drifts away at 0 Hz).
     joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag(gravity_stiffness_magnitude(robot))
     base = np.zeros(task.dim) if stiffness_floor is None else np.asarray(stiffness_floor, float)
+    k_q = (np.maximum(np.diag(M) * (2.0 * math.pi * posture_hz) ** 2, joint_floor)
+           if redundant else np.zeros(nv))
+    # Stiffer where the null space would give way to the gravity-model error: every K_q × s,
+    # the damping at the posture's raised frequency (√s: same damping ratio).
+    stiffen = 1.0
+    if redundant:
+        sag = float(np.max(np.abs(null_space_deflection(robot, task, k_q))))
+        stiffen = max(1.0, sag / NULL_DEFLECTION_RAD)
+    k_q = stiffen * k_q
+    posture_note = (f", posture × {stiffen:.3g} (the null space within {NULL_DEFLECTION_RAD} "
+                    f"rad of a {PLANT_MASS_SCALE - 1.0:.0%} gravity error)" if stiffen > 1.0
+                    else "")
     for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M, families):
         imp = _impedance(m_o, hz, np.maximum(base, floor) if floored else base)
         if np.any(base > m_o * (2.0 * math.pi * hz) ** 2):
@@ -399,11 +423,11 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
                                        * imp.natural_frequency_hz,
                                        damping_ratio=COMPENSATOR_ZETA,
                                        integral_limit=integral_limit)
-        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * max(DAMPING_HZ, posture_hz)) * np.diag(M)
+        rule += posture_note
+        damping_hz = max(DAMPING_HZ, posture_hz * math.sqrt(stiffen))
+        d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * damping_hz) * np.diag(M)
         if not (redundant or damp_all):
             d_q = np.zeros(nv)
-        k_q = (np.maximum(np.diag(M) * (2.0 * math.pi * posture_hz) ** 2, joint_floor)
-               if redundant else np.zeros(nv))
         worst = max((stability_of(robot, task, imp, comp, mode, joint_damping=d_q,
                                   posture_stiffness=k_q, plant_model=plant, dt=CONTROL_DT)
                      for mode in ("conventional", "pd", "pid")), key=lambda st: st.radius)
@@ -435,8 +459,8 @@ def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> 
 
     The lines: each joint alone over its limits (at most ±``span`` rad from home), both ways;
     where none gets below :data:`SINGULAR_COND`, also the line to the neutral configuration
-    (where many arms hang stretched: singular and unloaded). Each is scanned outwards from home (41 points per side) and the configuration of
-    smallest ``σ_min(J_task) / σ_max(J_task)`` is returned. A line ends where gravity exceeds
+    (where many arms hang stretched: singular and unloaded). Each is scanned outwards from home
+    (41 points per side) and the configuration of smallest ``σ_min(J_task) / σ_max(J_task)`` is returned. A line ends where gravity exceeds
     :data:`controller.home.GRAVITY_FRACTION` of a rating (or the home's own load, if larger), as
     the home's search does: the approach (which follows the same line) tests the law at a
     singularity, not an arm that cannot hold itself there (Talos's arm stretched sideways
@@ -486,138 +510,6 @@ def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> 
     if best[0] > SINGULAR_COND:  # the neutral line only where one joint does not get there
         best = scan([to_neutral], best)
     return best[1]
-
-
-def plant_friction(robot: Robot) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's joint friction for the nominal arm: (Coulomb [N·m], viscous [N·m·s/rad]).
-
-    From the URDF where it gives Coulomb friction (× :data:`URDF_FRICTION_SCALE`, viscous as
-    given); otherwise :data:`FRICTION_GRAVITY_FRACTION` of the arm's gravity-torque scale, in
-    proportion to each joint's rated torque (Coulomb, and the same per rad/s viscous, at least
-    the URDF's damping).
-    """
-    model = robot.model
-    coulomb = np.array(model.friction, dtype=float)
-    viscous = np.array(model.damping, dtype=float)
-    if coulomb.any():
-        return URDF_FRICTION_SCALE * coulomb, viscous
-    rated = np.asarray(robot.torque_limit, dtype=float)
-    g = pin.computeGeneralizedGravity(model, model.createData(), robot.q_home)
-    g_scale = max(float(np.max(np.abs(g))), 1e-3 * float(np.max(rated)))
-    share = FRICTION_GRAVITY_FRACTION * g_scale * rated / float(np.max(rated))
-    return share, np.maximum(viscous, share)
-
-
-def plant_robot(robot: Robot, variant: str = "nominal") -> Robot:
-    """The plant's arm before the simulator's own errors: the friction of :func:`plant_friction`,
-    then the variant (so that ``high_friction`` doubles the default friction too)."""
-    coulomb, viscous = plant_friction(robot)
-    model = robot.copy_model()
-    model.friction = coulomb
-    model.damping = viscous
-    return apply_variant(dataclasses.replace(robot, model=model), variant)
-
-
-def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray,
-                  rows: tuple[int, ...] | None = None) -> float:
-    """The endpoint force along ``unit`` that frees enough joints of ``plant`` at q [N].
-
-    Joint i carries ``|uᵀ J_i|`` N·m per N (J: world-aligned position Jacobian) and breaks free
-    at ``b_i = coulomb_i / |uᵀ J_i|`` (Coulomb = static friction in the simulator); the loaded
-    joints are those carrying at least 20 % of the most loaded one's share. Without ``rows``
-    the band frees every loaded joint: the largest b_i. With the task's ``rows`` (of the 6-D
-    Jacobian, the angular ones × the chain's reach), a redundant chain needs only the loaded
-    joints of smallest b_i (any joint the force loads, prismatic or revolute: the 20 % share
-    compares N with N·m) whose columns give the task at least :data:`BAND_MOBILITY` of the
-    whole chain's σ_min there: the endpoint then has the task's mobility with the others stuck,
-    and the realised stiffness is K_o (``J_freeᵀ (F − K_o Δx) = 0`` with ``J_free`` of full
-    row rank). A lift or torso joint that carries the whole upper body (PR2's: 60 N of
-    friction) no longer sets the force for the arm above it. Never more than without
-    ``rows``: a non-redundant chain gets the largest b_i of its loaded joints, as before.
-    """
-    model = plant.model
-    J6 = _jacobian(model, model.createData(), q, plant.frame_id)
-    lever = np.abs(unit @ J6[:3])
-    coulomb = np.array(model.friction, dtype=float)
-    top = float(np.max(lever)) if lever.size else 0.0
-    if top <= 0.0:
-        return 0.0
-    loaded = np.flatnonzero(lever >= 0.2 * top)
-    breakaway = coulomb[loaded] / lever[loaded]
-    every = float(np.max(breakaway))
-    if rows is None:
-        return every
-    _, reach = chain_reach(model, plant.frame_id)
-    scale = np.ones(6)
-    scale[3:] = reach if math.isfinite(reach) and reach > 0 else 1.0
-    Jt = (scale[:, None] * J6)[list(rows)]
-    dim = len(rows)
-    whole = np.linalg.svd(Jt, compute_uv=False)
-    if whole.size < dim or whole[dim - 1] <= 0.0:
-        return every
-    carrying = np.flatnonzero(lever > 1e-9 * top)
-    b = coulomb[carrying] / lever[carrying]
-    order = np.argsort(b, kind="stable")
-    for n in range(dim, len(order) + 1):
-        free = carrying[order[:n]]
-        sv = np.linalg.svd(Jt[:, free], compute_uv=False)
-        if sv.size >= dim and sv[dim - 1] >= BAND_MOBILITY * whole[dim - 1]:
-            return min(float(b[order[n - 1]]), every)
-    return every
-
-
-def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
-    """``±unit``: the sign along which an endpoint force adds to the gravity-model error at home.
-
-    The controller compensates its model's gravity ĝ; the plant (``plant`` with its masses
-    × :data:`PLANT_MASS_SCALE`) needs g, so the arm feels the joint torque ĝ − g. A force f at
-    the endpoint adds Jᵀ f; the hold disturbance takes the sign for which the two add (a lighter
-    plant, ``mass_minus20``, is pushed up by its over-compensated gravity: the disturbance then
-    pushes up too, instead of cancelling it). ``unit`` (downwards) when they are orthogonal.
-    """
-    q = robot.q_home
-    model = robot.model
-    g_hat = pin.computeGeneralizedGravity(model, model.createData(), q)
-    heavy = scale_link_masses(plant, PLANT_MASS_SCALE).model
-    g = pin.computeGeneralizedGravity(heavy, heavy.createData(), q)
-    J = _jacobian(model, model.createData(), q, robot.frame_id)[:3]
-    along = float((g_hat - g) @ (J.T @ unit))
-    return -unit if along < 0.0 else unit.copy()
-
-
-def plant_for(robot: Robot, setup: Setup, variant: str, seed: int, plant: str = "pinocchio"
-              ) -> Any:
-    """The simulated arm: friction, the variant, masses +10 %, armature, lag, noise.
-
-    Args:
-        plant: ``"pinocchio"``: :class:`rt.sim.SimulatedArm` (the project's plant, Karnopp
-            friction); ``"mujoco"``: :class:`rt.mujoco_sim.MujocoArm`, the same
-            :class:`~rt.sim.PlantConfig` on MuJoCo's physics (its dry friction is a soft
-            constraint: a joint held by friction creeps), built from the plant arm's URDF
-            with the variant applied to MuJoCo's model and checked against ``arm_model``.
-
-    Raises:
-        controller.errors.ConfigError: ``plant`` is unknown, or the MuJoCo plant refuses the
-            arm (a joint type it does not map, a model that disagrees with Pinocchio's:
-            :class:`rt.mujoco_sim.ModelMismatchError`).
-    """
-    if plant not in PLANTS:
-        raise ConfigError("plant", f"{plant!r} is not one of {', '.join(PLANTS)}")
-    arm_model = plant_robot(robot, variant)
-    # Force sensor noise/resolution relative to the force step (a small arm carries a small
-    # sensor): 0.05 N / 0.02 N at a 1.6 N step (the paper's arm), proportionally less below.
-    scale = min(1.0, float(np.linalg.norm(setup.force)) / 1.6)
-    cfg = PlantConfig(
-        physics_dt=PHYSICS_DT, armature=setup.armature, mass_scale=PLANT_MASS_SCALE,
-        friction_scale=1.0, force_noise=0.05 * scale, force_resolution=0.02 * scale,
-    )
-    if plant == "mujoco":
-        from rt.mujoco_sim import MujocoArm  # MuJoCo is an optional extra
-
-        # MuJoCo builds its model from the URDF: the variant goes onto that model, and the
-        # Pinocchio plant model it is checked against is arm_model (the same variant).
-        return MujocoArm(plant_robot(robot), cfg, seed=seed, variant=variant)
-    return SimulatedArm(arm_model, cfg, seed=seed)
 
 
 def controller_for(robot: Robot, setup: Setup, mode: str) -> ImpedanceController:
