@@ -40,7 +40,8 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def _jacobian(model: pin.Model, data: pin.Data, q: np.ndarray, frame_id: int) -> np.ndarray:
-    return pin.computeFrameJacobian(model, data, q, frame_id, _LWA)
+    # (6, nv) even for one joint: Pinocchio's bindings return a 6-vector when nv == 1.
+    return pin.computeFrameJacobian(model, data, q, frame_id, _LWA).reshape(6, model.nv)
 
 
 def mass_matrix(model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:

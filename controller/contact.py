@@ -355,7 +355,8 @@ def inverse_task_inertia(model: pin.Model, data: pin.Data, q: FloatArray, frame_
                          rows: Sequence[int]) -> FloatArray:
     """Λ⁻¹ = J M⁻¹ Jᵀ: J the ``rows`` of the world-aligned frame Jacobian, M⁻¹ with armature."""
     minv = inverse_mass_matrix(model, data, q)
-    J = pin.computeFrameJacobian(model, data, q, frame_id, pin.LOCAL_WORLD_ALIGNED)[list(rows)]
+    J = pin.computeFrameJacobian(model, data, q, frame_id,
+                                 pin.LOCAL_WORLD_ALIGNED).reshape(6, model.nv)[list(rows)]
     return J @ minv @ J.T
 
 

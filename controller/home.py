@@ -225,7 +225,7 @@ def automatic_home(model: pin.Model, frame_id: int, torque_limit: np.ndarray, *,
     def jacobian(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         q = pin.integrate(model, q0, theta)
         J = pin.computeFrameJacobian(model, data, q, frame_id, pin.LOCAL_WORLD_ALIGNED)
-        return q, J
+        return q, J.reshape(6, model.nv)  # a 6-vector from the bindings when nv == 1
 
     # Which rows: 6-D where some sample reaches rank 6, else the position rank reached.
     tol = RANK_TOL * length

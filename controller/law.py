@@ -461,7 +461,8 @@ class ImpedanceController:
 
         # Kinematics at (q, v, â): placements, velocities, accelerations; J (and oMf) at once.
         pin.forwardKinematics(model, data, q, v, a_hat)
-        J6 = pin.computeFrameJacobian(model, data, q, self.frame_id, _LWA)
+        # A view of shape (6, nv): the bindings return a 6-vector for a one-joint arm.
+        J6 = pin.computeFrameJacobian(model, data, q, self.frame_id, _LWA).reshape(6, model.nv)
         if self.sensor_frame_id != self.frame_id:
             pin.updateFramePlacement(model, data, self.sensor_frame_id)
         J = self._J

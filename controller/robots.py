@@ -36,7 +36,7 @@ import dataclasses
 import os
 import sysconfig
 import types
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -284,8 +284,9 @@ def load_robot(
     return robot
 
 
-def _check_urdf_text(path: Path) -> None:
-    """Refuse a file Pinocchio's parser must not see (:mod:`controller.urdf_check`)."""
+def _check_urdf_text(path: Path) -> dict[str, str]:
+    """Refuse a file Pinocchio's parser must not see (:mod:`controller.urdf_check`); return its
+    links whose inertia is not positive semi-definite (refused once they move with the arm)."""
     if not path.exists():
         raise UrdfError(path, "file not found")
     if not path.is_file():
@@ -304,7 +305,22 @@ def _check_urdf_text(path: Path) -> None:
         raise UrdfError(path, "DOCTYPE/ENTITY declarations are not allowed in a URDF")
     if "<robot" not in text:
         raise UrdfError(path, "no <robot> element: not a URDF")
-    check_urdf_tree(path, text)
+    return check_urdf_tree(path, text, defer_inertia=True)
+
+
+def _moving_links(model: pin.Model, arm: set[int], links: Iterable[str]) -> list[str]:
+    """Those of ``links`` (URDF link names) that move with the arm's joints ``arm`` of the full
+    ``model``: their body hangs below an arm joint (a locked gripper on the wrist moves too)."""
+    moving = []
+    for name in links:
+        if not model.existBodyName(name):
+            continue
+        j = int(model.frames[model.getBodyId(name)].parentJoint)
+        while j != 0 and j not in arm:
+            j = int(model.parents[j])
+        if j != 0:
+            moving.append(name)
+    return moving
 
 
 def _check_inertias(path: Path, model: pin.Model) -> None:
@@ -407,18 +423,28 @@ def load_urdf(
             home or torque limits.
     """
     path = Path(path)
-    _check_urdf_text(path)
+    bad_inertia = _check_urdf_text(path)
     if floating not in FLOATING_POLICIES:
         raise ConfigError(path, f"floating={floating!r}; valid: {', '.join(FLOATING_POLICIES)}")
     if home is not None and q_home is not None:
         raise ConfigError(path, "give home (joint values) or q_home (a configuration), not both")
+    notes: list[str] = []
     try:
-        if root_joint is None:
-            full = pin.buildModelFromUrdf(str(path), mimic=bool(mimic))
-        else:
-            full = pin.buildModelFromUrdf(str(path), root_joint, mimic=bool(mimic))
-    except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
-        raise UrdfError(path, f"Pinocchio cannot parse it: {exc}") from None
+        full = _build(path, root_joint, bool(mimic))
+        unbuilt: dict[str, tuple[str, float, float]] = {}
+    except UrdfError as exc:
+        if not mimic:
+            raise
+        # Pinocchio 4.1 refuses some trees' mimic joints ("the parent joint of the mimic joint
+        # is not in the kinematic tree": Talos's and Romeo's grippers). Read without them; the
+        # mimic joints are then locked where their locked primaries put them (below).
+        unbuilt = _urdf_mimics(path)
+        if not unbuilt:
+            raise
+        full = _build(path, root_joint, False)
+        notes.append(f"Pinocchio {pin.__version__} cannot build the mimic joints of this URDF "
+                     f"({exc.reason.removeprefix('Pinocchio cannot parse it: ')}); read as "
+                     "independent joints, each locked with its primary")
     if full.nv == 0:
         raise UrdfError(path, "the model has no movable joint")
 
@@ -442,9 +468,12 @@ def load_urdf(
     # The arm: the joints supporting the control frame, after the base.
     arm_ids = _chain_joints(path, full, frame, base) if chain else list(range(1, full.njoints))
     asked = {full.getJointId(j) for j in [*lock, *lock_joints]}
-    notes: list[str] = []
+    primary_of = {full.getJointId(m): full.getJointId(p) for m, (p, _, _) in unbuilt.items()}
     for jid in arm_ids:
         if jid in asked:
+            continue
+        if jid in primary_of and (primary_of[jid] in asked or primary_of[jid] not in arm_ids):
+            asked.add(jid)  # an unbuilt mimic joint with its primary locked: locked too
             continue
         if jid in mimics and _primary(full, jid) in asked:
             asked.add(jid)  # a locked primary holds its mimic: both are locked
@@ -470,11 +499,29 @@ def load_urdf(
                          f"{'its lock value' if full.names[jid] in lock else 'the world origin'}"
                          ": the arm is validated on a fixed base")
     arm = set(arm_ids) - asked
+    for m, p in primary_of.items():
+        if m in arm or p in arm:
+            raise ConfigError(path, (
+                f"joint {full.names[m]!r} mimics {full.names[p]!r}, and the chain to {frame!r} "
+                f"moves {'it' if m in arm else 'its primary'}: Pinocchio {pin.__version__} "
+                f"cannot build this URDF's mimic joints; lock {full.names[p]!r} (lock_joints) "
+                "or load with mimic=False (independent joints)"))
     locked_ids = sorted(set(range(1, full.njoints)) - arm)
+    moving_bad = _moving_links(full, arm, bad_inertia)
+    if moving_bad:
+        raise UrdfError(path, bad_inertia[moving_bad[0]])
+    if bad_inertia:
+        notes.append(f"links {sorted(bad_inertia)} have a rotational inertia that is not positive "
+                     "semi-definite; they are locked to the fixed base, where it does not enter "
+                     "M(q)")
 
     q_ref = pin.neutral(full)
     for jname, value in lock.items():
         q_ref = _lock_value(path, full, q_ref, jname, value)
+    for m, (p, multiplier, offset) in unbuilt.items():  # q_mimic = multiplier q_primary + offset
+        jm, jp = full.getJointId(m), full.getJointId(p)
+        if full.nqs[jm] == 1 and full.nqs[jp] == 1:
+            q_ref[full.idx_qs[jm]] = multiplier * q_ref[full.idx_qs[jp]] + offset
     locked_names = tuple(full.names[j] for j in locked_ids)
     locked_values = {full.names[j]: tuple(float(x) for x in q_ref[
         full.idx_qs[j]:full.idx_qs[j] + full.nqs[j]]) for j in locked_ids}
@@ -548,6 +595,33 @@ def load_urdf(
     if not load.feasible:
         robot = dataclasses.replace(robot, notes=(*robot.notes, load.message))
     return robot
+
+
+def _build(path: Path, root_joint: pin.JointModel | None, mimic: bool) -> pin.Model:
+    try:
+        if root_joint is None:
+            return pin.buildModelFromUrdf(str(path), mimic=mimic)
+        return pin.buildModelFromUrdf(str(path), root_joint, mimic=mimic)
+    except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
+        raise UrdfError(path, f"Pinocchio cannot parse it: {exc}") from None
+
+
+def _urdf_mimics(path: Path) -> dict[str, tuple[str, float, float]]:
+    """``{mimic joint: (primary, multiplier, offset)}`` from the URDF's ``<mimic>`` elements
+    (the file passed :func:`_check_urdf_text`; defaults 1 and 0 as in the URDF spec)."""
+    import xml.etree.ElementTree as ET  # noqa: PLC0415 (only for this fallback)
+
+    out = {}
+    for j in ET.fromstring(path.read_bytes()).findall("joint"):
+        m = j.find("mimic")
+        if m is not None and m.get("joint"):
+            try:
+                out[j.get("name", "")] = (m.get("joint", ""), float(m.get("multiplier", 1.0)),
+                                          float(m.get("offset", 0.0)))
+            except ValueError:
+                raise UrdfError(path, f"joint {j.get('name')!r}: <mimic> multiplier/offset "
+                                      "must be numbers") from None
+    return out
 
 
 def _primary(model: pin.Model, mimic_id: int) -> int:

@@ -135,7 +135,7 @@ def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
     model = robot.model
     q = robot.q_home if q is None else np.asarray(q, dtype=float)
     J = pin.computeFrameJacobian(model, model.createData(), q, robot.frame_id,
-                                 pin.LOCAL_WORLD_ALIGNED)
+                                 pin.LOCAL_WORLD_ALIGNED).reshape(6, model.nv)
     _, reach = chain_reach(model, robot.frame_id)
     length = reach if np.isfinite(reach) and reach > 0 else 1.0
     tol = RANK_TOL * length
@@ -152,7 +152,9 @@ def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
             f"{sv6[5]:.3g} m/rad, angular rows × {length:.2f} m)"), **fit)
     if rankp == 0:
         raise ConfigError(robot.name, f"the chain cannot move frame {robot.frame!r} at home "
-                                      f"(position Jacobian σ {np.round(svp, 6).tolist()} m/rad)")
+                                      f"(position Jacobian σ {np.round(svp, 6).tolist()} m/rad): "
+                                      "no position task (a frame on its joints' axes, as a "
+                                      "wheel's or a rotor's, only turns)")
     _, _, piv = scipy.linalg.qr(J[:3].T, pivoting=True, mode="economic")
     axes = tuple(sorted(int(a) for a in piv[:rankp]))
     task = TaskSpace(axes)

@@ -85,12 +85,19 @@ _INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 _MOVING = ("revolute", "continuous", "prismatic")
 
 
-def check_urdf_tree(path: Path, text: str) -> None:
+def check_urdf_tree(path: Path, text: str, defer_inertia: bool = False) -> dict[str, str]:
     """Refuse a URDF that would crash, hang or be misread by Pinocchio's parser.
 
     Args:
         path: The file (for messages).
         text: Its contents (already read as UTF-8, DOCTYPE/ENTITY-free).
+        defer_inertia: Return the moving links whose rotational inertia is not positive
+            semi-definite instead of refusing the file: the caller knows which links the arm
+            moves (:func:`controller.robots.load_urdf` locks the rest to the base, where their
+            inertia never enters M(q)). Pinocchio parses such a file.
+
+    Returns:
+        ``{link: reason}`` of the deferred links (empty unless ``defer_inertia``).
 
     Raises:
         UrdfError: the first problem found, naming the file, the element and the value.
@@ -165,8 +172,14 @@ def check_urdf_tree(path: Path, text: str) -> None:
     for name in sorted(depth, key=depth.__getitem__):
         if name in parent_of and parent_of[name][2] == "fixed" and parent_of[name][1] in base:
             base.add(name)
+    deferred: dict[str, str] = {}
     for name, el in links.items():
-        _check_inertial(path, f"link {name!r}", el, tensor_enters_m=name not in base)
+        bad = _check_inertial(path, f"link {name!r}", el, tensor_enters_m=name not in base)
+        if bad is not None:
+            if not defer_inertia:
+                raise UrdfError(path, bad)
+            deferred[name] = bad
+    return deferred
 
 
 def _names(names: Iterable[str]) -> str:
@@ -276,10 +289,13 @@ def _check_joint(path: Path, where: str, el: ET.Element) -> None:
             _number(path, where, dyn, key, low=0.0, what=">= 0")
 
 
-def _check_inertial(path: Path, where: str, link: ET.Element, tensor_enters_m: bool) -> None:
+def _check_inertial(path: Path, where: str, link: ET.Element, tensor_enters_m: bool
+                    ) -> str | None:
+    """Raise on a malformed ``<inertial>``; return why its tensor is not positive
+    semi-definite where that matters (``tensor_enters_m``), else None."""
     inertial = link.find("inertial")
     if inertial is None:
-        return  # a massless link; load_urdf checks that every joint still moves some mass
+        return None  # a massless link; load_urdf checks that every joint still moves some mass
     _check_origin(path, where, inertial)
     mass = inertial.find("mass")
     if mass is None or mass.get("value") is None:
@@ -298,5 +314,6 @@ def _check_inertial(path: Path, where: str, link: ET.Element, tensor_enters_m: b
     eig = np.linalg.eigvalsh(inertia)  # ascending
     scale = float(np.max(np.abs(eig)))
     if tensor_enters_m and eig[0] < -(PSD_ATOL + 1e-6 * scale):
-        raise UrdfError(path, f"{where}: rotational inertia is not positive semi-definite "
-                              f"(principal moments {np.round(eig, 9).tolist()} kg·m²)")
+        return (f"{where}: rotational inertia is not positive semi-definite "
+                f"(principal moments {np.round(eig, 9).tolist()} kg·m²)")
+    return None

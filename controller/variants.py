@@ -47,6 +47,22 @@ def _replace(robot: Robot, model: pin.Model, suffix: str) -> Robot:
     return robot.with_model(model, name)
 
 
+def scaled_inertia(Y: pin.Inertia, mass: float = 1.0, lever: float = 1.0,
+                   rotational: float | None = None) -> pin.Inertia:
+    """``Y`` with its mass × ``mass``, its centre of mass × ``lever`` and its rotational inertia
+    × ``rotational`` (default: × ``mass``).
+
+    Copied and set, not constructed: Pinocchio's constructor refuses a rotational inertia whose
+    eigenvalues are negative by rounding (iCub's point-mass links: −5e-20 kg·m²), which the URDF
+    check accepts as positive semi-definite.
+    """
+    out = pin.Inertia(Y)
+    out.mass = Y.mass * mass
+    out.lever = Y.lever * lever
+    out.inertia = Y.inertia * (mass if rotational is None else rotational)
+    return out
+
+
 def scale_link_masses(robot: Robot, factor: float) -> Robot:
     """Every moving body's mass and rotational inertia × ``factor`` (centres of mass kept).
 
@@ -64,8 +80,7 @@ def scale_link_masses(robot: Robot, factor: float) -> Robot:
         raise ConfigError(robot.name, f"mass factor {factor!r} must be finite and > 0")
     model = robot.copy_model()
     for j in range(1, model.njoints):
-        Y = model.inertias[j]
-        model.inertias[j] = pin.Inertia(Y.mass * factor, Y.lever, Y.inertia * factor)
+        model.inertias[j] = scaled_inertia(model.inertias[j], factor)
     return _replace(robot, model, f"mass_x{factor:g}")
 
 
@@ -141,8 +156,7 @@ def lengthen_link(robot: Robot, factor: float, joint_id: int | None = None) -> R
         if fr.parentJoint == j and fr.type != pin.FrameType.JOINT:
             fr.placement = pin.SE3(fr.placement.rotation, fr.placement.translation * factor)
             model.frames[i] = fr
-    Y = model.inertias[j]
-    model.inertias[j] = pin.Inertia(Y.mass, Y.lever * factor, Y.inertia * factor**2)
+    model.inertias[j] = scaled_inertia(model.inertias[j], lever=factor, rotational=factor**2)
     return _replace(robot, model, f"link_x{factor:g}")
 
 

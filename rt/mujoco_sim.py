@@ -66,7 +66,7 @@ import pinocchio as pin
 
 from controller.errors import ConfigError, InvalidStateError
 from controller.robots import Robot
-from controller.variants import PlantVariant, get_variant
+from controller.variants import PlantVariant, get_variant, scaled_inertia
 from rt.mujoco_model import (
     _PAYLOAD_BODY,
     _PUSH_BODY,
@@ -142,9 +142,7 @@ class MujocoArm:
         pmodel.armature = armature
         if cfg.mass_scale != 1.0:
             for j in range(1, pmodel.njoints):
-                Y = pmodel.inertias[j]
-                pmodel.inertias[j] = pin.Inertia(Y.mass * cfg.mass_scale, Y.lever,
-                                                 Y.inertia * cfg.mass_scale)
+                pmodel.inertias[j] = scaled_inertia(pmodel.inertias[j], cfg.mass_scale)
         self.model = pmodel
         self.data = pmodel.createData()
 

@@ -35,6 +35,7 @@ import pinocchio as pin
 
 from controller.errors import ConfigError, InvalidStateError
 from controller.robots import Robot
+from controller.variants import scaled_inertia
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -183,9 +184,7 @@ class SimulatedArm:
         model.armature = np.broadcast_to(np.asarray(cfg.armature, dtype=float), (nv,)).copy()
         if cfg.mass_scale != 1.0:
             for j in range(1, model.njoints):
-                Y = model.inertias[j]
-                model.inertias[j] = pin.Inertia(Y.mass * cfg.mass_scale, Y.lever,
-                                                Y.inertia * cfg.mass_scale)
+                model.inertias[j] = scaled_inertia(model.inertias[j], cfg.mass_scale)
         self.model = model
         self.data = model.createData()
         self._data_sensor = model.createData()
@@ -301,7 +300,7 @@ class SimulatedArm:
             self._f_env.fill(0.0)
             return tau
         model, data = self.model, self.data
-        J = pin.computeFrameJacobian(model, data, self.q, self.frame_id, _LWA)[:3]
+        J = pin.computeFrameJacobian(model, data, self.q, self.frame_id, _LWA).reshape(6, -1)[:3]
         f = self.disturbance_force.copy()
         if self.environment is not None:
             p = data.oMf[self.frame_id].translation

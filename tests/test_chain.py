@@ -165,6 +165,22 @@ def test_mimic_joints_are_mimic_locked_off_the_chain_refused_on_it():
         load_urdf(PANDA, frame="panda_hand_tcp", lock={"panda_finger_joint2": 0.01})
 
 
+def test_mimic_joints_pinocchio_cannot_build_are_locked_where_their_primary_puts_them():
+    """Talos's full model: Pinocchio 4.1 refuses its grippers' mimic joints ("the parent joint
+    of the mimic joint is not in the kinematic tree"). The arm to a fingertip is read without
+    them, each mimic joint locked at multiplier × its locked primary + offset; a chain that
+    moves a primary is refused, naming it."""
+    talos = ERD / "talos_data/robots/talos_full_v2.urdf"
+    arm = load_urdf(talos, frame="gripper_left_fingertip_1_link", home="neutral",
+                    lock={"gripper_left_joint": -0.5})
+    assert arm.nv == 9  # the torso's two joints and the arm's seven
+    assert any("cannot build the mimic joints" in n for n in arm.notes)
+    assert arm.locked_values["gripper_left_inner_double_joint"] == (-0.5,)  # multiplier 1
+    assert arm.locked_values["gripper_left_fingertip_1_joint"] == (0.5,)  # multiplier -1
+    with pytest.raises(ConfigError, match="mimics 'gripper_left_joint'.*moves its primary"):
+        load_urdf(talos, frame="gripper_left_motor_double_link")
+
+
 def test_a_locked_gripper_drive_locks_the_mimic_joints_on_the_chain_with_it():
     pr2 = ERD / "pr2_description/urdf/pr2.urdf"
     frame = "l_gripper_l_finger_tip_link"
@@ -349,3 +365,33 @@ def test_frames_sharing_a_name_do_not_stop_the_locking(path, frame):
     robot = load_urdf(ERD / path, frame=frame, home="neutral", torque_limit=100.0)  # [N·m]
     assert robot.locked and all("#" not in n for n in robot.model.names)
     assert all("#" not in f.name for f in robot.model.frames)
+
+
+PENDULUM = """<robot name="pendulum">
+  <link name="base"/>
+  <link name="arm"><inertial><origin xyz="0.15 0 0"/><mass value="1"/>
+    <inertia ixx="0.001" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="tip"/>
+  <joint name="swing" type="revolute"><parent link="base"/><child link="arm"/>
+    <axis xyz="0 1 0"/><limit effort="20" velocity="3" lower="-2" upper="2"/></joint>
+  <joint name="tip_fixed" type="fixed"><parent link="arm"/><child link="tip"/>
+    <origin xyz="0.3 0 0"/></joint>
+</robot>
+"""
+
+
+def test_a_one_joint_arm_loads_designs_and_runs(tmp_path):
+    """Pinocchio's bindings return a 6-vector, not a 6 × 1 matrix, for one joint's Jacobian:
+    the automatic home, the task fit and the law all read it (Baxter's display, a head pan,
+    raised "1-dimensional array given" in the sweep)."""
+    path = tmp_path / "pendulum.urdf"
+    path.write_text(PENDULUM)
+    robot = load_urdf(path, frame="tip")
+    task = task_fit(robot).task
+    assert robot.nv == 1 and task.dim == 1
+    ctrl = ImpedanceController(robot, task, TargetImpedance.from_frequency(1.0, 1.0, 0.7))
+    ctrl.reset(robot.q_home)
+    tau = ctrl.update(robot.q_home, np.zeros(1), np.zeros(6), 1e-3)
+    g = pin.computeGeneralizedGravity(robot.model, robot.model.createData(), robot.q_home)
+    assert tau.shape == (1,) and np.allclose(tau, g)  # at rest on its target: gravity only
+

@@ -189,10 +189,23 @@ def test_every_example_robot_data_urdf_passes_the_check():
             check_urdf_tree(path, path.read_text())
         except UrdfError as exc:
             refused[str(path.relative_to(example_robot_data_dir()))] = exc.reason
-    # romeo_laas_small: a non-PSD inertia on a moving link; load_urdf refused it before too.
+    # romeo_laas_small: a non-PSD inertia on a moving link (its leg's): refused here, and by
+    # load_urdf only for a chain that moves that link (test below).
     assert set(refused) <= {"ur_description/urdf/ur3.urdf",
                             "romeo_description/urdf/romeo_laas_small.urdf"}, refused
     assert "ur_description/urdf/ur3.urdf" in refused
+
+
+def test_a_bad_inertia_is_refused_only_where_the_arm_moves_it():
+    """Romeo's LAAS model: its left hip's inertia has a principal moment of −0.0027 kg·m². The
+    arm to the left gripper locks that leg to the base (the inertia never enters M(q)); the
+    leg's own chain moves it and is refused, naming the link."""
+    path = example_robot_data_dir() / "romeo_description/urdf/romeo_laas_small.urdf"
+    arm = load_urdf(path, frame="LArm_effector")
+    assert any("LHipPitch_link" in note and "fixed base" in note for note in arm.notes)
+    with pytest.raises(UrdfError, match="link 'LHipPitch_link': rotational inertia is not "
+                                        "positive semi-definite"):
+        load_urdf(path, frame="LAnkleRollCollision_shape")
 
 
 def test_a_chain_at_the_caps_loads(tmp_path):

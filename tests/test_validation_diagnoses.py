@@ -161,8 +161,8 @@ def test_torque_infeasibility_is_reported_before_any_run(monkeypatch, pendulum):
     monkeypatch.setattr(ArmJob, "load", lambda self: weak)
     monkeypatch.setattr(battery, "RUNS", {})  # a run would fail the test: there is none
     rec = battery.validate_arm(ArmJob(robot="double_pendulum"))
-    assert rec["status"] == "fail" and rec["cause"] == "torque_infeasible"
-    assert rec["reason"].startswith("torque_infeasible: gravity at home needs ")
+    assert rec["status"] == "refused" and rec["cause"] == "torque_infeasible"
+    assert rec["reason"].startswith("gravity at home needs ")
     assert "% of " in rec["reason"] and "'s rating (" in rec["reason"]
     assert rec["torque"]["gravity"] > 1.0
 
@@ -202,7 +202,8 @@ def test_urdf_dir_finds_one_arm_per_chain_and_refuses_what_cannot_be_an_arm(urdf
     assert jobs["good"].frame == "tool" and jobs["good"].refused is None
     assert jobs["broken"].refused.startswith("not a readable XML file")
     assert jobs["floating"].refused.startswith("floating base: joint 'root' is floating")
-    assert jobs["massless"].refused is None  # found by the loader, in the worker
+    assert jobs["massless"].refused.endswith("other than joints that move no mass (no "
+                                             "<inertial> below them)")
 
 
 def test_a_toml_next_to_the_urdf_names_frame_and_home(tmp_path):
@@ -243,6 +244,23 @@ def test_discovery_locks_grippers_and_refuses_a_mimic_of_a_missing_joint():
     (alex,) = jobs_for_urdf(erd / "alex_description/urdf/alex_psyonic_hands.urdf")
     assert alex.refused == ("joint 'Left_index_q2' mimics 'index_q1', which the URDF does not "
                             "have (Pinocchio refuses the file)")
+
+
+def test_a_wheel_is_refused_and_a_massless_gripper_joint_is_locked():
+    """TIAGo's wheel spins about its own origin: no position task (the sweep raised a numpy
+    error for its one-joint chain). Romeo's LAAS gripper joint moves a link without mass: the
+    chain to the hand stops before it instead of being refused for a singular M(q)."""
+    from controller.robots import example_robot_data_dir
+
+    erd = example_robot_data_dir()
+    wheel = next(j for j in jobs_for_urdf(erd / "tiago_description/robots/tiago.urdf")
+                 if j.frame == "wheel_left_link")
+    rec = battery._safe_validate(wheel)
+    assert rec["status"] == "refused" and "cannot move frame 'wheel_left_link'" in rec["reason"]
+    romeo = {j.frame: j for j in jobs_for_urdf(
+        erd / "romeo_description/urdf/romeo_laas_small.urdf")}
+    assert ("l_gripper_joint", None) in romeo["LArm_effector"].lock
+    assert romeo["LArm_effector"].load().nv == 8
 
 
 def test_cli_urdf_dir_records_pass_fail_and_refused_with_reasons(tiny_battery, urdf_dir,

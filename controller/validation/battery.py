@@ -38,6 +38,7 @@ import pinocchio as pin
 from controller import ImpedanceController, Robot
 from controller.analysis import _jacobian, static_stiffness
 from controller.errors import ImpedanceError
+from controller.task import task_fit
 from controller.validation.arms import ArmJob
 from controller.validation.design import (
     CONTROL_DT,
@@ -473,7 +474,7 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
     Never raises for what a run does: an exception inside a run is that run's failure
     (:func:`run_safely`), a plant that diverges with no controller is ``plant_unstable``
     (:func:`plant_alone`), and an arm whose gravity at home exceeds a joint's rating is
-    ``torque_infeasible`` without running (:func:`torque_feasibility`). The loader's refusal
+    ``refused`` (cause ``torque_infeasible``) without running (:func:`torque_feasibility`). The loader's refusal
     and an exception of the design are :func:`_safe_validate`'s.
     """
     t0 = time.perf_counter()
@@ -481,8 +482,9 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
     setup = design(robot, job.variant)
     feasible = torque_feasibility(robot, setup, job.variant)
     if feasible["gravity"] > TORQUE_FEASIBLE_MAX:
+        # Not run, like any refusal: the arm cannot hold itself at its best home.
         rec = _failed_record(job, None, "torque_infeasible", feasible["gravity_text"],
-                             robot=robot)
+                             robot=robot, status="refused")
         rec["torque"] = {k: v for k, v in feasible.items() if not k.endswith("_text")}
         rec["wall_s"] = time.perf_counter() - t0
         return rec
@@ -734,7 +736,7 @@ def _safe_validate(job: ArmJob) -> dict[str, Any]:
     if job.refused is not None:
         return _failed_record(job, None, "refused", job.refused, status="refused")
     try:
-        job.load()
+        task_fit(job.load())  # a frame the chain cannot move (a wheel, a rotor) is refused too
     except (ImpedanceError, ValueError, KeyError, OSError) as exc:
         text = str(exc)
         if job.urdf and text.startswith(f"{job.urdf}: "):  # the record names the file already

@@ -53,15 +53,45 @@ def gripper_joints(root: ET.Element) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return tuple(sorted(drives)), tuple(sorted(mimics))
 
 
+def massless_joints(root: ET.Element) -> tuple[str, ...]:
+    """The moving joints below which no link has mass (Romeo's LAAS gripper: a revolute joint
+    to a link without ``<inertial>``): they move nothing, the joint-space inertia would be
+    singular; they are locked, as a gripper's drive is."""
+    mass: dict[str, float] = {}
+    for link in root.findall("link"):
+        m = link.find("inertial/mass")
+        try:
+            mass[link.get("name", "")] = float(m.get("value", 0.0)) if m is not None else 0.0
+        except ValueError:
+            mass[link.get("name", "")] = 0.0  # the loader refuses the number itself
+    child_of: dict[str, list[tuple[str, str, str]]] = {}
+    for j in root.findall("joint"):
+        p, c = j.find("parent"), j.find("child")
+        if p is not None and c is not None:
+            child_of.setdefault(p.get("link", ""), []).append(
+                (c.get("link", ""), j.get("name", ""), j.get("type", "")))
+    below: dict[str, float] = {}
+
+    def subtree(link: str, depth: int = 0) -> float:
+        if link not in below:
+            below[link] = mass.get(link, 0.0) + (sum(
+                subtree(c, depth + 1) for c, _, _ in child_of.get(link, ()))
+                if depth < 10_000 else 0.0)
+        return below[link]
+
+    return tuple(sorted(name for kids in child_of.values() for c, name, kind in kids
+                        if kind in MOVING and subtree(c) <= 0.0))
+
+
 def chains(root: ET.Element) -> list[tuple[str, tuple[str, ...]]]:
     """``(leaf link, moving joints from the root to it)`` per arm of a URDF's tree.
 
     One entry per distinct set of moving joints (the deepest leaf, then by name), leaving out
     the chains another chain continues. A gripper's joints (:func:`gripper_joints`) do not
-    count as moving.
+    count as moving, nor do the joints that move no mass (:func:`massless_joints`).
     """
     drives, mimics = gripper_joints(root)
-    gripper = set(drives) | set(mimics)
+    gripper = set(drives) | set(mimics) | set(massless_joints(root))
     parent_of: dict[str, tuple[str, str, str]] = {}  # child link -> (parent link, joint, type)
     parents = set()
     for j in root.findall("joint"):
@@ -179,10 +209,14 @@ def jobs_for_urdf(path: Path, name: str | None = None) -> list[ArmJob]:
         return _from_toml(path, toml, name)
     found = chains(root)
     if not found:
+        others = [what for what, there in (
+            ("a gripper's (mimic) joints", any(gripper_joints(root))),
+            ("joints that move no mass (no <inertial> below them)", massless_joints(root)))
+            if there]
         return [_refused(path, name, "no movable chain: no link below a revolute, continuous "
-                         "or prismatic joint" + (" other than a gripper's (mimic) joints"
-                                                 if any(gripper_joints(root)) else ""))]
-    lock = tuple((j, None) for j in gripper_joints(root)[0])
+                         "or prismatic joint" + (f" other than {' and '.join(others)}"
+                                                 if others else ""))]
+    lock = tuple((j, None) for j in (*gripper_joints(root)[0], *massless_joints(root)))
     if len(found) == 1:
         return [ArmJob(urdf=str(path), frame=found[0][0], name=name, lock=lock)]
     return [ArmJob(urdf=str(path), frame=leaf, name=f"{name}:{leaf}", lock=lock)
