@@ -263,6 +263,21 @@ def test_a_wheel_is_refused_and_a_massless_gripper_joint_is_locked():
     assert romeo["LArm_effector"].load().nv == 8
 
 
+def test_friction_no_stable_stiffness_can_measure_is_refused_before_any_run(monkeypatch):
+    """Allegro's URDF gives its fingers 5–12 N·m of friction against 15 N·m ratings: two
+    friction bands at the fingertip (131 N) would move it 6.6 m at the stiffest stable K_o, a
+    hundred times its 5.7 cm reach. The battery ran and read 9000 % stiffness errors."""
+    from controller.robots import example_robot_data_dir
+
+    monkeypatch.setattr(battery, "RUNS", {})  # a run would fail the test: there is none
+    hand = example_robot_data_dir() / "allegro_hand_description/urdf/allegro_left_hand.urdf"
+    finger = next(j for j in jobs_for_urdf(hand) if j.frame == "link_3.0_tip")
+    rec = battery.validate_arm(finger)
+    assert rec["status"] == "refused" and rec["cause"] == "friction_stuck"
+    assert rec["reason"].startswith("friction beyond any stable stiffness: the force step (131 N")
+    assert "beyond its 0.0567 m reach" in rec["reason"]
+
+
 def test_cli_urdf_dir_records_pass_fail_and_refused_with_reasons(tiny_battery, urdf_dir,
                                                                   tmp_path, capsys):
     from bench.cli import main

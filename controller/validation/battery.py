@@ -42,6 +42,7 @@ from controller.task import task_fit
 from controller.validation.arms import ArmJob
 from controller.validation.design import (
     CONTROL_DT,
+    FRICTION_MARGIN,
     PLANT_MASS_SCALE,
     Setup,
     controller_for,
@@ -495,6 +496,16 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
             f"is unstable on the design plant (best: {setup.gain_rule}, ρ = {st.radius:.5f} at "
             f"{st.frequency_hz:.1f} Hz; controller.analysis.stability)", robot=robot,
             status="refused")
+    step = float(np.linalg.norm(setup.force)) / float(setup.impedance.stiffness[setup.force_axis])
+    if step > setup.reach:
+        # The force step must exceed the plant's friction; at the stiffest stable gains it then
+        # moves the endpoint further than the chain reaches: nothing the battery could measure.
+        return _failed_record(
+            job, None, "friction_stuck", f"friction beyond any stable stiffness: the force step "
+            f"({np.linalg.norm(setup.force):.3g} N, {FRICTION_MARGIN:g} × the joints' friction "
+            f"at the endpoint) would move it {step:.3g} m at the stiffest stable K_o "
+            f"({setup.impedance.stiffness[setup.force_axis]:.3g} N/m), beyond its "
+            f"{setup.reach:.3g} m reach", robot=robot, status="refused")
     if job.plant == "mujoco":  # refused by the MuJoCo plant before any run (its model check)
         try:
             plant_for(robot, setup, job.variant, job.seed, plant="mujoco")
