@@ -256,7 +256,8 @@ def test_a_wheel_is_refused_and_a_massless_gripper_joint_is_locked():
     wheel = next(j for j in jobs_for_urdf(erd / "tiago_description/robots/tiago.urdf")
                  if j.frame == "wheel_left_link")
     rec = battery._safe_validate(wheel)
-    assert rec["status"] == "refused" and "cannot move frame 'wheel_left_link'" in rec["reason"]
+    assert rec["status"] == "refused"
+    assert rec["reason"].startswith("the chain cannot move frame 'wheel_left_link' at home")
     romeo = {j.frame: j for j in jobs_for_urdf(
         erd / "romeo_description/urdf/romeo_laas_small.urdf")}
     assert ("l_gripper_joint", None) in romeo["LArm_effector"].lock

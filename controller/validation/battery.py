@@ -750,8 +750,9 @@ def _safe_validate(job: ArmJob) -> dict[str, Any]:
         task_fit(job.load())  # a frame the chain cannot move (a wheel, a rotor) is refused too
     except (ImpedanceError, ValueError, KeyError, OSError) as exc:
         text = str(exc)
-        if job.urdf and text.startswith(f"{job.urdf}: "):  # the record names the file already
-            text = text[len(job.urdf) + 2:]
+        for known in (job.urdf, job.label):  # the record names the file and the arm already
+            if known and text.startswith(f"{known}: "):
+                text = text[len(known) + 2:]
         return _failed_record(job, None, "refused", text, status="refused")
     try:
         return validate_arm(job)
