@@ -175,7 +175,10 @@ class MujocoWallArm(MujocoArm):
         scale = (1.0 - wall.impedance) * self.contact_inverse_inertia
         m.geom_solref[self._g_wall] = (-wall.stiffness * scale, -wall.damping * scale)
         m.geom_solref[self._g_tool] = m.geom_solref[self._g_wall]
-        m.geom_solmix[[self._g_wall, self._g_tool]] = 1.0
+        # Both geoms carry the same solref, so however MuJoCo mixes the pair's it is this one.
+        # MuJoCo 3 weights the pair by solmix (set equal); MuJoCo 4 has no solmix.
+        if hasattr(m, "geom_solmix"):
+            m.geom_solmix[[self._g_wall, self._g_tool]] = 1.0
         self._fresh = False
 
     def place_wall(self, point: Sequence[float], normal: Sequence[float] | None = None) -> None:
