@@ -312,14 +312,16 @@ def test_run_pool_interrupted_keeps_the_results_and_ends_the_workers():
 #: ``impedance validate --all`` with the battery cut to a fraction of a second per phase: the
 #: sweep takes ~30 s on two busy cores, two arms finish in the first seconds. (The workers are
 #: forked: they see the shortened battery.)
-#: Long enough per arm (about a second) that the 20 arms left after the second cannot all finish
-#: between the test reading "2/22" and its SIGINT, even on a host that stalls for a second (at
-#: 0.15 s holds they once did, and the run ended normally with exit code 1).
+#: The child restores Python's SIGINT handler first: a test run started in the background of a
+#: shell without job control (``bash .ci/run &``) inherits SIGINT ignored, and Python then
+#: installs no handler, so the Ctrl-C never arrived and the sweep ran to its end.
 VALIDATE_ALL_SHORT = """
+import signal
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import sys
 import controller.validation.battery as v
-for name, value in {"HOLD_S": 1.0, "FORCE_S": 1.0, "TRACK_S": 0.3, "TRACK_REST_S": 0.2,
-                    "SINGULAR_S": 0.3, "WINDOW_S": 0.05}.items():
+for name, value in {"HOLD_S": 0.15, "FORCE_S": 0.15, "TRACK_S": 0.05, "TRACK_REST_S": 0.05,
+                    "SINGULAR_S": 0.05, "WINDOW_S": 0.05}.items():
     setattr(v, name, value)
 from bench.cli import main
 sys.exit(main(["validate", "--all", "--jobs", "2"]))
