@@ -203,6 +203,11 @@ def _num(value: float | None, digits: int) -> str:
     return "—" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _status(r: dict[str, Any]) -> str:
+    """``pass``, ``fail`` or ``refused`` (records without ``status`` predate it)."""
+    return r.get("status") or ("pass" if r["passed"] else "fail")
+
+
 def format_table(results: Iterable[dict[str, Any]]) -> str:
     """Arm, DOF, stable, stiffness error, steady-state error per mode, peak τ/limit, status."""
     head = (f"{'arm':<28}{'DOF':>4}{'task':>6}{'stable':>8}{'K err %':>9}"
@@ -211,7 +216,7 @@ def format_table(results: Iterable[dict[str, Any]]) -> str:
     for r in results:
         sse = r["sse_m"]
         k = r["stiffness_error_pct"]
-        status = r.get("status", "pass" if r["passed"] else "fail")
+        status = _status(r)
         lines.append(
             f"{r['name']:<28}{r['nv'] if r['nv'] is not None else '?':>4}"
             f"{r.get('task', '?'):>6}{str(r['stable']):>8}"
@@ -226,16 +231,15 @@ def format_table(results: Iterable[dict[str, Any]]) -> str:
 def format_markdown(results: Iterable[dict[str, Any]]) -> str:
     """The results as a Markdown table (docs/VALIDATION.md): passes first, then failures, then
     refusals, each by name; the counts above it. Takes the records of a run or of its JSON."""
-    rows = sorted(results, key=lambda r: (("pass", "fail", "refused").index(
-        r.get("status") or ("pass" if r["passed"] else "fail")), r["name"]))
-    counts = {k: sum((r.get("status") or ("pass" if r["passed"] else "fail")) == k for r in rows)
-              for k in ("pass", "fail", "refused")}
+    kinds = ("pass", "fail", "refused")
+    rows = sorted(results, key=lambda r: (kinds.index(_status(r)), r["name"]))
+    counts = {k: sum(_status(r) == k for r in rows) for k in kinds}
     out = [f"{len(rows)} arms: {counts['pass']} pass, {counts['fail']} fail, "
            f"{counts['refused']} refused", "",
            "| arm | DOF | locked | task | status | K err % | PID/conv SSE | τ/limit | reason |",
            "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        status = r.get("status") or ("pass" if r["passed"] else "fail")
+        status = _status(r)
         ratio = (r.get("sse_ratio") or {}).get("pid")
         reason = (r.get("reason") or "").replace("|", "\\|")
         out.append(f"| {r['name']} | {r['nv'] if r.get('nv') is not None else '—'} "
@@ -341,16 +345,13 @@ def main(args: argparse.Namespace) -> int:
     n_pass = sum(r["passed"] for r in results)
     n_ref = sum(r.get("status") == "refused" for r in results)
     print(f"{n_pass}/{len(results)} arms passed" + (f", {n_ref} refused" if n_ref else ""))
-    if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(to_json(results), indent=2))
-        print(f"wrote {path}")
-    if args.markdown:
-        path = Path(args.markdown)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(format_markdown(results) + "\n")
-        print(f"wrote {path}")
+    for target, text in ((args.json, lambda: json.dumps(to_json(results), indent=2)),
+                         (args.markdown, lambda: format_markdown(results) + "\n")):
+        if target:
+            path = Path(target)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text())
+            print(f"wrote {path}")
     return 0 if not failures else 1
 
 

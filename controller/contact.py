@@ -100,7 +100,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy import linalg, optimize, signal
 
-from controller.analysis import inverse_mass_matrix
+from controller.analysis import _jacobian, inverse_mass_matrix
 from controller.errors import ConfigError, InvalidGainError
 
 __all__ = [
@@ -355,8 +355,7 @@ def inverse_task_inertia(model: pin.Model, data: pin.Data, q: FloatArray, frame_
                          rows: Sequence[int]) -> FloatArray:
     """Λ⁻¹ = J M⁻¹ Jᵀ: J the ``rows`` of the world-aligned frame Jacobian, M⁻¹ with armature."""
     minv = inverse_mass_matrix(model, data, q)
-    J = pin.computeFrameJacobian(model, data, q, frame_id,
-                                 pin.LOCAL_WORLD_ALIGNED).reshape(6, model.nv)[list(rows)]
+    J = _jacobian(model, data, q, frame_id)[list(rows)]
     return J @ minv @ J.T
 
 

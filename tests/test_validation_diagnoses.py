@@ -264,6 +264,22 @@ def test_a_wheel_is_refused_and_a_massless_gripper_joint_is_locked():
     assert romeo["LArm_effector"].load().nv == 8
 
 
+def test_the_massless_joints_of_a_deep_chain_are_found_without_recursion():
+    """Discovery reads the raw XML before the loader's caps: a 5000-link chain must not raise
+    RecursionError; its last joint, to a link without mass, is the one massless joint."""
+    import xml.etree.ElementTree as ET
+
+    from controller.validation.discover import massless_joints
+
+    n = 5000
+    links = "".join(f'<link name="l{i}"><inertial><mass value="1"/></inertial></link>'
+                    for i in range(n)) + '<link name="tip"/>'
+    joints = "".join(f'<joint name="j{i}" type="revolute"><parent link="l{i - 1}"/>'
+                     f'<child link="l{i}"/></joint>' for i in range(1, n))
+    joints += f'<joint name="jtip" type="revolute"><parent link="l{n - 1}"/><child link="tip"/></joint>'
+    assert massless_joints(ET.fromstring(f"<robot>{links}{joints}</robot>")) == ("jtip",)
+
+
 def test_friction_no_stable_stiffness_can_measure_is_refused_before_any_run(monkeypatch):
     """Allegro's URDF gives its fingers 5–12 N·m of friction against 15 N·m ratings: two
     friction bands at the fingertip (131 N) would move it 6.6 m at the stiffest stable K_o, a

@@ -469,17 +469,21 @@ def _mujoco_builds(robot: Robot, setup: Setup, seed: int) -> bool:
     return True
 
 
-def validate_arm(job: ArmJob) -> dict[str, Any]:
+def validate_arm(job: ArmJob, robot: Robot | None = None) -> dict[str, Any]:
     """The full battery on one arm, in the three modes; the checks and the verdict.
+
+    ``robot``: ``job.load()`` where the caller has loaded it already (:func:`_safe_validate`);
+    the record's ``wall_s`` then leaves the load out.
 
     Never raises for what a run does: an exception inside a run is that run's failure
     (:func:`run_safely`), a plant that diverges with no controller is ``plant_unstable``
     (:func:`plant_alone`), and an arm whose gravity at home exceeds a joint's rating is
-    ``refused`` (cause ``torque_infeasible``) without running (:func:`torque_feasibility`). The loader's refusal
-    and an exception of the design are :func:`_safe_validate`'s.
+    ``refused`` (cause ``torque_infeasible``) without running (:func:`torque_feasibility`).
+    The loader's refusal and an exception of the design are :func:`_safe_validate`'s.
     """
     t0 = time.perf_counter()
-    robot = job.load()
+    if robot is None:
+        robot = job.load()
     setup = design(robot, job.variant)
     feasible = torque_feasibility(robot, setup, job.variant)
     if feasible["gravity"] > TORQUE_FEASIBLE_MAX:
@@ -496,15 +500,17 @@ def validate_arm(job: ArmJob) -> dict[str, Any]:
             f"is unstable on the design plant (best: {setup.gain_rule}, ρ = {st.radius:.5f} at "
             f"{st.frequency_hz:.1f} Hz; controller.analysis.stability)", robot=robot,
             status="refused")
-    step = float(np.linalg.norm(setup.force)) / float(setup.impedance.stiffness[setup.force_axis])
+    push = float(np.linalg.norm(setup.force))
+    k_step = float(setup.impedance.stiffness[setup.force_axis])
+    step = push / k_step
     if step > setup.reach:
         # The force step must exceed the plant's friction; at the stiffest stable gains it then
         # moves the endpoint further than the chain reaches: nothing the battery could measure.
         return _failed_record(
             job, None, "friction_stuck", f"friction beyond any stable stiffness: the force step "
-            f"({np.linalg.norm(setup.force):.3g} N, {FRICTION_MARGIN:g} × the joints' friction "
+            f"({push:.3g} N, {FRICTION_MARGIN:g} × the joints' friction "
             f"at the endpoint) would move it {step:.3g} m at the stiffest stable K_o "
-            f"({setup.impedance.stiffness[setup.force_axis]:.3g} N/m), beyond its "
+            f"({k_step:.3g} N/m), beyond its "
             f"{setup.reach:.3g} m reach", robot=robot, status="refused")
     if job.plant == "mujoco":  # refused by the MuJoCo plant before any run (its model check)
         try:
@@ -747,7 +753,8 @@ def _safe_validate(job: ArmJob) -> dict[str, Any]:
     if job.refused is not None:
         return _failed_record(job, None, "refused", job.refused, status="refused")
     try:
-        task_fit(job.load())  # a frame the chain cannot move (a wheel, a rotor) is refused too
+        robot = job.load()
+        task_fit(robot)  # a frame the chain cannot move (a wheel, a rotor) is refused too
     except (ImpedanceError, ValueError, KeyError, OSError) as exc:
         text = str(exc)
         for known in (job.urdf, job.label):  # the record names the file and the arm already
@@ -755,7 +762,7 @@ def _safe_validate(job: ArmJob) -> dict[str, Any]:
                 text = text[len(known) + 2:]
         return _failed_record(job, None, "refused", text, status="refused")
     try:
-        return validate_arm(job)
+        return validate_arm(job, robot)
     except Exception as exc:  # a failure names the arm; the sweep goes on
         return _failed_record(job, exc)
 

@@ -6,8 +6,8 @@ the target impedance (the paper's 2.0 kg, 1.0 Hz, ζ 0.4, halved until the accel
 stable), the compensator, the null-space terms of a redundant task, the force step and the
 unsensed hold disturbance sized from the plant's friction band (:func:`friction_band`,
 :func:`hold_direction`), the stroke of the slow trajectory and the singular configuration the
-battery approaches (:func:`singular_configuration`). The plant (:mod:`controller.validation.plant`) is
-the arm built differently from that model.
+battery approaches (:func:`singular_configuration`). The plant
+(:mod:`controller.validation.plant`) is the arm built differently from that model.
 
 Unlike the control law (``controller`` proper: no time, no I/O, no simulator),
 ``controller.validation`` depends on ``rt``'s plants (:class:`rt.sim.SimulatedArm`, and
@@ -335,13 +335,14 @@ def null_space_deflection(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     0.13 rad measured in the battery's hold). Analysis only (the SVD is not in the law).
     """
     model = robot.model
-    J = _jacobian(model, model.createData(), robot.q_home, robot.frame_id)[task.rows]
+    data = model.createData()
+    J = _jacobian(model, data, robot.q_home, robot.frame_id)[task.rows]
     _, sv, Vt = np.linalg.svd(J)
     rank = int(np.sum(sv > 1e-9 * max(float(sv[0]), 1e-300)))
     N = Vt[rank:].T
     if N.shape[1] == 0:
         return np.zeros(robot.nv)
-    g = pin.computeGeneralizedGravity(model, model.createData(), robot.q_home)
+    g = pin.computeGeneralizedGravity(model, data, robot.q_home)
     z = np.linalg.lstsq(N.T @ (np.asarray(k_q, float)[:, None] * N), N.T @ (gravity_error * g),
                         rcond=None)[0]
     return N @ z
@@ -460,8 +461,9 @@ def singular_configuration(robot: Robot, task: TaskSpace, span: float = 2.0) -> 
     The lines: each joint alone over its limits (at most ±``span`` rad from home), both ways;
     where none gets below :data:`SINGULAR_COND`, also the line to the neutral configuration
     (where many arms hang stretched: singular and unloaded). Each is scanned outwards from home
-    (41 points per side) and the configuration of smallest ``σ_min(J_task) / σ_max(J_task)`` is returned. A line ends where gravity exceeds
-    :data:`controller.home.GRAVITY_FRACTION` of a rating (or the home's own load, if larger), as
+    (41 points per side) and the configuration of smallest ``σ_min(J_task) / σ_max(J_task)``
+    is returned. A line ends where gravity exceeds :data:`controller.home.GRAVITY_FRACTION` of
+    a rating (or the home's own load, if larger), as
     the home's search does: the approach (which follows the same line) tests the law at a
     singularity, not an arm that cannot hold itself there (Talos's arm stretched sideways
     needed its shoulder's whole 22 N·m and saturated on 53 % of the run).

@@ -70,17 +70,23 @@ def massless_joints(root: ET.Element) -> tuple[str, ...]:
         if p is not None and c is not None:
             child_of.setdefault(p.get("link", ""), []).append(
                 (c.get("link", ""), j.get("name", ""), j.get("type", "")))
+    # The mass below each link, leaves first, without recursion (a deep or cyclic chain is the
+    # loader's to refuse, not a RecursionError here).
     below: dict[str, float] = {}
-
-    def subtree(link: str, depth: int = 0) -> float:
-        if link not in below:
-            below[link] = mass.get(link, 0.0) + (sum(
-                subtree(c, depth + 1) for c, _, _ in child_of.get(link, ()))
-                if depth < 10_000 else 0.0)
-        return below[link]
-
+    children = {c for kids in child_of.values() for c, _, _ in kids}
+    order, stack, seen = [], [link for link in mass if link not in children], set()
+    while stack:
+        link = stack.pop()
+        if link in seen:
+            continue
+        seen.add(link)
+        order.append(link)
+        stack.extend(c for c, _, _ in child_of.get(link, ()))
+    for link in reversed(order):
+        below[link] = mass.get(link, 0.0) + sum(below.get(c, 0.0)
+                                                for c, _, _ in child_of.get(link, ()))
     return tuple(sorted(name for kids in child_of.values() for c, name, kind in kids
-                        if kind in MOVING and subtree(c) <= 0.0))
+                        if kind in MOVING and below.get(c, 0.0) <= 0.0))
 
 
 def chains(root: ET.Element) -> list[tuple[str, tuple[str, ...]]]:
@@ -208,15 +214,16 @@ def jobs_for_urdf(path: Path, name: str | None = None) -> list[ArmJob]:
     if toml.is_file():
         return _from_toml(path, toml, name)
     found = chains(root)
+    massless = massless_joints(root)
     if not found:
         others = [what for what, there in (
             ("a gripper's (mimic) joints", any(gripper_joints(root))),
-            ("joints that move no mass (no <inertial> below them)", massless_joints(root)))
+            ("joints that move no mass (no <inertial> below them)", massless))
             if there]
         return [_refused(path, name, "no movable chain: no link below a revolute, continuous "
                          "or prismatic joint" + (f" other than {' and '.join(others)}"
                                                  if others else ""))]
-    lock = tuple((j, None) for j in (*gripper_joints(root)[0], *massless_joints(root)))
+    lock = tuple((j, None) for j in (*gripper_joints(root)[0], *massless))
     if len(found) == 1:
         return [ArmJob(urdf=str(path), frame=found[0][0], name=name, lock=lock)]
     return [ArmJob(urdf=str(path), frame=leaf, name=f"{name}:{leaf}", lock=lock)
