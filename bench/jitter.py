@@ -2,14 +2,18 @@
 
 For each period (1 kHz and 4 kHz), in the same invocation, taking turns in ``SEGMENTS`` segments
 (one at a time, so they do not compete for the two cores; the order rotated each segment, so a
-disturbance of the shared host that lasts seconds falls on every tool alike): ``cyclictest`` (Debian's ``rt-tests``: one thread, ``clock_nanosleep``
+disturbance of the shared host lasting a fraction of a second or more falls on every tool
+alike): ``cyclictest`` (Debian's ``rt-tests``: one thread, ``clock_nanosleep``
 on absolute deadlines, ``SCHED_FIFO`` at the given priority, memory locked), then our
 ``rt.loop.ControlLoop`` (``ours``: the Python loop, its callback the controller's ``update``)
 running the real controller cycle (artra3, PID) against a replay driver with the same priority
 and ``mlockall``, then ``rt.native_loop.NativeLoop`` (``native_loop``: the loop in a native
 thread, no GIL per cycle, the native cycle and the native watchdog checks) on the same replayed
-sequence, the same priority and ``mlockall``. Reported: wake-up latency p50 / p99 / p99.9 / max
-[µs], missed deadlines, and the ratio of each of our tails to cyclictest's (the machine's own
+sequence, the same priority and ``mlockall``, and the same with a busy-wait tail of a fifth of
+the period (``native_loop_busy_wait``: it sleeps to 0.8 of the period and spins onto the
+deadline, a fifth of a core spent). Reported: wake-up latency p50 / p99 / p99.9 / max [µs],
+missed deadlines beside cyclictest's wake-ups a period or more late with the p-value that the two
+counts come from one rate, and the ratio of each of our tails to cyclictest's (the machine's own
 floor).
 
 cyclictest's figures come from its 1 µs histogram (``-h``), overflows counted at its reported
@@ -18,6 +22,8 @@ maximum; ours are exact percentiles of the loop's per-cycle records.
 
 from __future__ import annotations
 
+import functools
+import math
 import os
 import re
 import shutil
@@ -32,7 +38,12 @@ from bench.common import Skipped, make_controller, make_inputs, percentiles_us
 PERIODS_S = (1e-3, 2.5e-4)
 #: Segments per period and tool: the tools take turns (cyclictest, ours, native, then rotated),
 #: so that a disturbance lasting seconds on the shared host falls on all of them alike.
-SEGMENTS = 10
+SEGMENTS = 40
+#: The busy-wait tail of ``native_loop_busy_wait``, as a fraction of the period (a fifth of a
+#: core spent spinning).
+BUSY_WAIT_FRACTION = 0.2
+#: The loops beside cyclictest, in the report's order.
+LOOPS = ("ours", "native_loop", "native_loop_busy_wait")
 DEFAULT_PRIORITY = 80
 HIST_MAX_US = 5000
 STAT_KEYS = ("p50", "p99", "p99_9", "max")
@@ -164,13 +175,9 @@ def run_our_loop(period_s: float, duration_s: float, priority: int,
         from rt.realtime import RealtimeConfig
     except ImportError as exc:
         return Skipped(f"rt.loop not importable: {exc}").to_json()
-    from controller import load_robot
-
-    robot = load_robot(robot_name)
-    ctrl = make_controller(robot)
-    inputs = make_inputs(robot.model, robot.q_home, dt=period_s)
+    ctrl, inputs = _setup(robot_name, period_s, "auto")
     ctrl.reset(inputs.q[0], inputs.v[0])
-    driver = _replay_driver(robot.nq, robot.nv, inputs)
+    driver = _replay_driver(ctrl.robot.nq, ctrl.robot.nv, inputs)
     update = ctrl.update
 
     def callback(state: Any, period: float) -> np.ndarray:
@@ -210,7 +217,7 @@ def _loop_timing(segments: list[dict[str, Any]], period_s: float) -> dict[str, A
         "realtime": segments[-1]["realtime"],
         "segments": len(segments),
     }
-    for key in ("robot", "task", "dropped_records"):
+    for key in ("robot", "task", "busy_wait_us", "dropped_records"):
         if key in segments[-1]:
             out[key] = segments[-1][key] if key != "dropped_records" else sum(
                 g[key] for g in segments)
@@ -220,35 +227,66 @@ def _loop_timing(segments: list[dict[str, Any]], period_s: float) -> dict[str, A
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _setup(robot_name: str, period_s: float, backend: str) -> tuple[Any, Any]:
+    """The controller and replayed inputs of one loop, built once per invocation (not per
+    segment: a segment is a fraction of a second)."""
+    from controller import load_robot
+
+    robot = load_robot(robot_name)
+    ctrl = make_controller(robot, backend=backend)
+    return ctrl, make_inputs(robot.model, robot.q_home, dt=period_s)
+
+
 def run_native_loop(period_s: float, duration_s: float, priority: int,
-                    robot_name: str = "artra3") -> dict[str, Any]:
+                    robot_name: str = "artra3", busy_wait_s: float = 0.0) -> dict[str, Any]:
     """Run the native loop runner (the native cycle on a replayed sequence) for ``duration_s``.
+
+    Args:
+        busy_wait_s: :class:`rt.native_loop.NativeLoop`'s busy-wait tail [s] (0: sleep to the
+            deadline, as cyclictest does).
 
     Returns:
         As :func:`run_our_loop`; or ``{"skipped": reason}`` where the native cycle is not built.
     """
-    from controller import load_robot
     from rt.native_loop import NativeLoop
     from rt.realtime import RealtimeConfig
 
-    robot = load_robot(robot_name)
-    ctrl = make_controller(robot, backend="auto")
+    ctrl, inputs = _setup(robot_name, period_s, "auto")
     if ctrl.backend != "native":
         return Skipped("the native cycle is not built here (see the warning)").to_json()
-    inputs = make_inputs(robot.model, robot.q_home, dt=period_s)
     ctrl.reset(inputs.q[0], inputs.v[0])
     cycles = max(1, int(round(duration_s / period_s)))
     rows = np.hstack([inputs.q, inputs.v, inputs.wrench])
     loop = NativeLoop(ctrl, period_s, replay=rows, max_consecutive_misses=0,
+                      busy_wait_s=busy_wait_s,
                       realtime=RealtimeConfig(fifo_priority=priority, lock_memory=True))
     result = loop.run(max_cycles=cycles)
     return {
         **_loop_samples(loop, result),
         "faults": [f.as_dict() for f in result.faults],
         "dropped_records": result.timing["dropped_records"],
+        "busy_wait_us": busy_wait_s * 1e6,
         "robot": robot_name,
         "task": str(ctrl.task),
     }
+
+
+def run_native_loop_busy_wait(period_s: float, duration_s: float,
+                              priority: int) -> dict[str, Any]:
+    """:func:`run_native_loop` with a busy-wait tail of ``BUSY_WAIT_FRACTION`` of the period."""
+    return run_native_loop(period_s, duration_s, priority,
+                           busy_wait_s=BUSY_WAIT_FRACTION * period_s)
+
+
+def equal_rate_p(a: int, b: int) -> float | None:
+    """Two-sided exact p-value that counts ``a`` and ``b`` of rare events over equal exposure
+    come from one rate (``a`` ~ Binomial(a + b, 1/2) given the total); None for 0 and 0."""
+    n = a + b
+    if n == 0:
+        return None
+    pk = [math.comb(n, k) / 2.0 ** n for k in range(n + 1)]
+    return min(1.0, sum(q for q in pk if q <= pk[a] * (1 + 1e-9)))
 
 
 def _ratio(ours: dict[str, Any], ct: dict[str, Any]) -> dict[str, Any] | None:
@@ -279,7 +317,8 @@ def run(quick: bool = False, duration_s: float | None = None,
     if shutil.which("cyclictest") is None:
         out["cyclictest_missing"] = INSTALL_HINT
     tools: dict[str, Callable[[float, float, int], Any]] = {
-        "cyclictest": run_cyclictest, "ours": run_our_loop, "native_loop": run_native_loop}
+        "cyclictest": run_cyclictest, "ours": run_our_loop, "native_loop": run_native_loop,
+        "native_loop_busy_wait": run_native_loop_busy_wait}
     for period in PERIODS_S:
         key = f"{1.0 / period:g}Hz"
         runs: dict[str, list[Any]] = {name: [] for name in tools}
@@ -288,12 +327,22 @@ def run(quick: bool = False, duration_s: float | None = None,
             for name in names:
                 runs[name].append(tools[name](period, duration / segments, priority))
         stats = {name: _merge(name, got, period) for name, got in runs.items()}
-        ct, ours, nat = stats["cyclictest"], stats["ours"], stats["native_loop"]
-        out["periods"][key] = {"period_us": period * 1e6, "cyclictest": ct, "ours": ours,
-                               "native_loop": nat,
-                               "ratio_ours_to_cyclictest": _ratio(ours, ct),
-                               "ratio_native_loop_to_cyclictest": _ratio(nat, ct)}
+        ct = stats["cyclictest"]
+        entry: dict[str, Any] = {"period_us": period * 1e6, **stats}
+        for name in LOOPS:
+            entry[f"ratio_{name}_to_cyclictest"] = _ratio(stats[name], ct)
+            entry[f"misses_{name}_vs_cyclictest"] = _misses_vs(stats[name], ct)
+        out["periods"][key] = entry
     return out
+
+
+def _misses_vs(loop: dict[str, Any], ct: dict[str, Any]) -> dict[str, Any] | None:
+    """A loop's missed deadlines beside cyclictest's wake-ups a period or more late (the same
+    number of periods each), and the p-value that they come from one rate."""
+    a, b = loop.get("missed_deadlines"), ct.get("wakeups_past_next_deadline")
+    if a is None or b is None:
+        return None
+    return {"loop": a, "cyclictest": b, "equal_rate_p": equal_rate_p(a, b)}
 
 
 def _merge(name: str, got: list[Any], period_s: float) -> dict[str, Any]:
@@ -318,7 +367,7 @@ def format_report(section: dict[str, Any]) -> str:
         lines.append("  " + section["cyclictest_missing"])
     for key, p in section["periods"].items():
         lines.append(f"  {key} (period {p['period_us']:g} µs):")
-        for name in ("cyclictest", "ours", "native_loop"):
+        for name in ("cyclictest", *LOOPS):
             st = p.get(name)
             if st is None:
                 continue
@@ -333,12 +382,17 @@ def format_report(section: dict[str, Any]) -> str:
                 extra += (f"{',' if extra else ' '} missed {st['missed_deadlines']}, compute p50 {st['compute_us']['p50']:.1f}"
                          f" p99 {st['compute_us']['p99']:.1f}, fifo={rt.get('sched_fifo')}"
                          f" mlock={rt.get('mlockall')}")
-            lines.append(f"    {name:<11} p50 {st['p50']:7.1f}  p99 {st['p99']:7.1f}  "
+            lines.append(f"    {name:<21} p50 {st['p50']:7.1f}  p99 {st['p99']:7.1f}  "
                          f"p99.9 {st['p99_9']:7.1f}  max {st['max']:8.1f}  (n={st['n']}){extra}")
-        for name in ("ours", "native_loop"):
+        for name in LOOPS:
             r = p.get(f"ratio_{name}_to_cyclictest")
             if r:
                 txt = "  ".join(f"{k} {v:.2f}" if v is not None else f"{k} —"
                                 for k, v in r.items())
+                m = p.get(f"misses_{name}_vs_cyclictest")
+                if m:
+                    pv = m["equal_rate_p"]
+                    txt += (f"; missed {m['loop']} vs late {m['cyclictest']}"
+                            f" (p {pv:.2g} for one rate)" if pv is not None else "; no misses")
                 lines.append(f"    {name} / cyclictest: {txt}")
     return "\n".join(lines)

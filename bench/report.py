@@ -131,8 +131,10 @@ def plot_all(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         for ax, key in zip(axes[0], periods):
             p = jit["periods"][key]
             stats = ("p50", "p99", "p99_9", "max")
+            names = [n for n in ("cyclictest", "ours", "native_loop", "native_loop_busy_wait")
+                     if n in p]
             _bars(ax, len(stats), {name: [p[name][s] for s in stats] if "p50" in p[name] else None
-                                   for name in ("cyclictest", "ours")}, 0.4)
+                                   for name in names}, 0.8 / len(names))
             ax.set_xticks(range(4), [s.replace("_", ".") for s in stats])
             ax.set_yscale("log")
             ax.set_ylabel("wake-up latency [µs]")

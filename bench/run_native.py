@@ -85,6 +85,7 @@ def run_native(args: argparse.Namespace) -> dict[str, Any]:
             raise SystemExit(f"impedance run: no valid first sample from the arm: {st!r}")
         ctrl.reset(st.q, st.v)
         loop = NativeLoop(ctrl, period, drv, overrun_policy=args.overrun,
+                          busy_wait_s=args.busy_wait_us * 1e-6,
                           stale_cycles=args.stale_cycles, max_consecutive_misses=args.max_misses,
                           torque_limit=robot.torque_limit, realtime=loop_rt,
                           monitor=MonitorConfig(period_s=period))  # as the Python loop's
@@ -115,7 +116,8 @@ def run_native(args: argparse.Namespace) -> dict[str, Any]:
                      "mode": args.mode, "zeta": args.zeta, "duration_s": args.duration,
                      "load_kg": args.load, "load_at_s": args.load_at,
                      "overrun_policy": args.overrun, "mass_scale": args.mass_scale,
-                     "fifo_priority": args.fifo, "timer_slack_ns": args.timer_slack_ns,
+                     "busy_wait_us": args.busy_wait_us, "fifo_priority": args.fifo,
+                     "timer_slack_ns": args.timer_slack_ns,
                      "cpu": args.cpu, "server_cpu": args.server_cpu, "seed": args.seed,
                      "stop_category_requested": args.stop_category},
     }

@@ -124,6 +124,10 @@ class NativeLoop:
             commands go nowhere (recorded only), as to an arm without brakes. For benchmarks
             and tests of the loop itself.
         overrun_policy: ``"skip"`` or ``"catch_up"``.
+        busy_wait_s: The last stretch before each deadline [s] spent spinning on the clock
+            instead of sleeping (as :class:`rt.clock.MonotonicClock`'s ``busy_wait_s``): a
+            wake-up late by up to this much still lands on the deadline, at the cost of a core
+            busy for this long every period. 0 (default): sleep to the deadline.
         stale_cycles: Cycles a sequence number may stay unchanged before a fault.
         max_consecutive_misses: Deadline misses in a row before a fault (0: off).
         torque_limit: The watchdog's torque limit [N·m] (scalar or (nv,); default: the
@@ -148,6 +152,7 @@ class NativeLoop:
 
     def __init__(self, controller: Any, period_s: float, driver: Any = None, *,
                  replay: np.ndarray | None = None, overrun_policy: OverrunPolicy | str = "skip",
+                 busy_wait_s: float = 0.0,
                  stale_cycles: int = 10, max_consecutive_misses: int = 5,
                  torque_limit: float | np.ndarray | None = None,
                  fault_hold_cycles: int | None = None, realtime: RealtimeConfig | None = None,
@@ -162,6 +167,10 @@ class NativeLoop:
         if period_ns < 1000:
             raise RtConfigError("period_s", period_s, "a period of at least 1 µs")
         policy = OverrunPolicy(overrun_policy)
+        if not (isinstance(busy_wait_s, (int, float)) and 0.0 <= busy_wait_s < period_ns / NS_PER_S):
+            raise RtConfigError("busy_wait_s", busy_wait_s,
+                                f"a duration in [0, {period_ns / NS_PER_S:g}) s (shorter than the period)")
+        busy_ns = round(busy_wait_s * NS_PER_S)
         if not isinstance(stale_cycles, int) or stale_cycles < 1:
             raise RtConfigError("stale_cycles", stale_cycles, "an integer >= 1 (cycles)")
         if not isinstance(max_consecutive_misses, int) or max_consecutive_misses < 0:
@@ -182,7 +191,8 @@ class NativeLoop:
         limit = np.broadcast_to(np.asarray(limit, dtype=float), (nv,))
         self._extra = 3 if driver is not None else 0
         self._loop = native.load().Loop(controller._native, int(record_capacity), self._extra)
-        self._loop.set_schedule(period_ns, policy is OverrunPolicy.CATCH_UP)
+        self.busy_wait_s = busy_ns / NS_PER_S
+        self._loop.set_schedule(period_ns, policy is OverrunPolicy.CATCH_UP, busy_ns)
         self._loop.set_watchdog(stale_cycles, max_consecutive_misses,
                                 -1 if fault_hold_cycles is None else int(fault_hold_cycles),
                                 [float(x) for x in limit])

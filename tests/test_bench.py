@@ -132,10 +132,25 @@ def test_jitter_section_compares_with_cyclictest(quick_report: dict[str, Any]) -
     assert set(jit["periods"]) == {"1000Hz", "4000Hz"}
     for key, p in jit["periods"].items():
         _check_stats(p["cyclictest"], f"jitter.{key}.cyclictest", "cyclictest")
-        _check_stats(p["ours"], f"jitter.{key}.ours")
-        assert p["ours"]["missed_deadlines"] >= 0
-        if "skipped" not in p["cyclictest"]:
-            assert p["ratio_ours_to_cyclictest"] is not None
+        for loop in ("ours", "native_loop", "native_loop_busy_wait"):
+            _check_stats(p[loop], f"jitter.{key}.{loop}")
+            assert p[loop]["missed_deadlines"] >= 0
+            if "skipped" not in p["cyclictest"]:
+                assert p[f"ratio_{loop}_to_cyclictest"] is not None
+                m = p[f"misses_{loop}_vs_cyclictest"]
+                assert m["loop"] == p[loop]["missed_deadlines"]
+                assert m["equal_rate_p"] is None or 0.0 < m["equal_rate_p"] <= 1.0
+        assert p["native_loop_busy_wait"]["busy_wait_us"] == pytest.approx(0.2 * p["period_us"])
+
+
+def test_equal_rate_p_is_the_two_sided_binomial_test() -> None:
+    from bench.jitter import equal_rate_p
+
+    assert equal_rate_p(0, 0) is None
+    assert equal_rate_p(3, 3) == pytest.approx(1.0)
+    assert equal_rate_p(0, 5) == pytest.approx(2 / 32)  # 0 or 5 of 5, each 1/32
+    assert equal_rate_p(10, 25) == pytest.approx(equal_rate_p(25, 10))
+    assert equal_rate_p(10, 25) < 0.05 < equal_rate_p(12, 20)
 
 
 def test_singularity_section_keeps_our_law_finite(quick_report: dict[str, Any]) -> None:

@@ -343,6 +343,32 @@ def test_the_native_monitors_latch_as_the_python_ones(fault, reason):
     assert not res.faults or fault == "glitch" and res.faults[0].reason.value != reason
 
 
+def test_a_busy_wait_tail_changes_when_the_cycle_runs_not_what_it_computes():
+    """With a busy-wait tail of 0.4 ms of a 1 ms period, every recorded wake-up is at or after
+    its deadline (the spin never returns early) and the torques are update's on the measured
+    periods. (How much closer to the deadline it wakes is a figure of `impedance bench
+    jitter`, not an assert on a shared machine.)"""
+    robot, ctrl = _controller()
+    rng = np.random.default_rng(5)
+    n = 200
+    q = robot.q_home + rng.normal(0.0, 0.01, (n, robot.nq))
+    v = rng.normal(0.0, 0.05, (n, robot.nv))
+    w = rng.normal(0.0, 2.0, (n, 6))
+    ctrl.reset(q[0], v[0])
+    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0,
+                      busy_wait_s=4e-4)
+    assert loop.busy_wait_s == 4e-4
+    res = loop.run(max_cycles=n)
+    assert res.cycles == n and not res.faults
+    rec = loop.records_i[:n]
+    assert np.all(rec[:, R_WAKE] >= rec[:, R_DEADLINE])
+    _, twin = _controller()
+    twin.reset(q[0], v[0])
+    for k in range(n):
+        tau = twin.update(q[k], v[k], w[k], float(loop.periods[k]))
+        np.testing.assert_allclose(loop.tau[k], tau, rtol=0, atol=1e-12)
+
+
 def test_bad_settings_are_refused():
     robot, ctrl = _controller()
     from controller import ImpedanceController
@@ -355,6 +381,9 @@ def test_bad_settings_are_refused():
         NativeLoop(ctrl, 0.0, replay=np.zeros((1, 10)))
     with pytest.raises(RtConfigError, match="driver"):
         NativeLoop(ctrl, 1e-3)
+    for bad in (-1e-6, 1e-3, float("nan")):
+        with pytest.raises(RtConfigError, match="busy_wait_s"):
+            NativeLoop(ctrl, 1e-3, replay=np.zeros((1, 10)), busy_wait_s=bad)
     from rt.loop import ControlLoop
 
     loop = ControlLoop.native(ctrl, 1e-3, replay=np.zeros((1, 10)))  # the selection

@@ -2,7 +2,8 @@
 // thread that never takes the GIL. Included by impedance_native.cpp (after struct Native).
 //
 // Per cycle, in the order of rt/loop.py's ControlLoop._run:
-//   clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, deadline) -> wake; measured period
+//   clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, deadline) (or to deadline - busy-wait, then a
+//     spin onto it) -> wake; measured period
 //   read the state (the shm block's seqlock, rt/shm.py, or a replayed sequence)
 //   watchdog checks (non-finite state, a stale sequence number, an arm-side fault status, the
 //     command echo) -> Native::checked_cycle (the controller's checks and cycle)
@@ -48,6 +49,18 @@ inline void sleep_until(int64_t t) {
   }
 }
 
+// Sleep until busy_ns before t, then spin on the clock onto t (rt.clock.MonotonicClock's
+// busy-wait tail): a wake-up up to busy_ns late costs nothing at the deadline.
+inline void wait_until(int64_t t, int64_t busy_ns) {
+  if (busy_ns <= 0) return sleep_until(t);
+  if (now_ns() < t - busy_ns) sleep_until(t - busy_ns);
+  while (now_ns() < t) {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#endif
+  }
+}
+
 inline uint64_t load_acq(const uint64_t* p) { return __atomic_load_n(p, __ATOMIC_ACQUIRE); }
 
 // Fault codes (rt.native_loop.FAULTS names them with rt.watchdog.FaultReason's values).
@@ -72,7 +85,7 @@ struct Loop {
   nb::object c_ref;    // ... and the Python handle that does
   int nq, nv, nextra;
   // schedule
-  int64_t period_ns = 1000000, t0_ns = 0, max_cycles = -1;
+  int64_t period_ns = 1000000, t0_ns = 0, max_cycles = -1, busy_ns = 0;
   bool catch_up = false;
   // watchdog
   int stale_cycles = 10, max_misses = 5, hold_cycles = -1;
@@ -412,7 +425,7 @@ struct Loop {
     int64_t ri[NRI];
     while (true) {
       const int64_t deadline = t0 + index * period_ns;
-      sleep_until(deadline);
+      wait_until(deadline, busy_ns);
       const int64_t wake = now_ns();
       const double dt = prev_wake < 0 ? 0.0 : double(wake - prev_wake) * 1e-9;
       prev_wake = wake;
@@ -518,10 +531,12 @@ struct Loop {
     return out;
   }
 
-  void set_schedule(int64_t period, bool catch_up_) {
+  void set_schedule(int64_t period, bool catch_up_, int64_t busy) {
     if (period < 1000) throw std::invalid_argument("period below 1 µs");
+    if (busy < 0 || busy >= period) throw std::invalid_argument("busy-wait outside [0, period)");
     period_ns = period;
     catch_up = catch_up_;
+    busy_ns = busy;
   }
 
   void set_watchdog(int stale, int max_misses_, int hold, std::vector<double> limit) {
