@@ -250,25 +250,44 @@ def gc_paused() -> Iterator[None]:
             gc.enable()
 
 
+#: The least time every timed block warms up for [s], whatever its warm-up count: a core that
+#: has idled (a sleep, a wait on a subprocess such as the C++ floor's) runs the next few
+#: milliseconds of work up to 40 % slower on this VM (measured on artra3's native cycle: 1.6-1.8
+#: against 1.2 µs p50 in the first 1-4 ms after a 30 ms sleep or a /bin/true; the same after a
+#: 20 ms busy warm-up), so a fixed count of cycles warmed the fast implementations (200 of ours:
+#: 0.25 ms) far less than the slow ones (200 of a Python baseline: 6 ms).
+WARMUP_S = 0.025
+
+
+def _warm(call: Callable[[int], Any], warmup: int, warmup_s: float) -> int:
+    """Run ``call(k)`` for ``k = 0, 1, ...`` until at least ``warmup`` calls and ``warmup_s``
+    seconds are done; return the calls made."""
+    end = time.perf_counter_ns() + round(warmup_s * 1e9)
+    k = 0
+    while k < warmup or time.perf_counter_ns() < end:
+        call(k)
+        k += 1
+    return k
+
+
 def time_cycles(
-    step: Callable[[int], Any], n_samples: int, warmup: int, cycles: int
+    step: Callable[[int], Any], n_samples: int, warmup: int, cycles: int,
+    warmup_s: float = WARMUP_S,
 ) -> np.ndarray:
     """Time ``step(k)`` for ``cycles`` calls after ``warmup`` untimed calls.
 
     Args:
         step: One control cycle on input sample ``k % n_samples``.
         n_samples: Length of the input sequence.
-        warmup: Untimed calls first.
+        warmup: Untimed calls first (at least; they go on until ``warmup_s`` has passed).
         cycles: Timed calls.
+        warmup_s: The least warm-up time [s].
 
     Returns:
         Per-call durations [ns], shape (cycles,).
     """
     clock = time.perf_counter_ns
-    k = 0
-    for _ in range(warmup):
-        step(k % n_samples)
-        k += 1
+    k = _warm(lambda k: step(k % n_samples), warmup, warmup_s)
     out = np.empty(cycles, dtype=np.int64)
     for i in range(cycles):
         s = k % n_samples
@@ -279,8 +298,10 @@ def time_cycles(
     return out
 
 
-def time_rows(law: Any, inputs: InputSequence, warmup: int, cycles: int) -> np.ndarray:
-    """Time ``law.update`` alone on the pre-split rows: ``cycles`` calls after ``warmup``.
+def time_rows(law: Any, inputs: InputSequence, warmup: int, cycles: int,
+              warmup_s: float = WARMUP_S) -> np.ndarray:
+    """Time ``law.update`` alone on the pre-split rows: ``cycles`` calls after ``warmup``
+    (at least; the warm-up goes on until ``warmup_s`` [s] has passed).
 
     The arguments are fetched before the first clock read, so the interval holds the call and
     one ``perf_counter_ns`` (as the C++ floor's holds ``law.update`` and one
@@ -293,10 +314,8 @@ def time_rows(law: Any, inputs: InputSequence, warmup: int, cycles: int) -> np.n
     n = len(q)
     update = law.update
     clock = time.perf_counter_ns
-    for k in range(warmup):
-        update(q[k % n], v[k % n], w[k % n], dt)
+    k = _warm(lambda k: update(q[k % n], v[k % n], w[k % n], dt), warmup, warmup_s)
     out = np.empty(cycles, dtype=np.int64)
-    k = warmup
     for i in range(cycles):
         s = k % n
         a, b, c = q[s], v[s], w[s]

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from bench.common import InputSequence, LawParams, Skipped
+from bench.common import WARMUP_S, InputSequence, LawParams, Skipped
 
 SOURCE = Path(__file__).with_name("cpp") / "law.cpp"
 DEFINES = [
@@ -194,11 +194,12 @@ class Prepared:
             self._config = cpath
         return self._config
 
-    def run(self, exe: Path, mode: str, warmup: int = 1000, cycles: int = 10000) -> dict:
+    def run(self, exe: Path, mode: str, warmup: int = 1000, cycles: int = 10000,
+            warmup_s: float = WARMUP_S) -> dict:
         """Run the binary on these files; arguments and result as :func:`run`."""
         args = [str(exe), str(self.config()), mode]
         if mode == "time":
-            args += [str(warmup), str(cycles)]
+            args += [str(warmup), str(cycles), str(round(warmup_s * 1e9))]
         proc = subprocess.run(args, capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"{exe.name} failed ({proc.returncode}): {proc.stderr.strip()}")

@@ -17,7 +17,9 @@ in interleaved blocks (ours, lean, ..., ours, ...) so that a noisy neighbour slo
 alike: 20 blocks of 1 000 cycles, the order rotated by one every block, so that a load that
 changes over seconds (a neighbour's test suite) falls on every implementation and no position in
 the round is favoured; the C++ floor runs as a subprocess once per block (with its own warm-up
-of 1 000 cycles, the process being new). The garbage collector is disabled while
+of 1 000 cycles, the process being new). Every block, the floor's too, warms up for at least
+``WARMUP_S`` (25 ms): a core that has idled runs the next milliseconds slower, and a warm-up
+counted in cycles alone warmed the fast implementations for a fraction of a millisecond. The garbage collector is disabled while
 timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
 ``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
 of any Python implementation built on the same calls. ``ours_qp_allocation`` is our cycle with
@@ -46,6 +48,7 @@ from bench.baselines import (
     mujoco_available,
 )
 from bench.common import (
+    WARMUP_S,
     InputSequence,
     Skipped,
     clock_overhead_ns,
@@ -206,7 +209,7 @@ def allocations_per_cycle(step: Callable[[int], Any], n_samples: int, cycles: in
 
 
 def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: bool,
-                alloc_cycles: int) -> dict[str, Any]:
+                alloc_cycles: int, warmup_s: float = WARMUP_S) -> dict[str, Any]:
     """Latency of every implementation on one robot.
 
     Args:
@@ -217,6 +220,8 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
         blocks: Interleaved blocks (the order rotated by one each block).
         allow_build: Build the C++ floor if it is not cached.
         alloc_cycles: Cycles for the tracemalloc measurement.
+        warmup_s: The least warm-up time of every block [s], the C++ floor's too
+            (:data:`bench.common.WARMUP_S`).
 
     Returns:
         The robot's section of the JSON report.
@@ -303,11 +308,12 @@ def bench_robot(name: str, cycles: int, warmup: int, blocks: int, allow_build: b
                 clocks["python"].append(clock_overhead_ns(1000))
                 for key in order[b % len(order):] + order[: b % len(order)]:
                     if key == "cpp_floor":
-                        out = cpp.run(exe, "time", CPP_WARMUP, per_block)
+                        out = cpp.run(exe, "time", CPP_WARMUP, per_block, warmup_s)
                         samples["cpp_floor"].append(out["ns"])
                         clocks["cpp"].append(float(out["clock_ns"]))
                     else:
-                        samples[key].append(time_rows(laws[key], inputs, warmup, per_block))
+                        samples[key].append(time_rows(laws[key], inputs, warmup, per_block,
+                                                      warmup_s))
 
     stats = {k: percentiles_us(np.concatenate(v)) for k, v in samples.items()}
     ours = stats["ours"]
@@ -367,14 +373,17 @@ def run(quick: bool = False, robots: tuple[str, ...] = ROBOTS) -> dict[str, Any]
     alloc_cycles = 200 if quick else 1000
     out: dict[str, Any] = {
         "config": {"cycles": cycles, "warmup_per_block": warmup, "blocks": blocks,
-                   "cpp_floor_warmup_per_block": CPP_WARMUP, "block_order": "rotated by one each block",
+                   "cpp_floor_warmup_per_block": CPP_WARMUP,
+                   "warmup_s_per_block": 0.0 if quick else WARMUP_S,
+                   "block_order": "rotated by one each block",
                    "dt_s": 1e-3, "gc": "disabled while timing", "quick": quick,
                    "clock": "time.perf_counter_ns / std::chrono::steady_clock",
                    "implementations": LABELS},
         "robots": {},
     }
     for name in robots:
-        out["robots"][name] = bench_robot(name, cycles, warmup, blocks, not quick, alloc_cycles)
+        out["robots"][name] = bench_robot(name, cycles, warmup, blocks, not quick, alloc_cycles,
+                                          0.0 if quick else WARMUP_S)
     return out
 
 

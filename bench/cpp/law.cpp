@@ -15,7 +15,8 @@
 //   tau = rnea(q, v, a_hat) + J^T F, clamped to +-tau_limit
 //
 // Usage: law <config.txt> <mode> where mode is "check" (run every input sample once from reset and
-// print every tau as JSON) or "time <warmup> <cycles>" (print per-cycle times in ns as JSON).
+// print every tau as JSON) or "time <warmup> <cycles> [<warmup_ns>]" (print per-cycle times in ns
+// as JSON; the warm-up runs at least <warmup> cycles and at least <warmup_ns> ns).
 // Config (whitespace separated): model_path nq nv m pose(0|1) rows[m] frame_id sensor_id
 // dt f_c max_dt Mo[m] Bo[m] Ko[m] Kp[m] Kv[m] Ki[m] int_clamp[m] tau_limit[nv] n_samples
 // then n_samples x (q[nq] v[nv] wrench[6]).
@@ -212,10 +213,13 @@ int main(int argc, char** argv) {
   } else if (mode == "time" && argc >= 5) {
     const long warmup = std::stol(argv[3]);
     const long cycles = std::stol(argv[4]);
+    const auto warm_for = std::chrono::nanoseconds(argc >= 6 ? std::stoll(argv[5]) : 0);
     std::vector<long long> ns(static_cast<size_t>(cycles));
     double sink = 0.0;
     long k = 0;
-    for (long i = 0; i < warmup; ++i, ++k) {
+    const auto warm_start = std::chrono::steady_clock::now();
+    for (long i = 0; i < warmup || std::chrono::steady_clock::now() - warm_start < warm_for;
+         ++i, ++k) {
       const size_t s = static_cast<size_t>(k % n_samples);
       sink += law.update(qs[s], vs[s], ws[s], i == 0 ? 0.0 : dt)[0];
     }
