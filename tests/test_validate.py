@@ -427,15 +427,74 @@ def test_the_posture_holds_the_null_space_against_the_gravity_error():
     drift = np.max(np.abs(trace.q - trace.q[0]))
     assert trace.finite and drift < battery.NULL_DRIFT_MAX_RAD
     # Without the stiffening, the same hold fails the check (the design's figure is the cause).
-    soft = dataclasses.replace(setup, posture_stiffness=setup.posture_stiffness
-                               / _posture_scale(setup.gain_rule))
+    soft = dataclasses.replace(setup, posture_stiffness=_posture_base(robot))
     arm.reset(robot.q_home)
     trace = battery.closed_loop(d.controller_for(robot, soft, "pid"), arm, battery.HOLD_S)
     assert np.max(np.abs(trace.q - trace.q[0])) > battery.NULL_DRIFT_MAX_RAD
 
 
-def _posture_scale(rule):
-    return float(rule.split("posture × ")[1].split(" ")[0])
+def _posture_base(robot):
+    d = importlib.import_module("controller.validation.design")
+    return d.posture_springs(robot, analysis.mass_matrix(robot.model, robot.model.createData(),
+                                                         robot.q_home))
+
+
+def _static_endpoint_stiffness(robot, setup, k_q):
+    """(J (Jᵀ K_o J + K_q)⁻¹ Jᵀ)⁻¹: the endpoint stiffness of the task springs and the
+    (unprojected) posture springs together, statically (no integral)."""
+    J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
+                      robot.frame_id)[setup.task.rows]
+    K_o = np.diag(setup.impedance.stiffness)
+    return np.linalg.inv(J @ np.linalg.solve(J.T @ K_o @ J + np.diag(k_q), J.T))
+
+
+@pytest.mark.parametrize("name", ["tiago_dual:hand_left_index_link", "alex_nub_hands:Head"])
+def test_the_posture_is_stiffened_only_on_the_joints_that_sag(name):
+    """One factor on every joint (13x on TIAGo's left arm, to hold its light wrist) made the
+    arm's static endpoint stiffness 16x the target and the PID's realised stiffness 12 % off it.
+    Per joint, the same null-space bound leaves the rest of the arm at its springs: the static
+    endpoint stiffness stays within 2.5x K_o, and below the one-factor design's."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm(name)
+    setup = d.design(robot)
+    base = _posture_base(robot)
+    s = setup.posture_stiffness / base
+    assert np.all(s >= 1.0 - 1e-12) and np.any(s <= 1.0 + 1e-12)
+    sag = d.null_space_deflection(robot, setup.task, setup.posture_stiffness)
+    assert np.max(np.abs(sag)) <= d.NULL_DEFLECTION_RAD * (1 + 1e-4)  # the rounds converge
+    f = setup.force_axis
+    k_joint = _static_endpoint_stiffness(robot, setup, setup.posture_stiffness)[f, f]
+    k_uniform = _static_endpoint_stiffness(robot, setup, s.max() * base)[f, f]
+    assert k_joint <= 2.5 * setup.impedance.stiffness[f] < k_uniform
+
+
+def test_a_joint_too_light_for_a_spring_of_its_own_gets_one_factor_on_every_joint(monkeypatch):
+    """Where the per-joint rounds need more than POSTURE_FACTOR_MAX on a joint, every joint gets
+    the one factor that holds the bound (Δq scales as 1/s: exactly NULL_DEFLECTION_RAD)."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("alex_nub_hands:Head")
+    task = d.design(robot).task
+    base = _posture_base(robot)
+    assert d.posture_stiffening(robot, task, base).max() > 2.0  # per joint: 13x
+    monkeypatch.setattr(d, "POSTURE_FACTOR_MAX", 2.0)
+    s = d.posture_stiffening(robot, task, base)
+    assert np.all(s == s[0]) and s[0] > 2.0
+    sag = d.null_space_deflection(robot, task, s * base)
+    assert np.max(np.abs(sag)) == pytest.approx(d.NULL_DEFLECTION_RAD, rel=1e-9)
+
+
+def test_the_force_step_stays_within_the_ratings():
+    """Alex's spine-and-neck chain: its target stiffness (32 kN/m, raised to the gravity floor)
+    times the nominal 5 cm asked a 1.6 kN push, 223 % of the spine's rating, and every mode
+    saturated and diverged on the battery's own push. The step is capped at STEP_LOAD_MAX of
+    the ratings, gravity and the hold disturbance included."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("alex_nub_hands:Head")
+    setup = d.design(robot)
+    load = battery.torque_feasibility(robot, setup)
+    assert load["loaded"] == pytest.approx(d.STEP_LOAD_MAX, rel=1e-9)
+    push = float(np.linalg.norm(setup.force))
+    assert push < setup.impedance.stiffness[setup.force_axis] * min(0.05, 0.1 * setup.reach)
 
 
 def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():

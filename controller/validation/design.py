@@ -124,6 +124,13 @@ FRICTION_MARGIN = 2.0
 #: about home where the stiffness is defined (UR5's URDF, 0.37 m of a 0.58 m reach at 1 Hz,
 #: ran into its workspace boundary at 0.25 m and read 48 % stiffer).
 STEP_REACH_FRACTION = 0.3
+#: The force step's static load at home (the plant's gravity, the unsensed hold disturbance and
+#: the step, against each joint's rating) stays within this fraction where the stiffness would
+#: ask for more: a stiff target (one raised to the gravity floor: 32 kN/m on alex's spine-and-
+#: neck chain) times the nominal displacement asked 1.6 kN, 223 % of the spine's rating, and the
+#: battery's runs saturated and diverged on the battery's own push. The friction floor of the
+#: step (FRICTION_MARGIN bands) is not cut: where it alone is infeasible the runs say so.
+STEP_LOAD_MAX = 0.8
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
@@ -141,8 +148,8 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
       up past saturation.
     * Null space of a redundant task (nv > task dim): ``K_q = M̂_ii (2π·0.2 Hz)²`` and
       ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home, K_q
-      scaled up where the null space would give way more than :data:`NULL_DEFLECTION_RAD` to
-      a 10 % gravity error (:func:`null_space_deflection`; docs/VALIDATION.md).
+      scaled up on each joint that would give way more than :data:`NULL_DEFLECTION_RAD` to
+      a 10 % gravity error (:func:`posture_stiffening`; docs/VALIDATION.md).
     """
     model = robot.model
     data = model.createData()
@@ -185,8 +192,10 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     force_row = pos_axes.index(force_axis_world)
     plant = nominal_plant if variant == "nominal" else plant_robot(robot, variant)
     band = friction_band(plant, robot.q_home, unit, task.rows)
-    force = unit * max(float(imp.stiffness[force_row]) * disp, FRICTION_MARGIN * band)
     hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
+    push = min(float(imp.stiffness[force_row]) * disp,
+               step_load_cap(robot, plant, unit, hold_disturbance))
+    force = unit * max(push, FRICTION_MARGIN * band)
     stroke = np.zeros(3)
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
@@ -200,13 +209,35 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     )
 
 
+def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray,
+                  hold_disturbance: np.ndarray) -> float:
+    """The largest push ``s`` [N] along ``unit`` whose static load at home,
+    ``g − Jᵀ (d + s u)`` (the plant's masses × PLANT_MASS_SCALE, as the battery's torque check),
+    stays within STEP_LOAD_MAX of every joint's rating; 0 where gravity and the hold disturbance
+    alone exceed it, ∞ where no joint bounds it."""
+    model = scale_link_masses(plant, PLANT_MASS_SCALE).model
+    q = robot.q_home
+    g = pin.computeGeneralizedGravity(model, model.createData(), q)
+    jt = _jacobian(robot.model, robot.model.createData(), q, robot.frame_id)[:3].T
+    a = g - jt @ hold_disturbance  # the load before the push ...
+    b = -jt @ unit  # ... and its rate per newton of push
+    cap = STEP_LOAD_MAX * np.asarray(robot.torque_limit, dtype=float)
+    if np.any(np.abs(a) > cap):
+        return 0.0
+    room = np.where(b > 0, (cap - a) / np.where(b > 0, b, 1.0),
+                    np.where(b < 0, (cap + a) / np.where(b < 0, -b, 1.0), np.inf))
+    return float(np.min(room))
+
+
 def search_gains(robot: Robot, task: TaskSpace, plant_model: pin.Model, reach: float,
                  k_friction: float = 0.0) -> tuple[Gains, TaskSpace]:
     """The gains :func:`design` takes, and the task they are for.
 
     The paper's values (halved) on the task that fits; then, for a pose, on the position task
     (orientation left to joint damping and posture); then inertias from the arm's own task
-    inertia, pose before position. The first stable one wins (:func:`pick`,
+    inertia, pose before position; a pose with the posture raised per joint, then with one
+    factor (:func:`posture_stiffening`: per joint, Talos's and Romeo's grippers found no stable
+    pose gains and lost their orientation). The first stable one wins (:func:`pick`,
     docs/VALIDATION.md). Every candidate's position stiffness is at least ``k_friction``; where
     no candidate is stable with it, the search runs again without it (stability first: the
     force step then moves further than STEP_REACH_FRACTION).
@@ -222,9 +253,12 @@ def search_gains(robot: Robot, task: TaskSpace, plant_model: pin.Model, reach: f
         for t, families in tries:
             hz = FALLBACK_POSTURE_HZ if (task.orientation and not t.orientation) else POSTURE_HZ
             floor = np.where(np.arange(t.dim) < t.n_position, k_floor, 0.0)
-            g = stable_gains(robot, t, plant_model, integral_limits(robot, t, reach), families,
-                             hz, stiffness_floor=floor)
-            results.append((g, (g, t)))
+            for per_joint in (True, False) if t.orientation else (True,):
+                g = stable_gains(robot, t, plant_model, integral_limits(robot, t, reach),
+                                 families, hz, stiffness_floor=floor, per_joint=per_joint)
+                results.append((g, (g, t)))
+                if g.stability.radius < STABLE_RADIUS:
+                    break
             if g.stability.radius < STABLE_RADIUS:
                 break
         if any(g.stability.stable for g, _ in results):
@@ -348,6 +382,54 @@ def null_space_deflection(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     return N @ z
 
 
+def posture_springs(robot: Robot, M: np.ndarray, posture_hz: float = POSTURE_HZ) -> np.ndarray:
+    """The posture springs before :func:`posture_stiffening`: ``M̂_ii (2π posture_hz)²``, at
+    least GRAVITY_STIFFNESS_MARGIN × the joint's own gravity stiffness (SO-101: 0.03 N·m/rad of
+    a plant 10 % heavier against a 2e-3 N·m/rad posture at 0.2 Hz drifts away at 0 Hz)."""
+    joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag(gravity_stiffness_magnitude(robot))
+    return np.maximum(np.diag(M) * (2.0 * math.pi * posture_hz) ** 2, joint_floor)
+
+
+#: Rounds of :func:`posture_stiffening` at most (TIAGo's arms come within 0.01 % of the bound
+#: in 40-100: the factors converge from below).
+POSTURE_ROUNDS = 100
+#: The largest per-joint factor of :func:`posture_stiffening` **[choice, fitted]**: between the
+#: per-joint designs that passed (up to 838×) and those that did not (2 130× and more: TIAGo's
+#: finger joints, xArm7's wrist) in the example-robot-data runs of 2026-12-21.
+POSTURE_FACTOR_MAX = 1000.0
+
+
+def posture_stiffening(robot: Robot, task: TaskSpace, k_q: np.ndarray,
+                       per_joint: bool = True) -> np.ndarray:
+    """Factors s_i ≥ 1 on the posture springs that hold the null space within
+    NULL_DEFLECTION_RAD of the gravity error (:func:`null_space_deflection`).
+
+    Per joint first: each round raises K_q,i by ``|Δq_i| / NULL_DEFLECTION_RAD`` on the joints
+    whose deflection exceeds it, until none does (or POSTURE_ROUNDS). Only the joints that sag
+    are stiffened: the posture is not projected out of the task, so a spring on a joint the task
+    moves adds to the endpoint stiffness the PID integral has to work off. One factor on every
+    joint stiffened TIAGo dual's left arm 13× to hold its light wrist, and the PID's stiffness
+    came out 12 % off K_o in the battery; per joint it passes (as do the arms of alex's sake
+    hand, G1's right hand, iCub's left arm, TIAGo's without a hand).
+
+    Where that needs more than POSTURE_FACTOR_MAX on a joint (a finger joint of TIAGo's hand,
+    2 100–6 800×; xArm7's wrist 2 800×), one factor on every joint, the least that holds the
+    bound (Δq scales as 1/s): per joint, those chains diverged or read 17–36 % off K_o.
+    ``per_joint=False`` asks for that one factor directly.
+    """
+    s = np.ones(robot.nv)
+    k_q = np.asarray(k_q, dtype=float)
+    for _ in range(POSTURE_ROUNDS if per_joint else 0):
+        sag = np.abs(null_space_deflection(robot, task, s * k_q))
+        if sag.max() <= NULL_DEFLECTION_RAD:
+            break
+        s *= np.maximum(1.0, sag / NULL_DEFLECTION_RAD)
+    if per_joint and s.max() <= POSTURE_FACTOR_MAX:
+        return s
+    sag0 = float(np.max(np.abs(null_space_deflection(robot, task, k_q))))
+    return np.full(robot.nv, max(1.0, sag0 / NULL_DEFLECTION_RAD))
+
+
 def _impedance(m_o: np.ndarray, hz: float, floor: np.ndarray) -> TargetImpedance:
     """M_o at ``hz`` and ζ :data:`IMPEDANCE_ZETA`, the stiffness raised to ``floor`` where it
     is below (that axis then rings faster, with the same ζ)."""
@@ -379,7 +461,7 @@ def _candidates(robot: Robot, task: TaskSpace, M: np.ndarray,  # noqa: ANN202 (g
 
 def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit: np.ndarray,
                  families: tuple[str, ...] = ("paper", "task"), posture_hz: float = POSTURE_HZ,
-                 stiffness_floor: np.ndarray | None = None) -> Gains:
+                 stiffness_floor: np.ndarray | None = None, per_joint: bool = True) -> Gains:
     """The first candidate gains whose linearised closed loop is stable in every mode.
 
     Candidates, in order (:func:`_candidates`): the paper's target inertia (2.0 kg, 0.05 kg·m²)
@@ -393,29 +475,31 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     ``plant`` with the 20 Hz lag, in the three modes; the least stable mode's figure is kept.
     Without a stable candidate, the least unstable one is returned with ``stability.stable``
     False. ``stiffness_floor`` (per task axis) raises every candidate's stiffness where it is
-    below (:func:`design`: the force step's friction floor), said in the rule.
+    below (:func:`design`: the force step's friction floor), said in the rule. ``per_joint``:
+    :func:`posture_stiffening`'s rule.
     """
     M = mass_matrix(robot.model, robot.model.createData(), robot.q_home)
     nv = robot.nv
     redundant = nv > task.dim
     tried: list[Gains] = []
     floor = gravity_stiffness_floor(robot, task, M)
-    # The posture term holds the null space against the same gravity error (SO-101: 0.03 N·m/rad
-    # of a plant 10 % heavier against a 2e-3 N·m/rad posture at 0.2 Hz drifts away at 0 Hz).
-    joint_floor = GRAVITY_STIFFNESS_MARGIN * np.diag(gravity_stiffness_magnitude(robot))
     base = np.zeros(task.dim) if stiffness_floor is None else np.asarray(stiffness_floor, float)
-    k_q = (np.maximum(np.diag(M) * (2.0 * math.pi * posture_hz) ** 2, joint_floor)
-           if redundant else np.zeros(nv))
-    # Stiffer where the null space would give way to the gravity-model error: every K_q × s,
-    # the damping at the posture's raised frequency (√s: same damping ratio).
-    stiffen = 1.0
-    if redundant:
-        sag = float(np.max(np.abs(null_space_deflection(robot, task, k_q))))
-        stiffen = max(1.0, sag / NULL_DEFLECTION_RAD)
+    k_q = posture_springs(robot, M, posture_hz) if redundant else np.zeros(nv)
+    # Stiffer where the null space would give way to the gravity-model error: K_q,i × s_i on
+    # the joints that sag, the damping at each one's raised frequency (√s_i: same damping ratio).
+    stiffen = posture_stiffening(robot, task, k_q, per_joint) if redundant else np.ones(nv)
     k_q = stiffen * k_q
-    posture_note = (f", posture × {stiffen:.3g} (the null space within {NULL_DEFLECTION_RAD} "
-                    f"rad of a {PLANT_MASS_SCALE - 1.0:.0%} gravity error)" if stiffen > 1.0
-                    else "")
+    raised = int(np.sum(stiffen > 1.0))
+    error = f"{PLANT_MASS_SCALE - 1.0:.0%} gravity error"
+    if not raised:
+        posture_note = ""
+    elif np.all(stiffen == stiffen[0]):
+        posture_note = (f", posture × {stiffen[0]:.3g} (the null space within "
+                        f"{NULL_DEFLECTION_RAD} rad of a {error})")
+    else:
+        posture_note = (f", posture × up to {stiffen.max():.3g} on {raised} of {nv} joints "
+                        f"(each joint's null-space sag within {NULL_DEFLECTION_RAD} rad of a "
+                        f"{error})")
     for rule, m_o, hz, damp_all, floored in _candidates(robot, task, M, families):
         imp = _impedance(m_o, hz, np.maximum(base, floor) if floored else base)
         if np.any(base > m_o * (2.0 * math.pi * hz) ** 2):
@@ -425,7 +509,7 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
                                        damping_ratio=COMPENSATOR_ZETA,
                                        integral_limit=integral_limit)
         rule += posture_note
-        damping_hz = max(DAMPING_HZ, posture_hz * math.sqrt(stiffen))
+        damping_hz = np.maximum(DAMPING_HZ, posture_hz * np.sqrt(stiffen))
         d_q = 2.0 * DAMPING_ZETA * (2.0 * math.pi * damping_hz) * np.diag(M)
         if not (redundant or damp_all):
             d_q = np.zeros(nv)
