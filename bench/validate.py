@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import fnmatch
+import functools
 import json
 import math
 import sys
@@ -128,9 +129,10 @@ def _progress(done: int, total: int, label: str, start: float, stream: Any) -> N
     stream.flush()
 
 
-def run_local(jobs: Sequence[ArmJob], workers: int | None = None, progress: bool = True
-              ) -> list[dict[str, Any]]:
-    """Every job on a local process pool (``workers=1``: in this process).
+def run_local(jobs: Sequence[ArmJob], workers: int | None = None, progress: bool = True,
+              design_only: bool = False) -> list[dict[str, Any]]:
+    """Every job on a local process pool (``workers=1``: in this process); ``design_only``:
+    each arm's design (``design_record``), no battery.
 
     Raises:
         bench.pool.PoolInterrupted: Ctrl-C: the workers are terminated; it carries the records
@@ -142,7 +144,8 @@ def run_local(jobs: Sequence[ArmJob], workers: int | None = None, progress: bool
         if progress:
             _progress(n_done, len(jobs), jobs[i].label, start, sys.stderr)
 
-    return run_pool(_safe_validate, jobs, workers, on_done=report)
+    fn = functools.partial(_safe_validate, design_only=True) if design_only else _safe_validate
+    return run_pool(fn, jobs, workers, on_done=report)
 
 
 def run_dask(jobs: Sequence[ArmJob], scheduler: Any, progress: bool = True) -> list[dict[str, Any]]:
@@ -312,8 +315,38 @@ def _jobs(args: argparse.Namespace) -> list[ArmJob]:
     return [ArmJob(robot=n, variant=v, seed=args.seed) for n in names for v in variants]
 
 
+def format_designs(results: Iterable[dict[str, Any]]) -> str:
+    """One line per arm of a ``--design-only`` run: name, status, task, design hash, gain rule
+    (or the refusal)."""
+    lines = [f"{'arm':<48} {'status':<9} {'task':<5} {'design hash':<16}  gain rule / reason"]
+    for r in results:
+        what = r.get("gain_rule") if r.get("status") == "designed" else r.get("reason")
+        lines.append(f"{r['name']:<48} {r.get('status', ''):<9} {r.get('task') or '—':<5} "
+                     f"{r.get('design_hash') or '—':<16}  {what}")
+    return "\n".join(lines)
+
+
+def _design_only(args: argparse.Namespace, jobs: list[ArmJob]) -> int:
+    """``--design-only``: every arm's design and hash, no battery (seconds for all 240)."""
+    if args.scheduler or args.markdown:
+        raise UsageError("--design-only runs here and writes --json only (no --scheduler, "
+                         "no --markdown)")
+    results = run_local(jobs, workers=args.jobs, progress=not args.quiet, design_only=True)
+    if not args.quiet:
+        sys.stderr.write("\n")
+    print(format_designs(results))
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"arms": [_jsonable(r) for r in results]}, indent=2))
+        print(f"wrote {path}")
+    return 0 if all(r.get("status") in ("designed", "refused") for r in results) else 1
+
+
 def main(args: argparse.Namespace) -> int:
     jobs = jobs_from_args(args)
+    if args.design_only:
+        return _design_only(args, jobs)
     if args.urdf:  # one file the user named: a bad URDF or frame is refused here (exit 2)
         for job in {j.urdf: j for j in jobs if j.urdf}.values():
             job.load()  # (--urdf-dir and --example-robot-data record each refusal instead)
@@ -397,4 +430,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="local worker processes (default: cores)")
     p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--design-only", action="store_true",
+                   help="each arm's design and its hash, no battery (an arm whose hash did not "
+                        "change between two versions validates the same: re-run the others "
+                        "with --match)")
     p.set_defaults(func=main)

@@ -328,6 +328,16 @@ def test_cli_writes_the_issue_json_schema(tiny_battery, tmp_path, capsys):
     assert arm["name"] == "double_pendulum" and arm["nv"] == 2 and arm["task_dim"] == 2
     out = capsys.readouterr().out
     assert "double_pendulum" in out and "sse PID mm" in out
+    # --design-only gives the same design hash without the battery, and refuses what it refuses.
+    designs = tmp_path / "d.json"
+    assert main(["validate", "--robot", "double_pendulum", "--robot", "ur5", "--design-only",
+                 "--jobs", "1", "--quiet", "--json", str(designs)]) == 0
+    got = {r["name"]: r for r in json.loads(designs.read_text())["arms"]}
+    assert got["double_pendulum"]["design_hash"] == arm["design_hash"]
+    assert got["ur5"]["status"] == "designed" and got["ur5"]["task"]
+    assert len(got["ur5"]["design_hash"]) == 16
+    assert got["ur5"]["design_hash"] != got["double_pendulum"]["design_hash"]
+    assert "ur5" in capsys.readouterr().out
     assert code == (0 if arm["passed"] else 1)
 
 
@@ -436,7 +446,7 @@ def test_the_posture_holds_the_null_space_against_the_gravity_error():
 def _posture_base(robot):
     d = importlib.import_module("controller.validation.design")
     return d.posture_springs(robot, analysis.mass_matrix(robot.model, robot.model.createData(),
-                                                         robot.q_home))
+                                                         robot.q_home), d.POSTURE_HZ)
 
 
 def _static_endpoint_stiffness(robot, setup, k_q):
@@ -476,7 +486,8 @@ def test_a_joint_too_light_for_a_spring_of_its_own_gets_one_factor_on_every_join
     task = d.design(robot).task
     base = _posture_base(robot)
     assert d.posture_stiffening(robot, task, base).max() > 2.0  # per joint: 13x
-    monkeypatch.setattr(d, "POSTURE_FACTOR_MAX", 2.0)
+    monkeypatch.setattr(importlib.import_module("controller.validation.posture"),
+                        "POSTURE_FACTOR_MAX", 2.0)
     s = d.posture_stiffening(robot, task, base)
     assert np.all(s == s[0]) and s[0] > 2.0
     sag = d.null_space_deflection(robot, task, s * base)

@@ -5,8 +5,10 @@
 for a run that fails: :func:`validate_arm_safe` also turns a load failure into a record).
 
 * :mod:`controller.validation.design`: gains, disturbances and the plant derived from the arm
-  (:func:`design`, :class:`Setup`, :func:`task_for`, :func:`plant_for`, :func:`friction_band`,
-  :func:`hold_direction`, :func:`singular_configuration`);
+  (:func:`design`, :class:`Setup`, :func:`design_hash`, :func:`task_for`, :func:`plant_for`,
+  :func:`friction_band`, :func:`hold_direction`, :func:`singular_configuration`);
+* :mod:`controller.validation.posture`: the null-space springs (:func:`posture_stiffening`,
+  :func:`null_space_deflection`);
 * :mod:`controller.validation.battery`: the closed-loop runs (:func:`closed_loop`, hold and
   force step, track, singular approach), the stability rule, :func:`validate_arm`,
   :func:`summarise`;
@@ -22,6 +24,7 @@ from controller.validation.battery import (
     Trace,
     approach_singular,
     closed_loop,
+    design_record,
     hold_and_force_step,
     summarise,
     track,
@@ -34,6 +37,7 @@ from controller.validation.design import (
     Setup,
     controller_for,
     design,
+    design_hash,
     friction_band,
     hold_direction,
     plant_for,
@@ -45,7 +49,8 @@ from controller.validation.design import (
 
 __all__ = [
     "ALL_ARMS", "CONTROL_DT", "MODES", "PHYSICS_DT", "VARIANT_ARMS", "ArmJob", "Setup", "Trace",
-    "all_jobs", "approach_singular", "closed_loop", "controller_for", "design", "friction_band",
+    "all_jobs", "approach_singular", "closed_loop", "controller_for", "design", "design_hash",
+    "design_record", "friction_band",
     "hold_and_force_step", "hold_direction", "plant_for", "plant_friction", "plant_robot",
     "singular_configuration", "summarise", "task_for", "track", "validate_arm",
     "validate_arm_safe",

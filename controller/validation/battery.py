@@ -47,6 +47,7 @@ from controller.validation.design import (
     Setup,
     controller_for,
     design,
+    design_hash,
     plant_for,
     plant_robot,
 )
@@ -644,6 +645,7 @@ def _record(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, A
         "diagnoses": diagnoses,
         "home_cond": home_cond,
         "torque": {k: v for k, v in (torque or {}).items() if not k.endswith("_text")},
+        "design_hash": design_hash(robot, setup),
         "design": {
             "inertia": setup.impedance.inertia.tolist(),
             "stiffness": setup.impedance.stiffness.tolist(),
@@ -746,10 +748,23 @@ def _failed_record(job: ArmJob, exc: BaseException | None, cause: str = "error",
             "passed": False, "failures": [line], "diagnoses": [{"cause": cause, "text": line}]}
 
 
-def _safe_validate(job: ArmJob) -> dict[str, Any]:
-    """:func:`validate_arm`, never raising: a URDF, frame or home the loader refuses (or a
-    ``job.refused`` found before) is ``refused`` with its one-line reason; an exception of the
-    design or of the battery's plumbing is a ``fail`` of cause ``error`` naming the arm."""
+def design_record(job: ArmJob, robot: Robot) -> dict[str, Any]:
+    """The design of one arm without its battery (``impedance validate --design-only``):
+    status ``designed``, :func:`~controller.validation.design.design_hash`, the task, the gain
+    rule, the design plant's closed-loop radius and the force step."""
+    setup = design(robot, job.variant)
+    return {**_identity(job, robot), "status": "designed", "passed": True, "failures": [],
+            "nv": robot.nv, "task": str(setup.task), "task_reason": setup.task_reason,
+            "design_hash": design_hash(robot, setup), "gain_rule": setup.gain_rule,
+            "closed_loop_radius": None if setup.stability is None else setup.stability.radius,
+            "force_n": float(np.linalg.norm(setup.force))}
+
+
+def _safe_validate(job: ArmJob, design_only: bool = False) -> dict[str, Any]:
+    """:func:`validate_arm` (``design_only``: :func:`design_record`), never raising: a URDF,
+    frame or home the loader refuses (or a ``job.refused`` found before) is ``refused`` with
+    its one-line reason; an exception of the design or of the battery's plumbing is a ``fail``
+    of cause ``error`` naming the arm."""
     if job.refused is not None:
         return _failed_record(job, None, "refused", job.refused, status="refused")
     try:
@@ -762,7 +777,7 @@ def _safe_validate(job: ArmJob) -> dict[str, Any]:
                 text = text[len(known) + 2:]
         return _failed_record(job, None, "refused", text, status="refused")
     try:
-        return validate_arm(job, robot)
+        return design_record(job, robot) if design_only else validate_arm(job, robot)
     except Exception as exc:  # a failure names the arm; the sweep goes on
         return _failed_record(job, exc)
 
