@@ -10,8 +10,9 @@ for a run that fails: :func:`validate_arm_safe` also turns a load failure into a
 * :mod:`controller.validation.posture`: the null-space springs (:func:`posture_stiffening`,
   :func:`null_space_deflection`);
 * :mod:`controller.validation.battery`: the closed-loop runs (:func:`closed_loop`, hold and
-  force step, track, singular approach), the stability rule, :func:`validate_arm`,
-  :func:`summarise`;
+  force step, track, singular approach), the stability rule, :func:`validate_arm`;
+* :mod:`controller.validation.verdict`: the checks on the runs, the causes of a failure and
+  the arm's record (:func:`summarise`);
 * :mod:`controller.validation.arms`: :class:`ArmJob` (one arm of a sweep), :func:`all_jobs`.
 
 Unlike the control law, this package depends on ``rt``'s simulated plants
