@@ -285,8 +285,12 @@ def equal_rate_p(a: int, b: int) -> float | None:
     n = a + b
     if n == 0:
         return None
-    pk = [math.comb(n, k) / 2.0 ** n for k in range(n + 1)]
-    return min(1.0, sum(q for q in pk if q <= pk[a] * (1 + 1e-9)))
+    # Binomial(n, 1/2) is symmetric: the outcomes no likelier than a are the two tails beyond
+    # min(a, b). Terms in logs (2**-n underflows, and 2.0**n overflows, past n = 1023).
+    log_half = n * math.log(0.5)
+    tail = math.fsum(math.exp(math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
+                              + log_half) for k in range(min(a, b) + 1))
+    return min(1.0, 2.0 * tail)
 
 
 def _ratio(ours: dict[str, Any], ct: dict[str, Any]) -> dict[str, Any] | None:

@@ -151,6 +151,9 @@ def test_equal_rate_p_is_the_two_sided_binomial_test() -> None:
     assert equal_rate_p(0, 5) == pytest.approx(2 / 32)  # 0 or 5 of 5, each 1/32
     assert equal_rate_p(10, 25) == pytest.approx(equal_rate_p(25, 10))
     assert equal_rate_p(10, 25) < 0.05 < equal_rate_p(12, 20)
+    # A noisy host's counts: thousands of late wake-ups (2.0 ** n overflowed past n = 1023).
+    assert equal_rate_p(606, 574) == pytest.approx(0.367, abs=0.01)
+    assert 0.0 <= equal_rate_p(2999, 855) < 1e-200
 
 
 def test_singularity_section_keeps_our_law_finite(quick_report: dict[str, Any]) -> None:
