@@ -43,7 +43,6 @@ from controller.validation.arms import ArmJob
 from controller.validation.design import (
     CONTROL_DT,
     FRICTION_MARGIN,
-    PLANT_MASS_SCALE,
     Setup,
     controller_for,
     design,
@@ -51,6 +50,7 @@ from controller.validation.design import (
     plant_for,
     plant_robot,
 )
+from controller.validation.plant import static_load
 from controller.validation.verdict import (  # noqa: F401 (re-exported: the battery's old names)
     CAUSES,
     HOME_COND_MIN,
@@ -70,7 +70,6 @@ from controller.validation.verdict import (  # noqa: F401 (re-exported: the batt
     _validity_failures,
     summarise,
 )
-from controller.variants import scale_link_masses
 from rt.sim import SimulatedArm
 
 _controller = controller_for
@@ -413,11 +412,8 @@ def torque_feasibility(robot: Robot, setup: Setup, variant: str = "nominal") -> 
     disturbance and the force step, ``g − Jᵀ (d + F)``). Returns the largest ratio of each, the
     joint that sets it and the sentence of the report.
     """
-    plant = scale_link_masses(plant_robot(robot, variant), PLANT_MASS_SCALE).model
-    q = robot.q_home
-    g = pin.computeGeneralizedGravity(plant, plant.createData(), q)
-    J = _jacobian(robot.model, robot.model.createData(), q, robot.frame_id)[:3]
-    loaded = g - J.T @ (setup.hold_disturbance + setup.force)
+    g, jt = static_load(robot, plant_robot(robot, variant))
+    loaded = g - jt @ (setup.hold_disturbance + setup.force)
     limit = np.asarray(robot.torque_limit, dtype=float)
     names = [robot.model.names[j] for j in range(1, robot.model.njoints)
              for _ in range(robot.model.nvs[j])]

@@ -44,6 +44,7 @@ from controller.validation.plant import (  # noqa: F401 (re-exported: the old ho
     plant_for,
     plant_friction,
     plant_robot,
+    static_load,
 )
 from controller.validation.posture import (  # noqa: F401 (re-exported: their old home)
     GRAVITY_STIFFNESS_MARGIN,
@@ -248,10 +249,7 @@ def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray,
     ``g − Jᵀ (d + s u)`` (the plant's masses × PLANT_MASS_SCALE, as the battery's torque check),
     stays within STEP_LOAD_MAX of every joint's rating; 0 where gravity and the hold disturbance
     alone exceed it, ∞ where no joint bounds it."""
-    model = scale_link_masses(plant, PLANT_MASS_SCALE).model
-    q = robot.q_home
-    g = pin.computeGeneralizedGravity(model, model.createData(), q)
-    jt = _jacobian(robot.model, robot.model.createData(), q, robot.frame_id)[:3].T
+    g, jt = static_load(robot, plant)
     a = g - jt @ hold_disturbance  # the load before the push ...
     b = -jt @ unit  # ... and its rate per newton of push
     cap = STEP_LOAD_MAX * np.asarray(robot.torque_limit, dtype=float)

@@ -90,6 +90,18 @@ def plant_robot(robot: Robot, variant: str = "nominal") -> Robot:
     return apply_variant(dataclasses.replace(robot, model=model), variant)
 
 
+def static_load(robot: Robot, plant: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """What an endpoint force costs the plant's joints at home: ``(g, Jᵀ)``, the plant's
+    gravity torque (link masses × PLANT_MASS_SCALE) [N·m] and the transposed position Jacobian
+    [N·m/N], so that a force F at the endpoint needs ``g − Jᵀ F``. The force step's cap
+    (:func:`controller.validation.design.step_load_cap`) and the battery's torque check
+    (:func:`controller.validation.battery.torque_feasibility`) both read it."""
+    model = scale_link_masses(plant, PLANT_MASS_SCALE).model
+    q = robot.q_home
+    g = pin.computeGeneralizedGravity(model, model.createData(), q)
+    return g, _jacobian(robot.model, robot.model.createData(), q, robot.frame_id)[:3].T
+
+
 def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray,
                   rows: tuple[int, ...] | None = None) -> float:
     """The endpoint force along ``unit`` that frees enough joints of ``plant`` at q [N].
