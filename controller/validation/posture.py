@@ -50,15 +50,25 @@ def null_space_deflection(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     0.07 N·m/rad, lets the arm's shoulder fall 0.08 rad that way and rolls 0.17 rad (0.10 and
     0.13 rad measured in the battery's hold). Analysis only (the SVD is not in the law).
     """
+    return _deflection(*_null_balance(robot, task), k_q, gravity_error)
+
+
+def _null_balance(robot: Robot, task: TaskSpace) -> tuple[np.ndarray, np.ndarray]:
+    """N, an orthonormal basis of null(J_task) at home (n × 0 where there is none), and ĝ(q_home):
+    what :func:`null_space_deflection` needs besides the springs."""
     model = robot.model
     data = model.createData()
     J = _jacobian(model, data, robot.q_home, robot.frame_id)[task.rows]
     _, sv, Vt = np.linalg.svd(J)
     rank = int(np.sum(sv > 1e-9 * max(float(sv[0]), 1e-300)))
-    N = Vt[rank:].T
+    return Vt[rank:].T, pin.computeGeneralizedGravity(model, data, robot.q_home)
+
+
+def _deflection(N: np.ndarray, g: np.ndarray, k_q: np.ndarray,
+                gravity_error: float = PLANT_MASS_SCALE - 1.0) -> np.ndarray:
+    """Δq = N z with ``Nᵀ (K_q N z − gravity_error ĝ) = 0`` (:func:`null_space_deflection`)."""
     if N.shape[1] == 0:
-        return np.zeros(robot.nv)
-    g = pin.computeGeneralizedGravity(model, data, robot.q_home)
+        return np.zeros(N.shape[0])
     z = np.linalg.lstsq(N.T @ (np.asarray(k_q, float)[:, None] * N), N.T @ (gravity_error * g),
                         rcond=None)[0]
     return N @ z
@@ -99,14 +109,16 @@ def posture_stiffening(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     bound (Δq scales as 1/s): per joint, those chains diverged or read 17–36 % off K_o.
     ``per_joint=False`` asks for that one factor directly.
     """
-    s = np.ones(robot.nv)
+    N, g = _null_balance(robot, task)  # the same for every round: only the springs change
     k_q = np.asarray(k_q, dtype=float)
-    for _ in range(POSTURE_ROUNDS if per_joint else 0):
-        sag = np.abs(null_space_deflection(robot, task, s * k_q))
-        if sag.max() <= NULL_DEFLECTION_RAD:
-            break
-        s *= np.maximum(1.0, sag / NULL_DEFLECTION_RAD)
-    if per_joint and s.max() <= POSTURE_FACTOR_MAX:
-        return s
-    sag0 = float(np.max(np.abs(null_space_deflection(robot, task, k_q))))
-    return np.full(robot.nv, max(1.0, sag0 / NULL_DEFLECTION_RAD))
+    sag0 = np.abs(_deflection(N, g, k_q))
+    if per_joint:
+        s, sag = np.ones(robot.nv), sag0
+        for _ in range(POSTURE_ROUNDS):
+            if sag.max() <= NULL_DEFLECTION_RAD:
+                break
+            s *= np.maximum(1.0, sag / NULL_DEFLECTION_RAD)
+            sag = np.abs(_deflection(N, g, s * k_q))
+        if s.max() <= POSTURE_FACTOR_MAX:
+            return s
+    return np.full(robot.nv, max(1.0, float(sag0.max()) / NULL_DEFLECTION_RAD))
