@@ -17,7 +17,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -331,16 +331,25 @@ def _design_only(args: argparse.Namespace, jobs: list[ArmJob]) -> int:
     if args.scheduler or args.markdown:
         raise UsageError("--design-only runs here and writes --json only (no --scheduler, "
                          "no --markdown)")
-    results = run_local(jobs, workers=args.jobs, progress=not args.quiet, design_only=True)
+    try:
+        results = run_local(jobs, workers=args.jobs, progress=not args.quiet, design_only=True)
+    except PoolInterrupted as stop:
+        print(f"\nInterrupted: {len(stop.done)} of {len(jobs)} arms designed (no JSON written)")
+        return 130
     if not args.quiet:
         sys.stderr.write("\n")
     print(format_designs(results))
-    if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"arms": [_jsonable(r) for r in results]}, indent=2))
-        print(f"wrote {path}")
+    _write(args.json, lambda: json.dumps({"arms": [_jsonable(r) for r in results]}, indent=2))
     return 0 if all(r.get("status") in ("designed", "refused") for r in results) else 1
+
+
+def _write(target: str | None, text: Callable[[], str]) -> None:
+    """Write ``text()`` to ``target`` (its folders made) and say so; nothing without one."""
+    if target:
+        path = Path(target)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text())
+        print(f"wrote {path}")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -378,13 +387,8 @@ def main(args: argparse.Namespace) -> int:
     n_pass = sum(r["passed"] for r in results)
     n_ref = sum(r.get("status") == "refused" for r in results)
     print(f"{n_pass}/{len(results)} arms passed" + (f", {n_ref} refused" if n_ref else ""))
-    for target, text in ((args.json, lambda: json.dumps(to_json(results), indent=2)),
-                         (args.markdown, lambda: format_markdown(results) + "\n")):
-        if target:
-            path = Path(target)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text())
-            print(f"wrote {path}")
+    _write(args.json, lambda: json.dumps(to_json(results), indent=2))
+    _write(args.markdown, lambda: format_markdown(results) + "\n")
     return 0 if not failures else 1
 
 
