@@ -225,7 +225,13 @@ def test_an_arm_without_brakes_is_held_where_it_was_after_a_fault():
     assert np.ptp(z[-500:]) < 1e-4, np.ptp(z[-500:])
 
 
-def test_a_replayed_sequence_runs_the_cycle_as_update_does():
+@pytest.mark.parametrize("busy_wait_s", [0.0, 4e-4])
+def test_a_replayed_sequence_runs_the_cycle_as_update_does(busy_wait_s):
+    """Sleeping to each deadline, or with a busy-wait tail of 0.4 ms of the 1 ms period: every
+    recorded wake-up is at or after its deadline (neither the sleep nor the spin returns early)
+    and the torques are update's on the measured periods — the tail changes when the cycle
+    runs, not what it computes. (How much closer to the deadline it wakes is a figure of
+    `impedance bench jitter`, not an assert on a shared machine.)"""
     robot, ctrl = _controller()
     rng = np.random.default_rng(4)
     n = 300
@@ -233,9 +239,13 @@ def test_a_replayed_sequence_runs_the_cycle_as_update_does():
     v = rng.normal(0.0, 0.05, (n, robot.nv))
     w = rng.normal(0.0, 2.0, (n, 6))
     ctrl.reset(q[0], v[0])
-    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0)
+    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0,
+                      busy_wait_s=busy_wait_s)
+    assert loop.busy_wait_s == busy_wait_s
     res = loop.run(max_cycles=n)
     assert res.cycles == n and not res.faults
+    rec = loop.records_i[:n]
+    assert np.all(rec[:, R_WAKE] >= rec[:, R_DEADLINE])
     # The same sequence through update with the measured periods gives the same torques.
     _, twin = _controller()
     twin.reset(q[0], v[0])
@@ -341,32 +351,6 @@ def test_the_native_monitors_latch_as_the_python_ones(fault, reason):
     res = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]),
                      max_consecutive_misses=0).run(max_cycles=600)
     assert not res.faults or fault == "glitch" and res.faults[0].reason.value != reason
-
-
-def test_a_busy_wait_tail_changes_when_the_cycle_runs_not_what_it_computes():
-    """With a busy-wait tail of 0.4 ms of a 1 ms period, every recorded wake-up is at or after
-    its deadline (the spin never returns early) and the torques are update's on the measured
-    periods. (How much closer to the deadline it wakes is a figure of `impedance bench
-    jitter`, not an assert on a shared machine.)"""
-    robot, ctrl = _controller()
-    rng = np.random.default_rng(5)
-    n = 200
-    q = robot.q_home + rng.normal(0.0, 0.01, (n, robot.nq))
-    v = rng.normal(0.0, 0.05, (n, robot.nv))
-    w = rng.normal(0.0, 2.0, (n, 6))
-    ctrl.reset(q[0], v[0])
-    loop = NativeLoop(ctrl, 1e-3, replay=np.hstack([q, v, w]), max_consecutive_misses=0,
-                      busy_wait_s=4e-4)
-    assert loop.busy_wait_s == 4e-4
-    res = loop.run(max_cycles=n)
-    assert res.cycles == n and not res.faults
-    rec = loop.records_i[:n]
-    assert np.all(rec[:, R_WAKE] >= rec[:, R_DEADLINE])
-    _, twin = _controller()
-    twin.reset(q[0], v[0])
-    for k in range(n):
-        tau = twin.update(q[k], v[k], w[k], float(loop.periods[k]))
-        np.testing.assert_allclose(loop.tau[k], tau, rtol=0, atol=1e-12)
 
 
 def test_bad_settings_are_refused():
