@@ -36,8 +36,9 @@ import numpy as np
 from bench.common import Skipped, make_controller, make_inputs, percentiles_us
 
 PERIODS_S = (1e-3, 2.5e-4)
-#: Segments per period and tool: the tools take turns (cyclictest, ours, native, then rotated),
-#: so that a disturbance lasting seconds on the shared host falls on all of them alike.
+#: Segments per period and tool: the tools take turns (cyclictest, ours, the two native loops,
+#: then rotated), so that a disturbance of a fraction of a second on the shared host falls on
+#: all of them alike.
 SEGMENTS = 40
 #: The busy-wait tail of ``native_loop_busy_wait``, as a fraction of the period (a fifth of a
 #: core spent spinning).

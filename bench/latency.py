@@ -19,8 +19,8 @@ changes over seconds (a neighbour's test suite) falls on every implementation an
 the round is favoured; the C++ floor runs as a subprocess once per block (with its own warm-up
 of 1 000 cycles, the process being new). Every block, the floor's too, warms up for at least
 ``WARMUP_S`` (25 ms): a core that has idled runs the next milliseconds slower, and a warm-up
-counted in cycles alone warmed the fast implementations for a fraction of a millisecond. The garbage collector is disabled while
-timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
+counted in cycles alone warmed the fast implementations for a fraction of a millisecond. The
+garbage collector is disabled while timing, as the rt loop does. Allocations per cycle are measured separately with ``tracemalloc``.
 ``python_pin_calls`` times only the Pinocchio calls of our cycle from Python (no law): the floor
 of any Python implementation built on the same calls. ``ours_qp_allocation`` is our cycle with
 the proxsuite QP torque allocation on (issue 6) under limits tight enough that about half the
@@ -371,10 +371,11 @@ def run(quick: bool = False, robots: tuple[str, ...] = ROBOTS) -> dict[str, Any]
     warmup = 200
     blocks = 4 if quick else 20
     alloc_cycles = 200 if quick else 1000
+    warmup_s = 0.0 if quick else WARMUP_S
     out: dict[str, Any] = {
         "config": {"cycles": cycles, "warmup_per_block": warmup, "blocks": blocks,
                    "cpp_floor_warmup_per_block": CPP_WARMUP,
-                   "warmup_s_per_block": 0.0 if quick else WARMUP_S,
+                   "warmup_s_per_block": warmup_s,
                    "block_order": "rotated by one each block",
                    "dt_s": 1e-3, "gc": "disabled while timing", "quick": quick,
                    "clock": "time.perf_counter_ns / std::chrono::steady_clock",
@@ -383,7 +384,7 @@ def run(quick: bool = False, robots: tuple[str, ...] = ROBOTS) -> dict[str, Any]
     }
     for name in robots:
         out["robots"][name] = bench_robot(name, cycles, warmup, blocks, not quick, alloc_cycles,
-                                          0.0 if quick else WARMUP_S)
+                                          warmup_s)
     return out
 
 
