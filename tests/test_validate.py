@@ -376,10 +376,14 @@ def test_user_urdf_path_with_frame_is_validated_like_a_registered_arm():
     assert dataclasses.replace(job, variant="payload_5kg").label == "artra2+payload_5kg"
 
 
-def _erd_arm(label):
+def _erd_job(label):
     from controller.validation.discover import example_robot_data_jobs
 
-    return next(j for j in example_robot_data_jobs() if j.label == label).load()
+    return next(j for j in example_robot_data_jobs() if j.label == label)
+
+
+def _erd_arm(label):
+    return _erd_job(label).load()
 
 
 def test_the_force_step_stays_within_a_third_of_the_reach_where_friction_sizes_it():
@@ -502,10 +506,15 @@ def test_the_force_step_stays_within_the_ratings():
     d = importlib.import_module("controller.validation.design")
     robot = _erd_arm("alex_nub_hands:Head")
     setup = d.design(robot)
-    load = battery.torque_feasibility(robot, setup)
-    assert load["loaded"] == pytest.approx(d.STEP_LOAD_MAX, rel=1e-9)
     push = float(np.linalg.norm(setup.force))
-    assert push < setup.impedance.stiffness[setup.force_axis] * min(0.05, 0.1 * setup.reach)
+    unit = setup.force / push
+    plant = d.plant_robot(robot)
+    cap = d.step_load_cap(robot, plant, unit, setup.hold_disturbance)
+    assert setup.impedance.stiffness[setup.force_axis] * min(0.05, 0.1 * setup.reach) > cap
+    assert push <= cap * (1 + 1e-9)
+    assert battery.torque_feasibility(robot, setup)["loaded"] <= d.STEP_LOAD_MAX * (1 + 1e-9)
+    at_cap = dataclasses.replace(setup, force=unit * cap)  # the cap is where the load reaches it
+    assert battery.torque_feasibility(robot, at_cap)["loaded"] == pytest.approx(d.STEP_LOAD_MAX)
 
 
 def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():
@@ -525,3 +534,49 @@ def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():
         assert lim[r] == pytest.approx(np.min(robot.torque_limit[moved] / np.abs(J[r, moved])))
     assert np.all(lim[:setup.task.n_position] > 5 * np.linalg.norm(setup.hold_disturbance))
     assert np.all(lim[:setup.task.n_position] > np.min(robot.torque_limit) / setup.reach)
+
+
+def test_the_force_step_pushes_the_way_the_hold_disturbance_does():
+    """Talos's head is pushed up by its gravity-model error: a downward step undid the 4 N hold
+    disturbance, friction turned round, and the head moved 1.6 mm where its static stiffness
+    predicts 20 mm. The step now adds to the disturbance, on the plant variants too (a lighter
+    plant is pushed the other way)."""
+    d = importlib.import_module("controller.validation.design")
+    for robot, variant in ((_erd_arm("talos_reduced:rgbd_depth_optical_frame"), "nominal"),
+                           (load_robot("artra3"), "mass_minus20"),
+                           (load_robot("artra3"), "nominal")):
+        setup = d.design(robot, variant)
+        f, h = setup.force, setup.hold_disturbance
+        assert np.linalg.norm(h) > 0.0
+        np.testing.assert_allclose(f / np.linalg.norm(f), h / np.linalg.norm(h), atol=1e-12)
+    assert d.design(_erd_arm("talos_reduced:rgbd_depth_optical_frame")).force[2] > 0.0
+
+
+def test_the_force_step_stays_within_the_travel_the_chain_has_along_it():
+    """Talos's head camera rises 36 mm at most with its x and y held (head_1 at its lower limit;
+    scipy's bounded least squares misses 40 mm by 3 mm): the step asked 51 mm and the PID read
+    52 % off K_o. The travel is measured both ways and the step keeps to half of it."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("talos_reduced:rgbd_depth_optical_frame")
+    up = d.axis_reach(robot, (0, 1, 2), np.array([0.0, 0.0, 1.0]), 0.1)
+    down = d.axis_reach(robot, (0, 1, 2), np.array([0.0, 0.0, -1.0]), 0.1)
+    assert 0.03 <= up < 0.04 and down < 0.1
+    setup = d.design(robot)
+    step = np.linalg.norm(setup.force) / setup.impedance.stiffness[setup.force_axis]
+    assert step <= d.AXIS_REACH_USE * min(up, down) * (1 + 1e-9)
+    # an arm with room keeps the paper's step; a URDF range of [0, 0] is no range at all
+    assert d.axis_reach(load_robot("ur5"), (0, 1, 2), np.array([0.0, 0.0, -1.0]), 0.1) == 0.1
+    assert d.axis_reach(_erd_arm("double_pendulum"), (1,), np.array([0.0, 1.0, 0.0]), 0.05) == 0.05
+
+
+def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_hold():
+    """UR10 (joint-limited URDF), conventional: the posture springs hold the elbow back, the
+    task pulls the wrist over to another equilibrium, 2.4 rad in 2.5 s, and the joint-speed
+    envelope is still rising when the 1 s hold ends. Held 3 s longer, the same run rests."""
+    d = importlib.import_module("controller.validation.design")
+    job = _erd_job("ur10_joint_limited_robot")
+    robot = job.load()
+    setup = d.design(robot)
+    r = battery.approach_singular(robot, setup, job, "conventional")
+    assert r["growing_at_hold_end"] == "joint-speed envelope growing"
+    assert r["stable"] and r["settle_s"] == battery.SINGULAR_SETTLE_S

@@ -10,9 +10,10 @@ perturbations of :mod:`controller.variants`. The fixed battery, each run in the 
 1. **hold** a pose for ``HOLD_S`` under the model error plus an unsensed constant endpoint
    force d of two friction bands (:func:`~controller.validation.design.friction_band`): the
    steady-state error ``‖X − X_d‖`` (mean over the last 0.5 s);
-2. **force step**: a constant *sensed* force ``F`` (world −z, or the task's last position axis) at
-   the endpoint, at least two friction bands; the realised stiffness ``|F| / |Δx|`` along the
-   force (quasi-static: after ``FORCE_S``) is compared with ``K_o`` on that axis;
+2. **force step**: a constant *sensed* force ``F`` at the endpoint along world ±z (or the task's
+   last position axis), the way d pushes, at least two friction bands; the realised stiffness
+   ``|F| / |Δx|`` along the force (quasi-static: after ``FORCE_S``) is compared with ``K_o``
+   on that axis;
 3. **track** a slow trajectory (a raised-cosine stroke of a few cm at 0.25 Hz, then a rest at
    its end point): RMS ``‖X − X_d‖`` over the stroke;
 4. **approach a singular pose**: the target follows the forward kinematics of a joint path from
@@ -86,6 +87,11 @@ FORCE_S = 10.0
 TRACK_S = 4.0
 TRACK_REST_S = 1.5
 SINGULAR_S = 3.0
+#: A singular approach whose envelope still grows when its 1 s hold ends is run again with the
+#: hold this much longer **[choice: 3× the hold]**, and judged on that: growth over one second
+#: does not tell a divergence from a transient (UR10's conventional run snaps its wrist over to
+#: another equilibrium of the posture springs in 2.5 s, then rests).
+SINGULAR_SETTLE_S = 3.0
 #: Steady-state windows [s].
 WINDOW_S = 0.5
 
@@ -374,7 +380,20 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
         unstable_reason=why,
         final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
         saturation=float(np.mean(tr.saturated)),
+        settle_s=0.0,
     )
+    if not ok and why.endswith("envelope growing"):
+        # The same run (same plant, same noise) with a longer hold, judged on its end.
+        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+        arm.reset(robot.q_home)
+        longer = closed_loop(_controller(robot, setup, mode), arm,
+                             SINGULAR_S + SINGULAR_SETTLE_S, hook)
+        ok, why_longer = (_stable(longer, 1, growth_start=k_hold) if longer.finite
+                          else (False, "non-finite state or torque"))
+        out.update(stable=ok, settle_s=SINGULAR_SETTLE_S,
+                   unstable_reason=(f"{why_longer} (also {SINGULAR_SETTLE_S:g} s later)"
+                                    if not ok else ""),
+                   growing_at_hold_end=why)
     return out
 
 

@@ -39,6 +39,7 @@ from controller.validation.plant import (  # noqa: F401 (re-exported: the old ho
     PLANT_MASS_SCALE,
     PLANTS,
     URDF_FRICTION_SCALE,
+    axis_reach,
     friction_band,
     hold_direction,
     plant_for,
@@ -71,7 +72,8 @@ class Setup:
         joint_damping: Null-space damping D [N·m·s/rad] (0 for non-redundant tasks).
         posture_stiffness: Null-space posture stiffness K_q [N·m/rad] (0 for non-redundant).
         reach: Distance from the first joint to the endpoint at home [m].
-        force: Sensed force of the force step, world axes [N]: sized for 5 cm at K_o (at most
+        force: Sensed force of the force step, world axes [N]: along ``hold_disturbance``
+            (world ±z, or ± the task's last position axis), sized for 5 cm at K_o (at most
             10 % of the reach), and at least FRICTION_MARGIN friction bands.
         force_axis: Task row of the force step.
         hold_disturbance: Unsensed constant endpoint force during the hold and the force step,
@@ -158,6 +160,11 @@ FRICTION_MARGIN = 2.0
 #: about home where the stiffness is defined (UR5's URDF, 0.37 m of a 0.58 m reach at 1 Hz,
 #: ran into its workspace boundary at 0.25 m and read 48 % stiffer).
 STEP_REACH_FRACTION = 0.3
+#: ... and by at most this fraction **[choice]** of how far the chain can move along the force
+#: with its other position axes held (:func:`axis_reach`): the reach from the first joint says
+#: nothing about a head whose camera rises 37 mm at most (Talos: the step asked 51 mm, and the
+#: PID read 52 % off K_o at the end of the chain's travel).
+AXIS_REACH_USE = 0.5
 #: The force step's static load at home (the plant's gravity, the unsensed hold disturbance and
 #: the step, against each joint's rating) stays within this fraction where the stiffness would
 #: ask for more: a stiff target (one raised to the gravity floor: 32 kN/m on alex's spine-and-
@@ -205,12 +212,15 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
     unit = np.zeros(3)
     unit[force_axis_world] = -1.0
-    disp = min(0.05, 0.1 * reach)  # expected displacement under the force step [m]
+    # How far the chain can go along the force axis, either way (the sign is the plant's).
+    travel = min(axis_reach(robot, pos_axes, sign * unit, 2.0 * STEP_REACH_FRACTION * reach)
+                 for sign in (1.0, -1.0))
+    disp = min(0.05, 0.1 * reach, AXIS_REACH_USE * travel)  # expected under the force step [m]
     # The force step is FRICTION_MARGIN friction bands at least: the position stiffness keeps
-    # its displacement within STEP_REACH_FRACTION of the reach.
+    # its displacement within STEP_REACH_FRACTION of the reach and AXIS_REACH_USE of the travel.
     nominal_plant = plant_robot(robot)
     k_friction = (FRICTION_MARGIN * friction_band(nominal_plant, q, unit, task.rows)
-                  / (STEP_REACH_FRACTION * reach))
+                  / max(min(STEP_REACH_FRACTION * reach, AXIS_REACH_USE * travel), 1e-6))
     gains, chosen = search_gains(robot, task, design_plant_model(robot, armature), reach,
                                  k_friction)
     if chosen is not task:
@@ -226,7 +236,14 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     force_row = pos_axes.index(force_axis_world)
     plant = nominal_plant if variant == "nominal" else plant_robot(robot, variant)
     band = friction_band(plant, robot.q_home, unit, task.rows)
-    hold_disturbance = hold_direction(robot, plant, unit) * FRICTION_MARGIN * band
+    # The force step pushes the way the hold disturbance does: after the hold, friction already
+    # acts against that direction, so the step moves the arm by |F| / K. Against it, friction
+    # first has to turn round (two bands of hysteresis): Talos's head moved 1.6 mm where its
+    # static stiffness predicts 20 mm under a step that undid the 4 N hold disturbance. Without
+    # friction there is no hold disturbance, and the step keeps pushing down.
+    if band > 0.0:
+        unit = hold_direction(robot, plant, unit)
+    hold_disturbance = unit * FRICTION_MARGIN * band
     push = min(float(imp.stiffness[force_row]) * disp,
                step_load_cap(robot, plant, unit, hold_disturbance))
     force = unit * max(push, FRICTION_MARGIN * band)

@@ -150,6 +150,95 @@ def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray,
     return every
 
 
+#: :func:`axis_reach`: the continuation's step (the limit over this many steps, at least 1 mm)
+#: and the position error [m] at which a step counts as reached.
+AXIS_REACH_STEPS = 50
+AXIS_REACH_TOL_M = 1e-4
+
+
+def axis_reach(robot: Robot, axes: tuple[int, ...], unit: np.ndarray, limit: float) -> float:
+    """How far [m] the endpoint can move from home along ``unit`` (world) with its other
+    position ``axes`` held, within the joint limits: at most ``limit``.
+
+    A continuation from home in steps of ``limit / AXIS_REACH_STEPS``, each solved by damped
+    least squares on the position rows (the joints at a limit they push against left out), and
+    ended where a step's error stays above AXIS_REACH_TOL_M. Analysis only (no inverse
+    kinematics runs in the law): the force step must not ask for a displacement the chain
+    cannot make — Talos's head camera rises 37 mm at most with its x and y held (head_1 at its
+    lower limit), where the force step asked for 51 mm and the PID read 52 % off K_o.
+    """
+    model = robot.model
+    data = model.createData()
+    fid = robot.frame_id
+    rows = list(axes)
+    lo, hi = _limits_by_dof(model)
+    q = robot.q_home.copy()
+    pin.framesForwardKinematics(model, data, q)
+    p0 = data.oMf[fid].translation.copy()
+    h = max(limit / AXIS_REACH_STEPS, 1e-3)
+    s = 0.0
+    while s < limit:
+        s_next = min(s + h, limit)
+        target = (p0 + s_next * np.asarray(unit, dtype=float))[rows]
+        err = math.inf
+        for _ in range(30):
+            J = _jacobian(model, data, q, fid)[rows]  # also updates data.oMf
+            e = target - data.oMf[fid].translation[rows]
+            err = float(np.linalg.norm(e))
+            if err < 0.1 * AXIS_REACH_TOL_M:
+                break
+            x = _dof_positions(model, q)
+            dq = _dls(J, e)
+            blocked = ((x <= lo + 1e-9) & (dq < 0)) | ((x >= hi - 1e-9) & (dq > 0))
+            if blocked.any():
+                dq = _dls(J * ~blocked, e)
+            q = pin.integrate(model, q, dq)
+            q = _clip_to_limits(model, q, lo, hi)
+        if err > AXIS_REACH_TOL_M:
+            return s
+        s = s_next
+    return s
+
+
+def _dls(J: np.ndarray, e: np.ndarray, damping: float = 1e-3) -> np.ndarray:
+    """The damped least-squares step ``Jᵀ (J Jᵀ + λ² I)⁻¹ e``."""
+    return J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(len(e)), e)
+
+
+def _limits_by_dof(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
+    """Position limits per velocity coordinate (nv,): those of one-coordinate joints (nq = nv
+    = 1) whose URDF gives a range, ±inf for the others (continuous and multi-DOF joints; the
+    double pendulum's ``lower = upper = 0``)."""
+    lo, hi = np.full(model.nv, -np.inf), np.full(model.nv, np.inf)
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if (joint.nq == 1 and joint.nv == 1
+                and model.upperPositionLimit[joint.idx_q] > model.lowerPositionLimit[joint.idx_q]):
+            lo[joint.idx_v] = model.lowerPositionLimit[joint.idx_q]
+            hi[joint.idx_v] = model.upperPositionLimit[joint.idx_q]
+    return lo, hi
+
+
+def _dof_positions(model: pin.Model, q: np.ndarray) -> np.ndarray:
+    """q of the one-coordinate joints per velocity coordinate (nv,), 0 for the others."""
+    x = np.zeros(model.nv)
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.nq == 1 and joint.nv == 1:
+            x[joint.idx_v] = q[joint.idx_q]
+    return x
+
+
+def _clip_to_limits(model: pin.Model, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """q with each one-coordinate joint clipped into its limits."""
+    q = q.copy()
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        if joint.nq == 1 and joint.nv == 1:
+            q[joint.idx_q] = min(max(q[joint.idx_q], lo[joint.idx_v]), hi[joint.idx_v])
+    return q
+
+
 def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:
     """``±unit``: the sign along which an endpoint force adds to the gravity-model error at home.
 
