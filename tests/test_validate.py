@@ -239,6 +239,32 @@ def test_a_check_that_cannot_move_the_arm_is_a_battery_failure_not_a_pass():
         assert f"ur3: battery: force step ({mode}) moved the endpoint 0.000 mm" in text
 
 
+def test_the_hold_expects_the_endpoint_to_move_in_metres_not_in_radians():
+    """A pose task's compliance answers a force with a displacement and a rotation; the
+    validity check counted both in one norm, and iCub's right gripper was expected to move
+    105 mm (29 mm of them displacement) and called friction-stuck at 20 mm."""
+    from controller.analysis import static_stiffness
+
+    robot = _erd_arm("icub:r_gripper")
+    setup = val.design(robot)
+    assert setup.task.orientation
+    C = np.linalg.pinv(static_stiffness(robot, setup.task, setup.impedance.stiffness,
+                                        setup.posture_stiffness))
+    d_vec = np.zeros(setup.task.dim)
+    d_vec[:3] = setup.hold_disturbance
+    moved = float(np.linalg.norm((C @ d_vec)[:3]))
+    assert np.linalg.norm(C @ d_vec) > 2.0 * moved  # the rotation would dominate the figure
+    hold = {"stable": True, "sse_m": 0.5 * moved, "stiffness_error_pct": 0.5,
+            "peak_tau_ratio": 0.1, "saturation": 0.0, "null_drift_rad": 0.0,
+            "displacement_m": 1.0}
+    runs = {m: {"hold_force": dict(hold), "track": {"stable": True, "rms_m": 1e-4,
+                                                     "peak_tau_ratio": 0.1, "saturation": 0.0},
+                "singular": {"stable": True, "peak_tau_ratio": 0.1, "saturation": 0.0,
+                             "cond_end": 1e-3}} for m in val.MODES}
+    rec = val.summarise(_erd_job("icub:r_gripper"), robot, setup, runs, 0.0)
+    assert not any(dg["cause"] == "friction_stuck" for dg in rec["diagnoses"])
+
+
 # --- stability: bounded, finite, not diverging (not "settled") ------------------------------
 
 def _trace(err, v):

@@ -192,10 +192,13 @@ def _validity_failures(robot: Robot, setup: Setup, runs: dict[str, dict[str, Any
     compliance = np.linalg.pinv(static_stiffness(robot, setup.task, setup.impedance.stiffness,
                                                  setup.posture_stiffness))
     rows = setup.task.position_axes
+    n_pos = len(rows)
     d_vec = np.zeros(setup.task.dim)
-    d_vec[:len(rows)] = setup.hold_disturbance[list(rows)]
+    d_vec[:n_pos] = setup.hold_disturbance[list(rows)]
     d = float(np.linalg.norm(setup.hold_disturbance))
-    d_expected = float(np.linalg.norm(compliance @ d_vec))
+    # The endpoint's displacement [m]: the position rows only (a pose task's rotation under d
+    # is in rad; counted as metres it made iCub's right gripper expect 105 mm instead of 29).
+    d_expected = float(np.linalg.norm((compliance @ d_vec)[:n_pos]))
     sse_conv = conv["hold_force"]["sse_m"]
     if ok["conventional"]["hold_force"] and not sse_conv >= MOVE_FRACTION * d_expected:
         fail("friction_stuck",
