@@ -606,3 +606,46 @@ def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_h
     r = battery.approach_singular(robot, setup, job, "conventional")
     assert r["growing_at_hold_end"] == "joint-speed envelope growing"
     assert r["stable"] and r["settle_s"] == battery.SINGULAR_SETTLE_S
+
+
+def test_friction_at_rest_is_the_coulomb_equilibrium_of_the_springs():
+    """plant._rest_with_friction: a joint whose load stays within its friction does not move,
+    the others rest where spring, load and sliding friction balance (checked on random springs
+    by those conditions, not by a second solver)."""
+    from controller.validation.plant import _rest_with_friction
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        A = rng.normal(size=(6, 6))
+        K = A @ A.T + 0.5 * np.eye(6)
+        b = 3.0 * rng.normal(size=6)
+        c = np.abs(rng.normal(size=6))
+        x = _rest_with_friction(K, b, c)
+        r = b - K @ x  # what friction has to hold
+        moving = np.abs(x) > 1e-9
+        np.testing.assert_allclose(r[moving], c[moving] * np.sign(x[moving]), atol=1e-7)
+        assert np.all(np.abs(r[~moving]) <= c[~moving] + 1e-7)
+
+
+def test_where_two_friction_bands_overload_a_joint_the_band_is_where_friction_lets_go():
+    """PR2's right arm: its pose task's band was 18.4 N, set by the upper-arm roll (1 cm of lever
+    for a vertical force, 0.18 N·m of friction); two of them loaded the wrist to 137 % of its
+    rating and the stiffness was raised to 192 N/m to keep the step short. Under 0.76 N friction
+    holds back half of conventional's displacement, and that is the band now."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("pr2:r_gripper_l_finger_tip_frame")
+    setup = d.design(robot)
+    plant = d.plant_robot(robot)
+    unit = setup.force / np.linalg.norm(setup.force)
+    assert d.friction_band(plant, robot.q_home, unit, setup.task.rows) > 15.0
+    assert setup.friction_band < 1.0
+    assert setup.friction_band == pytest.approx(d.sliding_band(
+        plant, robot.q_home, unit, setup.task.rows, setup.impedance.stiffness,
+        setup.posture_stiffness), rel=1e-6)
+    assert battery.torque_feasibility(robot, setup)["loaded"] <= d.STEP_LOAD_MAX
+    # where two bands are within the ratings, the band is friction_band's, as before
+    for name in ("ur5", "artra3"):
+        arm = load_robot(name)
+        s = d.design(arm)
+        u = s.force / np.linalg.norm(s.force)
+        assert s.friction_band == d.friction_band(d.plant_robot(arm), arm.q_home, u, s.task.rows)

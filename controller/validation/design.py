@@ -45,6 +45,7 @@ from controller.validation.plant import (  # noqa: F401 (re-exported: the old ho
     plant_for,
     plant_friction,
     plant_robot,
+    sliding_band,
     static_load,
 )
 from controller.validation.posture import (  # noqa: F401 (re-exported: their old home)
@@ -82,7 +83,7 @@ class Setup:
             check moves the arm whatever its friction (SPEC §2: e_ss = d / K_o conventional,
             d / (K_o + K_p) PD, 0 PID).
         friction_band: The plant's friction band at the endpoint along the force direction [N]
-            (:func:`friction_band`).
+            (:func:`battery_band`).
         stroke: Trajectory stroke, world axes [m].
         q_singular: The singular configuration approached.
         armature: The plant's reflected rotor inertia [kg·m²], (nv,).
@@ -219,10 +220,15 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     # The force step is FRICTION_MARGIN friction bands at least: the position stiffness keeps
     # its displacement within STEP_REACH_FRACTION of the reach and AXIS_REACH_USE of the travel.
     nominal_plant = plant_robot(robot)
-    k_friction = (FRICTION_MARGIN * friction_band(nominal_plant, q, unit, task.rows)
-                  / max(min(STEP_REACH_FRACTION * reach, AXIS_REACH_USE * travel), 1e-6))
-    gains, chosen = search_gains(robot, task, design_plant_model(robot, armature), reach,
-                                 k_friction)
+    span = max(min(STEP_REACH_FRACTION * reach, AXIS_REACH_USE * travel), 1e-6)
+    plant_model = design_plant_model(robot, armature)
+    band = friction_band(nominal_plant, q, unit, task.rows)
+    gains, chosen = search_gains(robot, task, plant_model, reach, FRICTION_MARGIN * band / span)
+    sliding = battery_band(robot, nominal_plant, unit, chosen.rows, gains.impedance.stiffness,
+                           gains.posture)
+    if sliding < band:  # the stiffness was raised for a band the battery will not push
+        gains, chosen = search_gains(robot, task, plant_model, reach,
+                                     FRICTION_MARGIN * sliding / span)
     if chosen is not task:
         task_reason += ("; no stable gains hold the pose with the paper's target inertia: "
                         "position xyz (orientation left to the null-space terms)")
@@ -235,7 +241,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     pos_axes = task.position_axes
     force_row = pos_axes.index(force_axis_world)
     plant = nominal_plant if variant == "nominal" else plant_robot(robot, variant)
-    band = friction_band(plant, robot.q_home, unit, task.rows)
+    band = battery_band(robot, plant, unit, task.rows, imp.stiffness, k_q)
     # The force step pushes the way the hold disturbance does: after the hold, friction already
     # acts against that direction, so the step moves the arm by |F| / K. Against it, friction
     # first has to turn round (two bands of hysteresis): Talos's head moved 1.6 mm where its
@@ -258,6 +264,23 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
         q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
         gain_rule=gains.rule, stability=gains.stability, task_reason=task_reason,
     )
+
+
+def battery_band(robot: Robot, plant: Robot, unit: np.ndarray, rows: tuple[int, ...],
+                 stiffness: np.ndarray, posture_stiffness: np.ndarray) -> float:
+    """The friction band the battery's disturbances are sized from [N]: :func:`friction_band`;
+    where FRICTION_MARGIN of those bands, held and stepped (:func:`step_load_cap`), would load
+    a joint past STEP_LOAD_MAX of its rating, the smaller :func:`sliding_band` of the
+    conventional law with these gains (PR2's right arm: 18.4 N, the wrist loaded to 137 %,
+    against 0.76 N under which friction holds back half of the displacement)."""
+    band = friction_band(plant, robot.q_home, unit, rows)
+    if band <= 0.0:
+        return band
+    pushed = hold_direction(robot, plant, unit)
+    if step_load_cap(robot, plant, pushed, pushed * FRICTION_MARGIN * band) >= FRICTION_MARGIN * band:
+        return band
+    return min(band, sliding_band(plant, robot.q_home, pushed, rows, stiffness,
+                                  posture_stiffness))
 
 
 def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray,

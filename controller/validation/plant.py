@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
+import proxsuite
 
 from controller import Robot
 from controller.analysis import _jacobian
@@ -148,6 +149,68 @@ def friction_band(plant: Robot, q: np.ndarray, unit: np.ndarray,
         if sv.size >= dim and sv[dim - 1] >= BAND_MOBILITY * whole[dim - 1]:
             return min(float(b[order[n - 1]]), every)
     return every
+
+
+#: :func:`sliding_band`: the endpoint force at which friction holds back at most this fraction
+#: **[choice]** of the conventional law's static displacement along it.
+SLIDING_HELD_BACK = 0.5
+
+
+def sliding_band(plant: Robot, q: np.ndarray, unit: np.ndarray, rows: tuple[int, ...],
+                 stiffness: np.ndarray, posture_stiffness: np.ndarray) -> float:
+    """The endpoint force along ``unit`` [N] under which the plant's friction holds back at most
+    SLIDING_HELD_BACK of the conventional law's static displacement.
+
+    At rest the conventional law is a set of springs, ``K = Jᵀ K_o J + K_q`` on the task
+    ``rows`` (:func:`controller.analysis.static_stiffness`). Loaded from rest by an endpoint
+    force f, a joint slides only where its share of the load beats its Coulomb friction c_i;
+    the arm comes to rest at ``argmin ½ Δqᵀ K Δq − (Jᵀ f)ᵀ Δq + Σ c_i |Δq_i|`` (a QP, solved
+    with proxsuite; without friction Δq = K⁻¹ Jᵀ f). The part of the frictionless displacement
+    along ``unit`` it reaches grows with |f|: bisection on |f|. Unlike :func:`friction_band`
+    it asks nothing of a joint the force hardly loads: PR2's upper-arm roll, 1 cm of lever
+    and 0.18 N·m of friction, set its pose task's band at 18 N (the wrist then loaded to 137 %
+    of its rating by two bands); friction holds back half of the displacement at 0.76 N.
+    """
+    model = plant.model
+    J6 = _jacobian(model, model.createData(), q, plant.frame_id)
+    c = np.array(model.friction, dtype=float)
+    if not np.any(c > 0.0):
+        return 0.0
+    Jt = J6[list(rows)]
+    K = Jt.T @ (np.asarray(stiffness, dtype=float)[:, None] * Jt) + np.diag(posture_stiffness)
+    lever = np.asarray(unit, dtype=float) @ J6[:3]
+    free_along = float(lever @ np.linalg.lstsq(K, lever, rcond=None)[0])  # per newton
+    if free_along <= 0.0:
+        return 0.0
+
+    def held(f: float) -> float:
+        return 1.0 - float(lever @ _rest_with_friction(K, f * lever, c)) / (f * free_along)
+
+    hi = float(np.max(c)) / max(float(np.max(np.abs(lever))), 1e-12)  # every joint's breakaway
+    lo = 0.0
+    for _ in range(60):  # friction is bounded: held(f) -> 0 as f grows
+        if held(hi) <= SLIDING_HELD_BACK:
+            break
+        lo, hi = hi, 2.0 * hi
+    for _ in range(40):  # to 1e-12 of the bracket
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if held(mid) > SLIDING_HELD_BACK else (lo, mid)
+    return hi
+
+
+def _rest_with_friction(K: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``argmin ½ xᵀ K x − bᵀ x + Σ c_i |x_i|`` as a QP in (x, t), ``|x| ≤ t`` (proxsuite)."""
+    n = len(b)
+    H = np.zeros((2 * n, 2 * n))
+    H[:n, :n] = 0.5 * (K + K.T)
+    eye = np.eye(n)
+    C = np.block([[eye, -eye], [-eye, -eye]])
+    qp = proxsuite.proxqp.dense.QP(2 * n, 0, 2 * n)
+    qp.settings.eps_abs = 1e-12
+    qp.settings.verbose = False
+    qp.init(H, np.concatenate([-b, c]), None, None, C, np.full(2 * n, -1e30), np.zeros(2 * n))
+    qp.solve()
+    return np.array(qp.results.x[:n])
 
 
 #: :func:`axis_reach`: the continuation's step (the limit over this many steps, at least 1 mm)
