@@ -595,6 +595,30 @@ def test_the_force_step_stays_within_the_travel_the_chain_has_along_it():
     assert d.axis_reach(_erd_arm("double_pendulum"), (1,), np.array([0.0, 1.0, 0.0]), 0.05) == 0.05
 
 
+def test_noise_on_a_slow_response_is_not_read_as_growth():
+    """TIAGo pro's left arm: a bounded 3 s oscillation of the PID hold rose over its last three
+    windows inside the envelope it had already reached, and conventional's sag under the force
+    step (time constant ~12 s) had one noisy rise no smaller than the one before; both were
+    called diverging. A divergence that leaves its envelope, noisy or not, still is."""
+    w = int(round(val.WINDOW_S / val.CONTROL_DT))
+
+    def windows(peaks_mm):  # an envelope with these maxima per window (the runs' figures)
+        return np.repeat(1e-3 * np.asarray(peaks_mm), w)
+
+    hold = windows([3.25, 2.65, 3.51, 3.30, 1.87, 1.44, 2.36, 3.60])
+    assert val._stable(_trace(hold, np.full(hold.size, 0.05)))[0]
+    force = windows([33.46, 8.00, 9.90, 14.72, 19.66, 24.51, 28.35, 30.41, 32.17, 33.75, 35.23,
+                     36.71, 38.10, 39.48, 40.69, 42.17, 43.20, 44.52, 45.47, 46.62])
+    assert val._stable(_trace(force, np.full(force.size, 0.05)))[0]
+    rng = np.random.default_rng(0)
+    t10 = np.arange(10000) * val.CONTROL_DT
+    diverging = 1e-3 * np.exp(t10 / 2.0) + 3e-4 * rng.standard_normal(t10.size)
+    ok, why = val._stable(_trace(np.abs(diverging), np.full_like(t10, 0.05)))
+    assert not ok and why == "error envelope growing"
+    after_a_transient = np.where(t10 < 0.5, 0.03, 1e-3 * np.exp(t10 / 2.5))
+    assert not val._stable(_trace(after_a_transient, np.full_like(t10, 0.05)))[0]
+
+
 def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_hold():
     """UR10 (joint-limited URDF), conventional: the posture springs hold the elbow back, the
     task pulls the wrist over to another equilibrium, 2.4 rad in 2.5 s, and the joint-speed

@@ -168,21 +168,47 @@ def closed_loop(
     return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite)
 
 
-def _growing(envelope: np.ndarray, window: int, floor: float) -> bool:
-    """Sustained growth of a non-negative signal over its last three ``window``-cycle windows.
+#: :func:`_growing` fits the trend of the rises over up to this many windows of the phase.
+GROWTH_TREND_WINDOWS = 6
 
-    With E1, E2, E3 the maxima over those windows: E1 < E2 < E3, the last rise no smaller than
-    the one before (growth that does not slow down: exponential divergence, or a drift at
-    constant speed), and the last rise above ``floor``. A converging response (a slow sag
-    towards d / K_o, a decaying oscillation) rises less and less and is not growing; a bounded
-    limit cycle does not rise at all.
+
+def _growing(envelope: np.ndarray, window: int, floor: float) -> bool:
+    """Sustained growth of a non-negative signal at the end of a phase, in ``window``-cycle windows.
+
+    With E1, E2, E3 the maxima over the last three windows: E1 < E2 < E3, the last rise above
+    ``floor`` and no smaller than the one before (growth that does not slow down: exponential
+    divergence, or a drift at constant speed). Two more conditions, so that noise on a slow
+    response is not read as growth:
+
+    - E3 is above everything before the last three windows (the phase's first window, its
+      transient, left out) by more than ``floor``: a bounded oscillation slower than three
+      windows rises for a while without leaving its envelope (TIAGo pro's PID hold, 1.4 →
+      2.4 → 3.6 mm in a hold that had reached 3.5 mm);
+    - where the last GROWTH_TREND_WINDOWS windows rise every time, the rises fitted as
+      ``r0 ρᵏ`` do not shrink (ρ ≥ 1): one noisy rise no longer turns a converging sag
+      (TIAGo pro's conventional force step: rises 1.48, 1.39, 1.38, 1.21, 1.48, 1.03 mm) into
+      a divergence.
+
+    A converging response (a slow sag towards d / K_o, a decaying oscillation) rises less and
+    less and is not growing; a bounded limit cycle does not rise at all.
     """
     n = len(envelope)
     if window < 1 or n < 3 * window:
         return False
-    e1, e2, e3 = (float(np.max(envelope[n - (3 - i) * window: n - (2 - i) * window]))
-                  for i in range(3))
-    return e3 - e2 > floor and e2 - e1 > 0.0 and e3 - e2 >= (e2 - e1) * (1.0 - 1e-9)
+    k = min(n // window, GROWTH_TREND_WINDOWS)
+    peaks = np.array([float(np.max(envelope[n - (k - i) * window: n - (k - i - 1) * window]))
+                      for i in range(k)])
+    e1, e2, e3 = peaks[-3:]
+    if not (e3 - e2 > floor and e2 - e1 > 0.0 and e3 - e2 >= (e2 - e1) * (1.0 - 1e-9)):
+        return False
+    earlier = envelope[window: n - 3 * window]
+    if earlier.size and not e3 > float(np.max(earlier)) + floor:
+        return False
+    rises = np.diff(peaks)
+    if len(rises) >= 3 and np.all(rises > 0.0):
+        rho = math.exp(float(np.polyfit(np.arange(len(rises)), np.log(rises), 1)[0]))
+        return rho >= 1.0 - 1e-9
+    return True
 
 
 def _stable(tr: Trace, start: int = 0, stop: int | None = None,
