@@ -630,6 +630,23 @@ def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_h
     r = battery.approach_singular(robot, setup, job, "conventional")
     assert r["growing_at_hold_end"] == "joint-speed envelope growing"
     assert r["stable"] and r["settle_s"] == battery.SINGULAR_SETTLE_S
+    # ... past wrist 2's ±π: the plant has no joint stops; the record says so, as a note
+    assert r["range_excess_joint"] == "wrist_2_joint" and r["range_excess"] > 0.9
+    from controller.validation.verdict import range_notes
+
+    note, = range_notes({"conventional": {"singular": r}})
+    assert note.startswith("singular (conventional) took wrist_2_joint 1.")
+
+
+def test_a_run_within_the_joint_ranges_has_no_range_excess():
+    robot = load_robot("ur5")
+    lo, hi = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
+    inside = np.linspace(0.5 * lo, 0.5 * hi, 7)
+    assert battery.range_excess(robot, inside) == {"range_excess": 0.0, "range_excess_joint": ""}
+    out = inside.copy()
+    out[3, 2] = hi[2] + 0.25
+    assert battery.range_excess(robot, out) == {
+        "range_excess": pytest.approx(0.25), "range_excess_joint": robot.model.names[3]}
 
 
 def test_friction_at_rest_is_the_coulomb_equilibrium_of_the_springs():

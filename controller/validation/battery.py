@@ -168,6 +168,29 @@ def closed_loop(
     return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite)
 
 
+def range_excess(robot: Robot, qs: np.ndarray) -> dict[str, Any]:
+    """How far a run's joints went beyond their URDF range: ``range_excess`` [rad or m], the
+    largest over the run and the one-coordinate joints that have a range, and
+    ``range_excess_joint``. The simulated arms have no joint stops, so a run can do what the
+    real arm could not (UR10 joint-limited's conventional singular approach turns wrist 2 to
+    4.15 rad, past its ±π)."""
+    model = robot.model
+    joints = [model.joints[j] for j in range(1, model.njoints)]
+    ranged = [(j, jm) for j, jm in enumerate(joints, start=1)
+              if jm.nq == 1 and jm.nv == 1
+              and model.upperPositionLimit[jm.idx_q] > model.lowerPositionLimit[jm.idx_q]]
+    if not ranged or len(qs) == 0:
+        return {"range_excess": 0.0, "range_excess_joint": ""}
+    iq = [jm.idx_q for _, jm in ranged]
+    q = np.asarray(qs)[:, iq]
+    over = np.maximum(q - model.upperPositionLimit[iq], model.lowerPositionLimit[iq] - q)
+    worst = np.max(over, axis=0)
+    k = int(np.argmax(worst))
+    if worst[k] <= 0.0:
+        return {"range_excess": 0.0, "range_excess_joint": ""}
+    return {"range_excess": float(worst[k]), "range_excess_joint": model.names[ranged[k][0]]}
+
+
 #: :func:`_growing` fits the trend of the rises over up to this many windows of the phase.
 GROWTH_TREND_WINDOWS = 6
 
@@ -302,6 +325,7 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
         peak_tau_ratio=float(np.max(tr.tau_ratio)),
         saturation=float(np.mean(tr.saturated)),
         null_drift_rad=drift,
+        **range_excess(robot, tr.q),
     )
     return out
 
@@ -354,6 +378,7 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
         "rms_m": float(np.sqrt(np.mean(e**2))),
         "peak_tau_ratio": float(np.max(tr.tau_ratio)),
         "saturation": float(np.mean(tr.saturated)),
+        **range_excess(robot, tr.q),
     }
 
 
@@ -407,6 +432,7 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
         final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
         saturation=float(np.mean(tr.saturated)),
         settle_s=0.0,
+        **range_excess(robot, tr.q),
     )
     if not ok and why.endswith("envelope growing"):
         # The same run (same plant, same noise) with a longer hold, judged on its end.
@@ -416,7 +442,7 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
                              SINGULAR_S + SINGULAR_SETTLE_S, hook)
         ok, why_longer = (_stable(longer, 1, growth_start=k_hold) if longer.finite
                           else (False, "non-finite state or torque"))
-        out.update(stable=ok, settle_s=SINGULAR_SETTLE_S,
+        out.update(stable=ok, settle_s=SINGULAR_SETTLE_S, **range_excess(robot, longer.q),
                    unstable_reason=(f"{why_longer} (also {SINGULAR_SETTLE_S:g} s later)"
                                     if not ok else ""),
                    growing_at_hold_end=why)

@@ -42,6 +42,9 @@ CAUSES = ("torque_infeasible", "plant_unstable", "error", "diverged", "singular"
 #: that of the arm's kinematics, not of the law).
 HOME_COND_MIN = 0.02
 
+#: A run's excursion beyond a joint's URDF range [rad or m] noted in the record (not judged).
+RANGE_NOTE_MIN = 1e-3
+
 #: Static torque at home, as a fraction of the rating, above which the arm is not run (gravity of
 #: the plant alone) or a saturation is blamed on the load (gravity and the battery's forces).
 TORQUE_FEASIBLE_MAX = 1.0
@@ -123,7 +126,18 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
              f"null space (pid) drifted {drift:.3f} rad while holding "
              f"(limit {NULL_DRIFT_MAX_RAD})")
     peak = max(m["peak_tau_ratio"] for r in runs.values() for m in r.values())
-    return _record(job, robot, setup, runs, diagnoses, stable, home_cond, peak, torque, wall_s)
+    rec = _record(job, robot, setup, runs, diagnoses, stable, home_cond, peak, torque, wall_s)
+    rec["notes"] += range_notes(runs)
+    return rec
+
+
+def range_notes(runs: dict[str, dict[str, Any]]) -> list[str]:
+    """One note per run that left a joint's URDF range by more than RANGE_NOTE_MIN (a figure
+    of the record, not a failure: the simulated arm has no joint stops)."""
+    return [f"{test} ({mode}) took {m['range_excess_joint']} {m['range_excess']:.3g} beyond its "
+            "URDF range (the simulated arm has no joint stops)"
+            for mode, r in runs.items() for test, m in r.items()
+            if m.get("range_excess", 0.0) > RANGE_NOTE_MIN]
 
 def _record(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, Any]],
             diagnoses: list[dict[str, str]], stable: bool, home_cond: float, peak: float,
