@@ -538,6 +538,11 @@ def test_the_force_step_stays_within_the_ratings():
     cap = d.step_load_cap(robot, plant, unit, setup.hold_disturbance)
     assert setup.impedance.stiffness[setup.force_axis] * min(0.05, 0.1 * setup.reach) > cap
     assert push <= cap * (1 + 1e-9)
+    travel = min(d.axis_reach(robot, setup.task.position_axes, s * unit,
+                              2 * d.STEP_REACH_FRACTION * setup.reach) for s in (1, -1))
+    wanted = setup.impedance.stiffness[setup.force_axis] * min(
+        0.05, 0.1 * setup.reach, d.AXIS_REACH_USE * travel)
+    assert push == pytest.approx(max(min(wanted, cap), d.FRICTION_MARGIN * setup.friction_band))
     assert battery.torque_feasibility(robot, setup)["loaded"] <= d.STEP_LOAD_MAX * (1 + 1e-9)
     at_cap = dataclasses.replace(setup, force=unit * cap)  # the cap is where the load reaches it
     assert battery.torque_feasibility(robot, at_cap)["loaded"] == pytest.approx(d.STEP_LOAD_MAX)
@@ -617,6 +622,9 @@ def test_noise_on_a_slow_response_is_not_read_as_growth():
     assert not ok and why == "error envelope growing"
     after_a_transient = np.where(t10 < 0.5, 0.03, 1e-3 * np.exp(t10 / 2.5))
     assert not val._stable(_trace(after_a_transient, np.full_like(t10, 0.05)))[0]
+    # a steady divergence still under an earlier overshoot (30 mm for 1 s; 12 mm at the end)
+    under_an_overshoot = np.where(t10 < 1.0, 0.03, 1e-3 * np.exp(t10 / 4.0))
+    assert not val._stable(_trace(under_an_overshoot, np.full_like(t10, 0.05)))[0]
 
 
 def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_hold():
@@ -684,6 +692,8 @@ def test_where_two_friction_bands_overload_a_joint_the_band_is_where_friction_le
         plant, robot.q_home, unit, setup.task.rows, setup.impedance.stiffness,
         setup.posture_stiffness), rel=1e-6)
     assert battery.torque_feasibility(robot, setup)["loaded"] <= d.STEP_LOAD_MAX
+    # ... and the stiffness is no longer raised for the 18.4 N band (it was 192 N/m)
+    assert setup.impedance.stiffness[setup.force_axis] < 100.0
     # where two bands are within the ratings, the band is friction_band's, as before
     for name in ("ur5", "artra3"):
         arm = load_robot(name)

@@ -8,7 +8,7 @@ perturbations of :mod:`controller.variants`. The fixed battery, each run in the 
 (conventional, PD, PID):
 
 1. **hold** a pose for ``HOLD_S`` under the model error plus an unsensed constant endpoint
-   force d of two friction bands (:func:`~controller.validation.design.friction_band`): the
+   force d of two friction bands (:func:`~controller.validation.design.battery_band`): the
    steady-state error ``‖X − X_d‖`` (mean over the last 0.5 s);
 2. **force step**: a constant *sensed* force ``F`` at the endpoint along world ±z (or the task's
    last position axis), the way d pushes, at least two friction bands; the realised stiffness
@@ -51,7 +51,7 @@ from controller.validation.design import (
     plant_for,
     plant_robot,
 )
-from controller.validation.plant import static_load
+from controller.validation.plant import ranged_joints, static_load
 from controller.validation.verdict import (  # noqa: F401 (re-exported: the battery's old names)
     CAUSES,
     HOME_COND_MIN,
@@ -175,20 +175,15 @@ def range_excess(robot: Robot, qs: np.ndarray) -> dict[str, Any]:
     real arm could not (UR10 joint-limited's conventional singular approach turns wrist 2 to
     4.15 rad, past its ±π)."""
     model = robot.model
-    joints = [model.joints[j] for j in range(1, model.njoints)]
-    ranged = [(j, jm) for j, jm in enumerate(joints, start=1)
-              if jm.nq == 1 and jm.nv == 1
-              and model.upperPositionLimit[jm.idx_q] > model.lowerPositionLimit[jm.idx_q]]
-    if not ranged or len(qs) == 0:
+    ranged = ranged_joints(model)
+    if ranged.iq.size == 0 or len(qs) == 0:
         return {"range_excess": 0.0, "range_excess_joint": ""}
-    iq = [jm.idx_q for _, jm in ranged]
-    q = np.asarray(qs)[:, iq]
-    over = np.maximum(q - model.upperPositionLimit[iq], model.lowerPositionLimit[iq] - q)
-    worst = np.max(over, axis=0)
+    q = np.asarray(qs)[:, ranged.iq]
+    worst = np.max(np.maximum(q - ranged.upper, ranged.lower - q), axis=0)
     k = int(np.argmax(worst))
     if worst[k] <= 0.0:
         return {"range_excess": 0.0, "range_excess_joint": ""}
-    return {"range_excess": float(worst[k]), "range_excess_joint": model.names[ranged[k][0]]}
+    return {"range_excess": float(worst[k]), "range_excess_joint": model.names[int(ranged.ids[k])]}
 
 
 #: :func:`_growing` fits the trend of the rises over up to this many windows of the phase.
@@ -200,20 +195,23 @@ def _growing(envelope: np.ndarray, window: int, floor: float) -> bool:
 
     With E1, E2, E3 the maxima over the last three windows: E1 < E2 < E3, the last rise above
     ``floor`` and no smaller than the one before (growth that does not slow down: exponential
-    divergence, or a drift at constant speed). Two more conditions, so that noise on a slow
-    response is not read as growth:
+    divergence, or a drift at constant speed). Then, so that noise on a slow response is not
+    read as growth, one more condition:
 
-    - E3 is above everything before the last three windows (the phase's first window, its
-      transient, left out) by more than ``floor``: a bounded oscillation slower than three
-      windows rises for a while without leaving its envelope (TIAGo pro's PID hold, 1.4 →
-      2.4 → 3.6 mm in a hold that had reached 3.5 mm);
-    - where the last GROWTH_TREND_WINDOWS windows rise every time, the rises fitted as
-      ``r0 ρᵏ`` do not shrink (ρ ≥ 1): one noisy rise no longer turns a converging sag
-      (TIAGo pro's conventional force step: rises 1.48, 1.39, 1.38, 1.21, 1.48, 1.03 mm) into
-      a divergence.
+    - where the last GROWTH_TREND_WINDOWS (6) windows rise every time, the rises fitted as
+      ``r0 ρᵏ`` must not shrink (ρ ≥ 1): one noisy rise no smaller than the one before no
+      longer turns a converging sag into a divergence (TIAGo pro's conventional force step,
+      time constant ~12 s: rises 1.48, 1.03, 1.32, 0.95, 1.15 mm, ρ 0.94);
+    - otherwise (a rise ≤ 0 among them) E3 must lie above everything before the last three
+      windows (the phase's first window, its transient, left out) by more than ``floor``: a
+      bounded oscillation slower than three windows rises for a while without leaving its
+      envelope (TIAGo pro's PID hold: 1.4 → 2.4 → 3.6 mm in a hold that had reached 3.5 mm).
 
     A converging response (a slow sag towards d / K_o, a decaying oscillation) rises less and
-    less and is not growing; a bounded limit cycle does not rise at all.
+    less and is not growing; a bounded limit cycle does not rise at all. A steady divergence
+    rises every window and is judged on its trend, whatever overshoot came before it. A drift
+    at constant speed under noise is called either way (ρ about 1), as it was by the last two
+    rises alone.
     """
     n = len(envelope)
     if window < 1 or n < 3 * window:
@@ -224,14 +222,12 @@ def _growing(envelope: np.ndarray, window: int, floor: float) -> bool:
     e1, e2, e3 = peaks[-3:]
     if not (e3 - e2 > floor and e2 - e1 > 0.0 and e3 - e2 >= (e2 - e1) * (1.0 - 1e-9)):
         return False
-    earlier = envelope[window: n - 3 * window]
-    if earlier.size and not e3 > float(np.max(earlier)) + floor:
-        return False
     rises = np.diff(peaks)
-    if len(rises) >= 3 and np.all(rises > 0.0):
+    if k == GROWTH_TREND_WINDOWS and np.all(rises > 0.0):
         rho = math.exp(float(np.polyfit(np.arange(len(rises)), np.log(rises), 1)[0]))
         return rho >= 1.0 - 1e-9
-    return True
+    earlier = envelope[window: n - 3 * window]
+    return not earlier.size or e3 > float(np.max(earlier)) + floor
 
 
 def _stable(tr: Trace, start: int = 0, stop: int | None = None,
@@ -413,39 +409,42 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
         c.set_target(oMf.translation[axes], twist, None,
                      oMf.rotation.copy() if c.task.orientation else None)
 
-    tr = closed_loop(ctrl, arm, SINGULAR_S, hook)
     k_hold = int(round(t_move / CONTROL_DT))
+    tr = closed_loop(ctrl, arm, SINGULAR_S, hook)
+    out = _singular_figures(robot, tr, k_hold, sv_end)
+    if not out["stable"] and out["unstable_reason"].endswith("envelope growing"):
+        # The same run (same plant, same noise) with a longer hold: its figures and verdict.
+        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+        arm.reset(robot.q_home)
+        longer = closed_loop(_controller(robot, setup, mode), arm,
+                             SINGULAR_S + SINGULAR_SETTLE_S, hook)
+        growing = out["unstable_reason"]
+        out = _singular_figures(robot, longer, k_hold, sv_end)
+        out.update(settle_s=SINGULAR_SETTLE_S, growing_at_hold_end=growing)
+        if not out["stable"]:
+            out["unstable_reason"] += f" (after a {SINGULAR_SETTLE_S:g} s longer hold)"
+    return out
+
+
+def _singular_figures(robot: Robot, tr: Trace, k_hold: int, sv_end: np.ndarray) -> dict[str, Any]:
+    """The record of one singular approach (:func:`approach_singular`) from its trace."""
     out: dict[str, Any] = {
         "finite": tr.finite,
         "sigma_min_end": float(sv_end[-1]),
         "cond_end": float(sv_end[-1] / sv_end[0]),
         "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
+        "settle_s": 0.0,
+        "growing_at_hold_end": "",
+        **range_excess(robot, tr.q),
     }
     if not tr.finite:
         out.update(stable=False, unstable_reason="non-finite state or torque",
                    final_error_m=math.inf, saturation=1.0)
         return out
     ok, why = _stable(tr, 1, growth_start=k_hold)  # growth: while the target holds the pose
-    out.update(
-        stable=ok,
-        unstable_reason=why,
-        final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
-        saturation=float(np.mean(tr.saturated)),
-        settle_s=0.0,
-        **range_excess(robot, tr.q),
-    )
-    if not ok and why.endswith("envelope growing"):
-        # The same run (same plant, same noise) with a longer hold, judged on its end.
-        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-        arm.reset(robot.q_home)
-        longer = closed_loop(_controller(robot, setup, mode), arm,
-                             SINGULAR_S + SINGULAR_SETTLE_S, hook)
-        ok, why_longer = (_stable(longer, 1, growth_start=k_hold) if longer.finite
-                          else (False, "non-finite state or torque"))
-        out.update(stable=ok, settle_s=SINGULAR_SETTLE_S, **range_excess(robot, longer.q),
-                   unstable_reason=(f"{why_longer} (also {SINGULAR_SETTLE_S:g} s later)"
-                                    if not ok else ""),
-                   growing_at_hold_end=why)
+    out.update(stable=ok, unstable_reason=why,
+               final_error_m=float(np.linalg.norm(tr.x[-1] - tr.x_d[-1])),
+               saturation=float(np.mean(tr.saturated)))
     return out
 
 

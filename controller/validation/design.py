@@ -75,7 +75,9 @@ class Setup:
         reach: Distance from the first joint to the endpoint at home [m].
         force: Sensed force of the force step, world axes [N]: along ``hold_disturbance``
             (world ±z, or ± the task's last position axis), sized for 5 cm at K_o (at most
-            10 % of the reach), and at least FRICTION_MARGIN friction bands.
+            10 % of the reach and AXIS_REACH_USE of the chain's travel along it,
+            :func:`axis_reach`), within STEP_LOAD_MAX of the ratings, and at least
+            FRICTION_MARGIN friction bands.
         force_axis: Task row of the force step.
         hold_disturbance: Unsensed constant endpoint force during the hold and the force step,
             world axes [N]: FRICTION_MARGIN friction bands along the force step's axis, signed
@@ -166,6 +168,12 @@ STEP_REACH_FRACTION = 0.3
 #: nothing about a head whose camera rises 37 mm at most (Talos: the step asked 51 mm, and the
 #: PID read 52 % off K_o at the end of the chain's travel).
 AXIS_REACH_USE = 0.5
+#: Where the chain can move less than TRAVEL_MIN [m] along the force with its other axes held
+#: (alex's head, σ_min/σ_max 0.019 at home), the step is its friction floor: the displacement
+#: it is sized for is never below DISP_MIN [m] **[choice]**, so that a frictionless chain still
+#: gets a push.
+TRAVEL_MIN = 1e-3
+DISP_MIN = 1e-4
 #: The force step's static load at home (the plant's gravity, the unsensed hold disturbance and
 #: the step, against each joint's rating) stays within this fraction where the stiffness would
 #: ask for more: a stiff target (one raised to the gravity floor: 32 kN/m on alex's spine-and-
@@ -216,19 +224,15 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     # How far the chain can go along the force axis, either way (the sign is the plant's).
     travel = min(axis_reach(robot, pos_axes, sign * unit, 2.0 * STEP_REACH_FRACTION * reach)
                  for sign in (1.0, -1.0))
-    disp = min(0.05, 0.1 * reach, AXIS_REACH_USE * travel)  # expected under the force step [m]
-    # The force step is FRICTION_MARGIN friction bands at least: the position stiffness keeps
-    # its displacement within STEP_REACH_FRACTION of the reach and AXIS_REACH_USE of the travel.
+    if travel < TRAVEL_MIN:
+        task_reason += (f"; the chain moves less than {1e3 * TRAVEL_MIN:g} mm along the force "
+                        "with its other axes held: the force step is its friction floor")
+    # expected displacement under the force step [m]
+    disp = max(min(0.05, 0.1 * reach, AXIS_REACH_USE * travel), DISP_MIN)
     nominal_plant = plant_robot(robot)
-    span = max(min(STEP_REACH_FRACTION * reach, AXIS_REACH_USE * travel), 1e-6)
-    plant_model = design_plant_model(robot, armature)
-    band = friction_band(nominal_plant, q, unit, task.rows)
-    gains, chosen = search_gains(robot, task, plant_model, reach, FRICTION_MARGIN * band / span)
-    sliding = battery_band(robot, nominal_plant, unit, chosen.rows, gains.impedance.stiffness,
-                           gains.posture)
-    if sliding < band:  # the stiffness was raised for a band the battery will not push
-        gains, chosen = search_gains(robot, task, plant_model, reach,
-                                     FRICTION_MARGIN * sliding / span)
+    gains, chosen = _gains_for_the_step(
+        robot, task, design_plant_model(robot, armature), nominal_plant, unit, reach,
+        max(min(STEP_REACH_FRACTION * reach, AXIS_REACH_USE * travel), DISP_MIN))
     if chosen is not task:
         task_reason += ("; no stable gains hold the pose with the paper's target inertia: "
                         "position xyz (orientation left to the null-space terms)")
@@ -266,6 +270,23 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     )
 
 
+def _gains_for_the_step(robot: Robot, task: TaskSpace, plant_model: pin.Model,
+                        nominal_plant: Robot, unit: np.ndarray, reach: float,
+                        span: float) -> tuple[Gains, TaskSpace]:
+    """:func:`search_gains` with the force step's friction floor: FRICTION_MARGIN bands move
+    the endpoint at most ``span`` (STEP_REACH_FRACTION of the reach, AXIS_REACH_USE of the
+    travel). The band is :func:`friction_band` first; where :func:`battery_band` with the gains
+    found is smaller (two bands would overload a joint), the search runs again from it."""
+    band = friction_band(nominal_plant, robot.q_home, unit, task.rows)
+    gains, chosen = search_gains(robot, task, plant_model, reach, FRICTION_MARGIN * band / span)
+    sliding = battery_band(robot, nominal_plant, unit, chosen.rows, gains.impedance.stiffness,
+                           gains.posture)
+    if sliding < band:  # the stiffness was raised for a band the battery will not push
+        gains, chosen = search_gains(robot, task, plant_model, reach,
+                                     FRICTION_MARGIN * sliding / span)
+    return gains, chosen
+
+
 def battery_band(robot: Robot, plant: Robot, unit: np.ndarray, rows: tuple[int, ...],
                  stiffness: np.ndarray, posture_stiffness: np.ndarray) -> float:
     """The friction band the battery's disturbances are sized from [N]: :func:`friction_band`;
@@ -279,8 +300,11 @@ def battery_band(robot: Robot, plant: Robot, unit: np.ndarray, rows: tuple[int, 
     pushed = hold_direction(robot, plant, unit)
     if step_load_cap(robot, plant, pushed, pushed * FRICTION_MARGIN * band) >= FRICTION_MARGIN * band:
         return band
-    return min(band, sliding_band(plant, robot.q_home, pushed, rows, stiffness,
-                                  posture_stiffness))
+    try:
+        return min(band, sliding_band(plant, robot.q_home, pushed, rows, stiffness,
+                                      posture_stiffness))
+    except ArithmeticError:  # the QP did not solve: the band as friction_band sizes it
+        return band
 
 
 def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray,

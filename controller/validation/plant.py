@@ -181,12 +181,12 @@ def sliding_band(plant: Robot, q: np.ndarray, unit: np.ndarray, rows: tuple[int,
     lever = np.asarray(unit, dtype=float) @ J6[:3]
     free_along = float(lever @ np.linalg.lstsq(K, lever, rcond=None)[0])  # per newton
     if free_along <= 0.0:
-        return 0.0
+        return math.inf  # the springs do not move the endpoint along unit: nothing to size
 
     def held(f: float) -> float:
         return 1.0 - float(lever @ _rest_with_friction(K, f * lever, c)) / (f * free_along)
 
-    hi = float(np.max(c)) / max(float(np.max(np.abs(lever))), 1e-12)  # every joint's breakaway
+    hi = float(np.max(c)) / max(float(np.max(np.abs(lever))), 1e-12)  # a start; doubled below
     lo = 0.0
     for _ in range(60):  # friction is bounded: held(f) -> 0 as f grows
         if held(hi) <= SLIDING_HELD_BACK:
@@ -206,10 +206,12 @@ def _rest_with_friction(K: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarr
     eye = np.eye(n)
     C = np.block([[eye, -eye], [-eye, -eye]])
     qp = proxsuite.proxqp.dense.QP(2 * n, 0, 2 * n)
-    qp.settings.eps_abs = 1e-12
+    qp.settings.eps_abs = 1e-10 * max(1.0, float(np.max(np.abs(b))), float(np.max(c)))
     qp.settings.verbose = False
     qp.init(H, np.concatenate([-b, c]), None, None, C, np.full(2 * n, -1e30), np.zeros(2 * n))
     qp.solve()
+    if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+        raise ArithmeticError(f"the friction rest QP did not solve ({qp.results.info.status})")
     return np.array(qp.results.x[:n])
 
 
@@ -234,7 +236,7 @@ def axis_reach(robot: Robot, axes: tuple[int, ...], unit: np.ndarray, limit: flo
     data = model.createData()
     fid = robot.frame_id
     rows = list(axes)
-    lo, hi = _limits_by_dof(model)
+    ranged = ranged_joints(model)
     q = robot.q_home.copy()
     pin.framesForwardKinematics(model, data, q)
     p0 = data.oMf[fid].translation.copy()
@@ -250,13 +252,15 @@ def axis_reach(robot: Robot, axes: tuple[int, ...], unit: np.ndarray, limit: flo
             err = float(np.linalg.norm(e))
             if err < 0.1 * AXIS_REACH_TOL_M:
                 break
-            x = _dof_positions(model, q)
             dq = _dls(J, e)
-            blocked = ((x <= lo + 1e-9) & (dq < 0)) | ((x >= hi - 1e-9) & (dq > 0))
+            x, push = q[ranged.iq], dq[ranged.iv]
+            blocked = np.zeros(model.nv, dtype=bool)
+            blocked[ranged.iv] = (((x <= ranged.lower + 1e-9) & (push < 0))
+                                  | ((x >= ranged.upper - 1e-9) & (push > 0)))
             if blocked.any():
                 dq = _dls(J * ~blocked, e)
             q = pin.integrate(model, q, dq)
-            q = _clip_to_limits(model, q, lo, hi)
+            q[ranged.iq] = np.clip(q[ranged.iq], ranged.lower, ranged.upper)
         if err > AXIS_REACH_TOL_M:
             return s
         s = s_next
@@ -268,38 +272,28 @@ def _dls(J: np.ndarray, e: np.ndarray, damping: float = 1e-3) -> np.ndarray:
     return J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(len(e)), e)
 
 
-def _limits_by_dof(model: pin.Model) -> tuple[np.ndarray, np.ndarray]:
-    """Position limits per velocity coordinate (nv,): those of one-coordinate joints (nq = nv
-    = 1) whose URDF gives a range, ±inf for the others (continuous and multi-DOF joints; the
-    double pendulum's ``lower = upper = 0``)."""
-    lo, hi = np.full(model.nv, -np.inf), np.full(model.nv, np.inf)
-    for j in range(1, model.njoints):
-        joint = model.joints[j]
-        if (joint.nq == 1 and joint.nv == 1
-                and model.upperPositionLimit[joint.idx_q] > model.lowerPositionLimit[joint.idx_q]):
-            lo[joint.idx_v] = model.lowerPositionLimit[joint.idx_q]
-            hi[joint.idx_v] = model.upperPositionLimit[joint.idx_q]
-    return lo, hi
+@dataclasses.dataclass(frozen=True)
+class RangedJoints:
+    """The one-coordinate joints (nq = nv = 1) whose URDF gives a range (upper > lower): the
+    others (continuous and multi-DOF joints, the double pendulum's ``lower = upper = 0``) have
+    none. Indices into q (``iq``) and v (``iv``), the joint ids and their limits."""
+
+    ids: np.ndarray
+    iq: np.ndarray
+    iv: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
 
 
-def _dof_positions(model: pin.Model, q: np.ndarray) -> np.ndarray:
-    """q of the one-coordinate joints per velocity coordinate (nv,), 0 for the others."""
-    x = np.zeros(model.nv)
-    for j in range(1, model.njoints):
-        joint = model.joints[j]
-        if joint.nq == 1 and joint.nv == 1:
-            x[joint.idx_v] = q[joint.idx_q]
-    return x
-
-
-def _clip_to_limits(model: pin.Model, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """q with each one-coordinate joint clipped into its limits."""
-    q = q.copy()
-    for j in range(1, model.njoints):
-        joint = model.joints[j]
-        if joint.nq == 1 and joint.nv == 1:
-            q[joint.idx_q] = min(max(q[joint.idx_q], lo[joint.idx_v]), hi[joint.idx_v])
-    return q
+def ranged_joints(model: pin.Model) -> RangedJoints:
+    """The joints of ``model`` that have a position range (:class:`RangedJoints`)."""
+    rows = [(j, jm.idx_q, jm.idx_v) for j, jm in
+            ((j, model.joints[j]) for j in range(1, model.njoints))
+            if jm.nq == 1 and jm.nv == 1
+            and model.upperPositionLimit[jm.idx_q] > model.lowerPositionLimit[jm.idx_q]]
+    ids, iq, iv = (np.array([r[k] for r in rows], dtype=int) for k in range(3))
+    return RangedJoints(ids, iq, iv, np.array(model.lowerPositionLimit)[iq],
+                        np.array(model.upperPositionLimit)[iq])
 
 
 def hold_direction(robot: Robot, plant: Robot, unit: np.ndarray) -> np.ndarray:

@@ -134,8 +134,9 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
 def range_notes(runs: dict[str, dict[str, Any]]) -> list[str]:
     """One note per run that left a joint's URDF range by more than RANGE_NOTE_MIN (a figure
     of the record, not a failure: the simulated arm has no joint stops)."""
-    return [f"{test} ({mode}) took {m['range_excess_joint']} {m['range_excess']:.3g} beyond its "
-            "URDF range (the simulated arm has no joint stops)"
+    return [f"{test} ({mode}) took {m['range_excess_joint']} {m['range_excess']:.3g} "
+            "(rad, or m if prismatic) beyond its URDF range (the simulated arm has no joint "
+            "stops)"
             for mode, r in runs.items() for test, m in r.items()
             if m.get("range_excess", 0.0) > RANGE_NOTE_MIN]
 
