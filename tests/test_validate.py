@@ -700,3 +700,26 @@ def test_where_two_friction_bands_overload_a_joint_the_band_is_where_friction_le
         s = d.design(arm)
         u = s.force / np.linalg.norm(s.force)
         assert s.friction_band == d.friction_band(d.plant_robot(arm), arm.q_home, u, s.task.rows)
+
+
+def test_the_null_space_check_judges_the_null_space_part_of_the_hold_excursion():
+    """alex's right arm moved 0.121 rad in the first 0.55 s of the PID hold while the task
+    took out the unsensed disturbance, 0.067 rad of it in the null space: the check read the
+    task's transient as null-space drift. A motion along the task's columns is no drift; one
+    along null(J) is all drift."""
+    from controller.validation.posture import _null_balance
+
+    robot = load_robot("panda")
+    setup = val.design(robot)
+    N = _null_balance(robot, setup.task)[0]
+    assert N.shape[1] == 1
+    J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
+                      robot.frame_id)[setup.task.rows]
+    along_task = np.linalg.pinv(J) @ np.full(setup.task.dim, 0.01)  # orthogonal to null(J)
+    s = np.linspace(0.0, 1.0, 50)[:, None]
+    qs = robot.q_home + s * along_task
+    excursion, null = battery._hold_excursion(robot, setup, qs)
+    assert excursion == pytest.approx(np.max(np.abs(along_task))) and null < 1e-12
+    qs = robot.q_home + s * 0.2 * N[:, 0]
+    excursion, null = battery._hold_excursion(robot, setup, qs)
+    assert null == pytest.approx(excursion) == pytest.approx(0.2 * np.max(np.abs(N)))

@@ -52,6 +52,7 @@ from controller.validation.design import (
     plant_robot,
 )
 from controller.validation.plant import ranged_joints, static_load
+from controller.validation.posture import _null_balance
 from controller.validation.verdict import (  # noqa: F401 (re-exported: the battery's old names)
     CAUSES,
     HOME_COND_MIN,
@@ -303,7 +304,7 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
     k_o = float(setup.impedance.stiffness[fa])
     k_meas = f / abs(dx) if dx != 0.0 else math.inf
     k_true = f / abs(dx_true) if dx_true != 0.0 else math.inf
-    drift = float(np.max(np.abs(tr.q[:k_step] - tr.q[0])))
+    excursion, drift = _hold_excursion(robot, setup, tr.q[:k_step])
     ok_hold, why_hold = _stable(tr, 0, k_step)
     ok_force, why_force = _stable(tr, k_step)
     out.update(
@@ -321,9 +322,24 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
         peak_tau_ratio=float(np.max(tr.tau_ratio)),
         saturation=float(np.mean(tr.saturated)),
         null_drift_rad=drift,
+        joint_excursion_rad=excursion,
         **range_excess(robot, tr.q),
     )
     return out
+
+
+def _hold_excursion(robot: Robot, setup: Setup, qs: np.ndarray) -> tuple[float, float]:
+    """The hold's largest joint excursion from its start, all of it and its null-space part
+    [rad]: ``max |Δq|`` and ``max |N Nᵀ Δq|`` (N an orthonormal basis of null(J_task) at home,
+    Δq = q ⊖ q₀). The null-space check judges the second: the first also holds the task's own
+    transient (alex's right arm: 0.121 rad 0.55 s into the hold while the PID takes out the
+    unsensed disturbance, 0.067 rad of it in the null space). Analysis only: the SVD is the
+    battery's, not the law's."""
+    model = robot.model
+    dq = np.array([pin.difference(model, qs[0], q) for q in qs])
+    N = _null_balance(robot, setup.task)[0]
+    null = dq @ N @ N.T if N.shape[1] else np.zeros_like(dq)
+    return float(np.max(np.abs(dq))), float(np.max(np.abs(null)))
 
 
 def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
