@@ -429,7 +429,15 @@ def static_stiffness(robot: Robot, task: TaskSpace, stiffness: Any,
     q = robot.q_home if q is None else np.asarray(q, dtype=float)
     model = robot.model
     J = _jacobian(model, model.createData(), q, robot.frame_id)[task.rows]
-    K = np.diag(np.broadcast_to(np.asarray(stiffness, dtype=float), (task.dim,)))
-    K_q = np.diag(np.broadcast_to(np.asarray(posture_stiffness, dtype=float), (robot.nv,)))
-    C = J @ np.linalg.pinv(J.T @ K @ J + K_q) @ J.T
+    C = J @ np.linalg.pinv(conventional_joint_stiffness(J, stiffness, posture_stiffness)) @ J.T
     return np.linalg.pinv(C)
+
+
+def conventional_joint_stiffness(J: np.ndarray, stiffness: Any,
+                                 posture_stiffness: Any = 0.0) -> np.ndarray:
+    """``Jᵀ K_o J + K_q`` [N·m/rad]: the springs the conventional law is at rest, in joint space
+    (J: the task rows of the Jacobian; :func:`static_stiffness`, and the friction rest of
+    :func:`controller.validation.plant.sliding_band`)."""
+    k = np.broadcast_to(np.asarray(stiffness, dtype=float), (J.shape[0],))
+    k_q = np.broadcast_to(np.asarray(posture_stiffness, dtype=float), (J.shape[1],))
+    return J.T @ (k[:, None] * J) + np.diag(k_q)

@@ -707,11 +707,11 @@ def test_the_null_space_check_judges_the_null_space_part_of_the_hold_excursion()
     took out the unsensed disturbance, 0.067 rad of it in the null space: the check read the
     task's transient as null-space drift. A motion along the task's columns is no drift; one
     along null(J) is all drift."""
-    from controller.validation.posture import _null_balance
+    from controller.validation.posture import null_basis
 
     robot = load_robot("panda")
     setup = val.design(robot)
-    N = _null_balance(robot, setup.task)[0]
+    N = null_basis(robot, setup.task)
     assert N.shape[1] == 1
     J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
                       robot.frame_id)[setup.task.rows]

@@ -52,7 +52,7 @@ from controller.validation.design import (
     plant_robot,
 )
 from controller.validation.plant import ranged_joints, static_load
-from controller.validation.posture import _null_balance
+from controller.validation.posture import null_basis
 from controller.validation.verdict import (  # noqa: F401 (re-exported: the battery's old names)
     CAUSES,
     HOME_COND_MIN,
@@ -337,7 +337,7 @@ def _hold_excursion(robot: Robot, setup: Setup, qs: np.ndarray) -> tuple[float, 
     battery's, not the law's."""
     model = robot.model
     dq = np.array([pin.difference(model, qs[0], q) for q in qs])
-    N = _null_balance(robot, setup.task)[0]
+    N = null_basis(robot, setup.task)
     null = dq @ N @ N.T if N.shape[1] else np.zeros_like(dq)
     return float(np.max(np.abs(dq))), float(np.max(np.abs(null)))
 

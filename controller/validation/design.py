@@ -165,7 +165,7 @@ FRICTION_MARGIN = 2.0
 STEP_REACH_FRACTION = 0.3
 #: ... and by at most this fraction **[choice]** of how far the chain can move along the force
 #: with its other position axes held (:func:`axis_reach`): the reach from the first joint says
-#: nothing about a head whose camera rises 37 mm at most (Talos: the step asked 51 mm, and the
+#: nothing about a head whose camera rises 36 mm at most (Talos: the step asked 51 mm, and the
 #: PID read 52 % off K_o at the end of the chain's travel).
 AXIS_REACH_USE = 0.5
 #: Where the chain can move less than TRAVEL_MIN [m] along the force with its other axes held

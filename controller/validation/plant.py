@@ -23,7 +23,7 @@ import pinocchio as pin
 import proxsuite
 
 from controller import Robot
-from controller.analysis import _jacobian
+from controller.analysis import _jacobian, conventional_joint_stiffness
 from controller.checks import chain_reach
 from controller.errors import ConfigError
 from controller.variants import apply_variant, scale_link_masses
@@ -176,8 +176,7 @@ def sliding_band(plant: Robot, q: np.ndarray, unit: np.ndarray, rows: tuple[int,
     c = np.array(model.friction, dtype=float)
     if not np.any(c > 0.0):
         return 0.0
-    Jt = J6[list(rows)]
-    K = Jt.T @ (np.asarray(stiffness, dtype=float)[:, None] * Jt) + np.diag(posture_stiffness)
+    K = conventional_joint_stiffness(J6[list(rows)], stiffness, posture_stiffness)
     lever = np.asarray(unit, dtype=float) @ J6[:3]
     free_along = float(lever @ np.linalg.lstsq(K, lever, rcond=None)[0])  # per newton
     if free_along <= 0.0:
@@ -229,7 +228,7 @@ def axis_reach(robot: Robot, axes: tuple[int, ...], unit: np.ndarray, limit: flo
     least squares on the position rows (the joints at a limit they push against left out), and
     ended where a step's error stays above AXIS_REACH_TOL_M. Analysis only (no inverse
     kinematics runs in the law): the force step must not ask for a displacement the chain
-    cannot make — Talos's head camera rises 37 mm at most with its x and y held (head_1 at its
+    cannot make — Talos's head camera rises 36 mm at most with its x and y held (head_1 at its
     lower limit), where the force step asked for 51 mm and the PID read 52 % off K_o.
     """
     model = robot.model

@@ -53,15 +53,22 @@ def null_space_deflection(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     return _deflection(*_null_balance(robot, task), k_q, gravity_error)
 
 
-def _null_balance(robot: Robot, task: TaskSpace) -> tuple[np.ndarray, np.ndarray]:
-    """N, an orthonormal basis of null(J_task) at home (n × 0 where there is none), and ĝ(q_home):
-    what :func:`null_space_deflection` needs besides the springs."""
+def null_basis(robot: Robot, task: TaskSpace) -> np.ndarray:
+    """N, an orthonormal basis of null(J_task) at home (nv × 0 where there is none): the
+    posture's analysis and the battery's null-space check (SVD: analysis only)."""
     model = robot.model
-    data = model.createData()
-    J = _jacobian(model, data, robot.q_home, robot.frame_id)[task.rows]
+    J = _jacobian(model, model.createData(), robot.q_home, robot.frame_id)[task.rows]
     _, sv, Vt = np.linalg.svd(J)
     rank = int(np.sum(sv > 1e-9 * max(float(sv[0]), 1e-300)))
-    return Vt[rank:].T, pin.computeGeneralizedGravity(model, data, robot.q_home)
+    return Vt[rank:].T
+
+
+def _null_balance(robot: Robot, task: TaskSpace) -> tuple[np.ndarray, np.ndarray]:
+    """N (:func:`null_basis`) and ĝ(q_home): what :func:`null_space_deflection` needs besides
+    the springs."""
+    model = robot.model
+    return null_basis(robot, task), pin.computeGeneralizedGravity(model, model.createData(),
+                                                                  robot.q_home)
 
 
 def _deflection(N: np.ndarray, g: np.ndarray, k_q: np.ndarray,
