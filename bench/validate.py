@@ -435,7 +435,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int_range(0, 2**32 - 1), default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--design-only", action="store_true",
-                   help="each arm's design and its hash, no battery (an arm whose hash did not "
-                        "change between two versions validates the same: re-run the others "
-                        "with --match)")
+                   help="each arm's design and its hash, no battery (with the same battery, "
+                        "an arm whose hash did not change between two versions validates the "
+                        "same: re-run the others with --match)")
     p.set_defaults(func=main)
