@@ -240,7 +240,7 @@ def closed_loop_matrix(
         gravity_stiffness_plant: G = ∂g/∂q of the plant; default ``gravity_stiffness_hat``.
         plant_damping: The plant's viscous joint friction (nv,) [N·m·s/rad]; default zero.
         joint_damping: The law's joint damping D (nv,).
-        posture_stiffness: The law's posture stiffness K_q (nv,).
+        posture_stiffness: The law's posture stiffness K_q, (nv,) springs or an (nv, nv) matrix.
         filter_hz: The acceleration filter's cut-off [Hz]; ``None``: â_k = (v_k − v_(k−1))/dt.
         lag_hz: The actuator's torque bandwidth [Hz]; ``None``: ideal actuator.
 
@@ -257,7 +257,7 @@ def closed_loop_matrix(
     G_p = G_hat if gravity_stiffness_plant is None else gravity_stiffness_plant
     D_p = np.diag(np.zeros(nv) if plant_damping is None else np.asarray(plant_damping, float))
     D = np.zeros(nv) if joint_damping is None else np.asarray(joint_damping, dtype=float)
-    K_q = np.zeros(nv) if posture_stiffness is None else np.asarray(posture_stiffness, dtype=float)
+    K_q = posture_matrix(0.0 if posture_stiffness is None else posture_stiffness, nv)
 
     Ad, Bd = _discrete_plant(M_p, G_p, D_p, dt, lag_hz)
     ns = Ad.shape[0]
@@ -279,7 +279,7 @@ def closed_loop_matrix(
         S_i[:, ii] = np.eye(n)
     # τ_k = K_a â_k + K_x δq_k + K_v v_k + K_i I_k
     K_a = M_hat - J.T @ (m_o[:, None] * J)
-    K_x = G_hat - J.T @ ((k_o + kp)[:, None] * J) - np.diag(K_q)
+    K_x = G_hat - J.T @ ((k_o + kp)[:, None] * J) - K_q
     K_v = -J.T @ ((b_o + kv)[:, None] * J) - np.diag(D)
     T = K_a @ S_a
     T[:, iq] += K_x
@@ -420,7 +420,8 @@ def static_stiffness(robot: Robot, task: TaskSpace, stiffness: Any,
     """The task stiffness the law without compensator realises at rest (dim × dim) [N/m, N·m/rad].
 
     At rest the conventional law is the target spring ``Jᵀ(−K_o Δx)`` and the posture springs
-    ``−K_q Δq`` (unprojected: they act on the task too); an endpoint force f is held where
+    ``−K_q Δq`` (one per joint, or the (nv, nv) matrix given: they act on the task too unless
+    K_q Jᵀ = 0); an endpoint force f is held where
     ``(Jᵀ K_o J + K_q) Δq = Jᵀ f``, so the task compliance is ``C = J (Jᵀ K_o J + K_q)⁺ Jᵀ``
     and the stiffness its inverse (``K_o`` itself without a posture term). The compensator's
     integral removes the posture's share (SPEC §2); this is what the conventional and, as an
@@ -439,5 +440,13 @@ def conventional_joint_stiffness(J: np.ndarray, stiffness: Any,
     (J: the task rows of the Jacobian; :func:`static_stiffness`, and the friction rest of
     :func:`controller.validation.plant.sliding_band`)."""
     k = np.broadcast_to(np.asarray(stiffness, dtype=float), (J.shape[0],))
-    k_q = np.broadcast_to(np.asarray(posture_stiffness, dtype=float), (J.shape[1],))
-    return J.T @ (k[:, None] * J) + np.diag(k_q)
+    return J.T @ (k[:, None] * J) + posture_matrix(posture_stiffness, J.shape[1])
+
+
+def posture_matrix(posture_stiffness: Any, nv: int) -> np.ndarray:
+    """The law's posture stiffness as an (nv, nv) matrix: a scalar or (nv,) springs on the
+    diagonal, an (nv, nv) matrix as it is [N·m/rad]."""
+    k_q = np.asarray(posture_stiffness, dtype=float)
+    if k_q.shape == (nv, nv):
+        return k_q
+    return np.diag(np.broadcast_to(k_q, (nv,)))

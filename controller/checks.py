@@ -83,6 +83,33 @@ def joint_vector(name: str, value: object, nv: int) -> np.ndarray:
     return np.broadcast_to(arr, (nv,)).copy()
 
 
+def joint_stiffness(name: str, value: object, nv: int) -> np.ndarray:
+    """A joint stiffness as a fresh float64 array: a scalar or (nv,) vector of springs, each
+    finite and >= 0, or a symmetric positive semi-definite (nv, nv) matrix; else
+    InvalidGainError naming what is wrong."""
+    arr = coerce(value)
+    if isinstance(arr, np.ndarray) and arr.dtype == _F64 and arr.shape == (nv, nv):
+        if not np.all(np.isfinite(arr)):
+            raise InvalidGainError(name, value, "must be finite")
+        scale = max(float(np.abs(arr).max()), 1e-300)
+        asym = float(np.abs(arr - arr.T).max())
+        if asym > 1e-9 * scale:
+            raise InvalidGainError(name, value, f"must be symmetric (|K − Kᵀ| reaches {asym:.3g})")
+        low = float(np.linalg.eigvalsh(0.5 * (arr + arr.T)).min())
+        if low < -1e-9 * scale:
+            raise InvalidGainError(name, value, "must be positive semi-definite (an eigenvalue "
+                                   f"is {low:.3g}): a negative spring pushes the arm away")
+        return 0.5 * (arr + arr.T)
+    try:
+        k = joint_vector(name, value, nv)
+    except InvalidGainError:
+        raise InvalidGainError(name, value, f"expected a real number, {nv} of them (one per "
+                               f"joint) or a symmetric ({nv}, {nv}) matrix") from None
+    if not np.all(np.isfinite(k)) or np.any(k < 0.0):
+        raise InvalidGainError(name, value, "must be finite and >= 0")
+    return k
+
+
 def as_vector(name: str, value: object, size: int) -> np.ndarray:
     """``value`` itself if it is a finite float64 array of shape (size,), else InvalidStateError."""
     if type(value) is not np.ndarray:

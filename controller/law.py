@@ -52,6 +52,7 @@ from controller.checks import (  # noqa: F401  (the bounds are re-exported: cont
     check_target,
     coerce,
     is_number,
+    joint_stiffness,
     joint_vector,
     nonfinite_block,
     selector,
@@ -93,8 +94,11 @@ class ImpedanceController:
         joint_damping: Joint-space damping ``−D v`` added to τ [N·m·s/rad] (scalar or (nv,));
             damps the null space of redundant arms. 0 gives the paper's law exactly.
         posture_stiffness: Opt-in joint-space posture term ``K_q (q_posture − q)`` added to τ
-            [N·m/rad] (scalar or (nv,)); with ``joint_damping`` it holds the null space of a
-            redundant arm without inverting J (docs/VALIDATION.md). 0 (default): no term.
+            [N·m/rad]: a scalar, one spring per joint (nv,), or a symmetric positive
+            semi-definite (nv, nv) matrix (a constant chosen at design time, e.g. springs that
+            act in the null space of the task at home: ``P diag(k) P``); with
+            ``joint_damping`` it holds the null space of a redundant arm without inverting J
+            (docs/VALIDATION.md). 0 (default): no term.
             The posture error is the tangent vector ``pin.difference(q, q_posture)`` (nv,), so
             continuous joints (nq = 2, nv = 1) take the shortest angle; it is computed without
             allocating for revolute, prismatic and continuous joints, and with one transient
@@ -190,11 +194,11 @@ class ImpedanceController:
         if not np.all(np.isfinite(damping)) or np.any(damping < 0.0):
             raise InvalidGainError("joint_damping", joint_damping, "must be finite and >= 0")
         self.joint_damping = damping
-        k_q = joint_vector("posture_stiffness", posture_stiffness, nv)
-        if not np.all(np.isfinite(k_q)) or np.any(k_q < 0.0):
-            raise InvalidGainError("posture_stiffness", posture_stiffness, "must be finite and >= 0")
+        k_q = joint_stiffness("posture_stiffness", posture_stiffness, nv)
         self.posture_stiffness = k_q
         self._posture_on = bool(k_q.any())
+        self._posture_matrix = k_q.ndim == 2
+        self._posture_tau = np.zeros(nv)
         self._posture_map = _PostureMap(model)
         self._q_posture_fixed = q_posture is not None
         self._q_posture = np.zeros(model.nq)
@@ -555,8 +559,12 @@ class ImpedanceController:
             tau -= tmp
         if self._posture_on:  # K_q (q_posture ⊖ q), the tangent-space difference
             self._posture_map.difference(q, self._q_posture, out=tmp)
-            tmp *= self.posture_stiffness
-            tau += tmp
+            if self._posture_matrix:
+                np.dot(self.posture_stiffness, tmp, out=self._posture_tau)
+                tau += self._posture_tau
+            else:
+                tmp *= self.posture_stiffness
+                tau += tmp
 
         # A non-finite torque from finite z is an overflow (gains × errors): refused, never zeroed.
         if not math.isfinite(np.vdot(tau, tau)):

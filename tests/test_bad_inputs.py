@@ -526,3 +526,21 @@ def test_a_task_spec_string_is_the_task_space_it_names():
     robot = load_robot("artra2")
     ctrl = ImpedanceController(robot, "xz", PAPER)
     assert ctrl.task == TaskSpace.position("xz")
+
+
+@pytest.mark.parametrize(("bad", "needle"), [
+    (-1.0, ">= 0"), ([1.0, math.nan, 1.0], "finite"), ([1.0, 2.0], "one per joint"),
+    (np.array([[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), "symmetric"),
+    (np.diag([1.0, -0.5, 1.0]), "positive semi-definite"),
+    (np.full((3, 3), math.inf), "finite"), (np.eye(2), "(3, 3) matrix"),
+])
+def test_posture_stiffness_is_springs_or_a_symmetric_psd_matrix(bad, needle):
+    """A (nv, nv) posture stiffness is accepted only symmetric and positive semi-definite (a
+    negative spring pushes the arm away from its posture); the message names what is wrong."""
+    robot = load_robot("artra3")
+    with pytest.raises(InvalidGainError, match="posture_stiffness") as err:
+        ImpedanceController(robot, TaskSpace.position("xz"), PAPER, posture_stiffness=bad)
+    assert needle in str(err.value)
+    ok = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])  # PSD, singular
+    ctrl = ImpedanceController(robot, TaskSpace.position("xz"), PAPER, posture_stiffness=ok)
+    np.testing.assert_array_equal(ctrl.posture_stiffness, ok)

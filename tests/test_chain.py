@@ -230,12 +230,18 @@ def tiago_whole():
                      torque_limit=100.0)  # [N·m]
 
 
+@pytest.mark.parametrize("matrix", [False, True])
 @pytest.mark.parametrize("name", ["kinova", "tiago_whole"])
-def test_posture_term_is_the_tangent_space_difference_on_continuous_joints(name, tiago_whole):
+def test_posture_term_is_the_tangent_space_difference_on_continuous_joints(name, matrix,
+                                                                           tiago_whole):
+    """K_q (q_posture ⊖ q), with K_q one spring per joint or a symmetric (nv, nv) matrix."""
     robot = tiago_whole if name == "tiago_whole" else load_robot("kinova")
     assert robot.nq > robot.nv
     imp = TargetImpedance.from_frequency(1.0, 1.0, 0.7)
     k_q = np.linspace(0.5, 1.5, robot.nv)  # [N·m/rad]
+    if matrix:
+        R = np.linalg.qr(np.random.default_rng(5).normal(size=(robot.nv,) * 2))[0]
+        k_q = R @ np.diag(k_q) @ R.T
     rng = np.random.default_rng(3)
     q_posture = pin.integrate(robot.model, robot.q_home, rng.uniform(-2.5, 2.5, robot.nv))
     kwargs = dict(mode="conventional", torque_limit=1e4, q_posture=q_posture)
@@ -246,13 +252,19 @@ def test_posture_term_is_the_tangent_space_difference_on_continuous_joints(name,
     for ctrl in (with_k, without):
         ctrl.reset(q, v)
     diff = np.asarray(with_k.update(q, v, w, 0.0)) - np.asarray(without.update(q, v, w, 0.0))
-    np.testing.assert_allclose(diff, k_q * pin.difference(robot.model, q, q_posture), atol=1e-9)
+    delta = pin.difference(robot.model, q, q_posture)
+    np.testing.assert_allclose(diff, k_q @ delta if matrix else k_q * delta, atol=1e-9)
 
 
-def test_posture_term_on_continuous_joints_allocates_nothing():
+@pytest.mark.parametrize("backend", ["python", "auto"])
+@pytest.mark.parametrize("k_q", [1.0, "matrix"])
+def test_posture_term_on_continuous_joints_allocates_nothing(k_q, backend):
     robot = load_robot("kinova")
+    if k_q == "matrix":
+        k_q = np.eye(robot.nv) + 0.1
     ctrl = ImpedanceController(robot, TaskSpace.pose(), TargetImpedance.from_frequency(
-        [2.0] * 3 + [0.05] * 3, 1.0, 0.4), posture_stiffness=1.0, joint_damping=1.0)
+        [2.0] * 3 + [0.05] * 3, 1.0, 0.4), posture_stiffness=k_q, joint_damping=1.0,
+        backend=backend)
     q, v, w = robot.q_home.copy(), np.zeros(robot.nv), np.zeros(6)
     ctrl.reset(q, v)
     for _ in range(200):

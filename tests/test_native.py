@@ -162,6 +162,22 @@ def test_native_fixed_posture_and_continuous_joints_of_ur5(robots):
     assert worst <= TOL
 
 
+def test_native_equal_python_with_a_posture_stiffness_matrix(robots):
+    """A symmetric (nv, nv) posture stiffness (springs in the task's null space at home, as
+    the validation's design makes them) gives the same torques in both cycles."""
+    robot = robots["panda"]
+    J = pin.computeFrameJacobian(robot.model, robot.model.createData(), robot.q_home,
+                                 robot.frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+    N = np.linalg.svd(J)[2][3:].T
+    k = np.linspace(2.0, 8.0, robot.model.nv)
+    K = N @ N.T @ np.diag(k) @ N @ N.T + np.diag(k / 10)
+    py, nat = pair(robot, "xyz", joint_damping=1.0, posture_stiffness=K,
+                   q_posture=robot.q_home + 0.05)
+    assert py.posture_stiffness.shape == (robot.model.nv,) * 2
+    worst, _ = run_pair(py, nat, robot, seed=9, steps=1000)
+    assert worst <= TOL
+
+
 def test_native_refuses_like_python_and_changes_nothing(robots):
     robot = robots["ur5"]
     py, nat = pair(robot, "pose", switch_time=0.05)

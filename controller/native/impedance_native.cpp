@@ -14,7 +14,8 @@
 //   J = getFrameJacobian(LWA);
 //   Ẍ, Ẋ = J v, X; F_e in world axes (pose: + lever arm); finite check of z; δ (semi-implicit
 //   Euler of eq. 6); log-map correction; mode ramp; ∫e (anti-windup: frozen while saturated,
-//   clamped); F = H z; τ = rnea + Jᵀ F − D v + K_q (q_posture ⊖ q); finite check; clip.
+//   clamped); F = H z; τ = rnea + Jᵀ F − D v + K_q (q_posture ⊖ q) (K_q: nv springs or an
+//   nv × nv matrix); finite check; clip.
 // Status codes: 0 free, 1 saturated (τ clipped), 2 z non-finite, 3 τ non-finite (the caller
 // raises the named error and puts the saved cycle block back), 4 (checked_update) an input the
 // fast checks do not pass: nothing changed, the caller runs the Python checks.
@@ -124,7 +125,7 @@ struct Native {
         from_b.size() != size_t(3 * n) || to_b.size() != size_t(3 * n) ||
         imax_b.size() != size_t(n) || imin_b.size() != size_t(n) || Rd_b.size() != 9 ||
         lim_b.size() != size_t(nv) || nlim_b.size() != size_t(nv) ||
-        damp_b.size() != size_t(nv) || kq_b.size() != size_t(nv) || qpost_b.size() != size_t(nq) ||
+        damp_b.size() != size_t(nv) || (kq_b.size() != size_t(nv) && kq_b.size() != size_t(nv) * size_t(nv)) || qpost_b.size() != size_t(nq) ||
         int(rows.size()) != n || m.size() != size_t(n) || b.size() != size_t(n) ||
         k.size() != size_t(n))
       throw std::invalid_argument("impedance_native: buffer sizes do not match the model/task");
@@ -499,7 +500,15 @@ struct Native {
       Eigen::Map<const Eigen::VectorXd> qp(qpost_b.data(), nq);
       pin::difference(model, q, qp, tmp);
       const double* kq = kq_b.data();
-      for (int j = 0; j < nv; ++j) tau[j] += tmp[j] * kq[j];
+      if (kq_b.size() == size_t(nv)) {  // one spring per joint
+        for (int j = 0; j < nv; ++j) tau[j] += tmp[j] * kq[j];
+      } else {  // a symmetric (nv, nv) matrix, row-major
+        for (int j = 0; j < nv; ++j) {
+          double s = 0.0;
+          for (int i = 0; i < nv; ++i) s += kq[j * nv + i] * tmp[i];
+          tau[j] += s;
+        }
+      }
     }
     double ss = 0.0;
     for (int j = 0; j < nv; ++j) ss += tau[j] * tau[j];
