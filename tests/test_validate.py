@@ -449,28 +449,39 @@ def test_the_singular_approach_stays_where_the_arm_can_hold_itself():
     assert sv[-1] / sv[0] < d.SINGULAR_COND
 
 
-def test_the_posture_holds_the_null_space_against_the_gravity_error():
-    """Alex's arm: its wrist roll (0.07 N·m/rad at 0.2 Hz) let the null space give way to the
-    plant's 10 % heavier links, 0.13 rad in the PID hold (the 0.1 rad check failed). The design
-    predicts the deflection and stiffens the posture until it is 0.05 rad; the hold agrees."""
+def test_the_posture_holds_the_null_space_against_the_gravity_error_and_its_integral_force():
+    """TIAGo's ring finger: the PID integral holds the 10 % heavier arm (torso included) with
+    12.7 N at the finger tip, and that force's geometric stiffness ∂(Jᵀ F)/∂q outweighs the
+    finger joints' springs (0.13 N·m/rad). Springs alone predicted 0.016 rad on the finger's
+    third joint; the hold rolled it 0.125 rad and failed the 0.1 rad check. With the term, the
+    design stiffens the finger to the bound, 0.05 rad, and the hold gives 0.075 (the rest is
+    not in the linear balance at home: the stiffening acts through the null-space projector of
+    home, and the arm moves); without the stiffening the same hold fails the check."""
+    import pinocchio as pin
+
+    from controller.validation.posture import null_basis
+
     d = importlib.import_module("controller.validation.design")
-    robot = _erd_arm("alex_nub_hands:leftNub")
+    robot = _erd_arm("tiago:hand_ring_flex_3_link")
     setup = d.design(robot)
     assert "posture ×" in setup.gain_rule and setup.stability.radius < d.STABLE_RADIUS
-    predicted = d.null_space_deflection(robot, setup.task, setup.posture_stiffness)
-    assert np.max(np.abs(predicted)) <= d.NULL_DEFLECTION_RAD * (1 + 1e-9)
-    # The prediction against the plant (10 % heavier, friction, lag, noise) on a PID hold.
-    arm = d.plant_for(robot, setup, "nominal", 0)
-    arm.reset(robot.q_home)
-    arm.disturbance_force = setup.hold_disturbance.copy()
-    trace = battery.closed_loop(d.controller_for(robot, setup, "pid"), arm, battery.HOLD_S)
-    drift = np.max(np.abs(trace.q - trace.q[0]))
-    assert trace.finite and drift < battery.NULL_DRIFT_MAX_RAD
-    # Without the stiffening, the same hold fails the check (the design's figure is the cause).
+    predicted = float(np.max(np.abs(d.null_space_deflection(robot, setup.task,
+                                                            setup.posture_stiffness))))
+    assert predicted <= d.NULL_DEFLECTION_RAD * 1.001
+    N = null_basis(robot, setup.task)
+
+    def hold(s):  # the PID hold's null-space excursion on the plant (heavier, friction, noise)
+        arm = d.plant_for(robot, s, "nominal", 0)
+        arm.reset(robot.q_home)
+        arm.disturbance_force = s.hold_disturbance.copy()
+        trace = battery.closed_loop(d.controller_for(robot, s, "pid"), arm, battery.HOLD_S)
+        assert trace.finite
+        dq = np.array([pin.difference(robot.model, trace.q[0], q) for q in trace.q])
+        return float(np.max(np.abs(dq @ N @ N.T)))
+
+    assert 0.7 * predicted < hold(setup) < min(1.6 * predicted, battery.NULL_DRIFT_MAX_RAD)
     soft = dataclasses.replace(setup, posture_stiffness=_posture_base(robot))
-    arm.reset(robot.q_home)
-    trace = battery.closed_loop(d.controller_for(robot, soft, "pid"), arm, battery.HOLD_S)
-    assert np.max(np.abs(trace.q - trace.q[0])) > battery.NULL_DRIFT_MAX_RAD
+    assert hold(soft) > battery.NULL_DRIFT_MAX_RAD
 
 
 def _posture_base(robot):
@@ -485,10 +496,11 @@ def _static_endpoint_stiffness(robot, setup, k_q):
     J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
                       robot.frame_id)[setup.task.rows]
     K_o = np.diag(setup.impedance.stiffness)
-    return np.linalg.inv(J @ np.linalg.solve(J.T @ K_o @ J + np.diag(k_q), J.T))
+    K_q = analysis.posture_matrix(k_q, robot.nv)
+    return np.linalg.inv(J @ np.linalg.solve(J.T @ K_o @ J + K_q, J.T))
 
 
-@pytest.mark.parametrize("name", ["tiago_dual:hand_left_index_link", "alex_nub_hands:Head"])
+@pytest.mark.parametrize("name", ["g1_29dof_rev_1_0:right_rubber_hand", "alex_nub_hands:Head"])
 def test_the_posture_is_stiffened_only_on_the_joints_that_sag(name):
     """One factor on every joint (13x on TIAGo's left arm, to hold its light wrist) made the
     arm's static endpoint stiffness 16x the target and the PID's realised stiffness 12 % off it.
@@ -498,19 +510,53 @@ def test_the_posture_is_stiffened_only_on_the_joints_that_sag(name):
     robot = _erd_arm(name)
     setup = d.design(robot)
     base = _posture_base(robot)
-    s = setup.posture_stiffness / base
+    s = d.posture_stiffening(robot, setup.task, base)
     assert np.all(s >= 1.0 - 1e-12) and np.any(s <= 1.0 + 1e-12)
+    np.testing.assert_allclose(setup.posture_stiffness,
+                               d.posture_in_null_space(robot, setup.task, base, s * base))
     sag = d.null_space_deflection(robot, setup.task, setup.posture_stiffness)
-    assert np.max(np.abs(sag)) <= d.NULL_DEFLECTION_RAD * (1 + 1e-4)  # the rounds converge
+    assert np.max(np.abs(sag)) <= d.NULL_DEFLECTION_RAD * 1.001  # the rounds converge
     f = setup.force_axis
     k_joint = _static_endpoint_stiffness(robot, setup, setup.posture_stiffness)[f, f]
     k_uniform = _static_endpoint_stiffness(robot, setup, s.max() * base)[f, f]
     assert k_joint <= 2.5 * setup.impedance.stiffness[f] < k_uniform
 
 
+@pytest.mark.parametrize("name", ["tiago_dual:hand_left_index_link",
+                                  "g1_29dof_rev_1_0:right_rubber_hand"])
+def test_what_the_stiffening_adds_to_the_posture_acts_in_the_null_space_only(name):
+    """The factors' share of the posture goes through P = N Nᵀ, the projector on the task's
+    null space at home: along the task it adds nothing, in the null space the matrix is the
+    stiffened springs themselves. On the diagonal, TIAGo dual's left palm (one factor, 10×, on
+    every joint) had a static endpoint stiffness 13× K_o and the PID read 14 % off K_o; through
+    P the same factor leaves it at 1.3× K_o and the arm passes."""
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm(name)
+    setup = d.design(robot)
+    K = setup.posture_stiffness
+    assert K.shape == (robot.nv, robot.nv) and np.allclose(K, K.T)
+    assert np.linalg.eigvalsh(K).min() >= -1e-9 * np.abs(K).max()
+    base = _posture_base(robot)
+    J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
+                      robot.frame_id)[setup.task.rows]
+    added = K - np.diag(base)
+    assert np.abs(added).max() > 0.0
+    assert np.abs(added @ J.T).max() <= 1e-9 * np.abs(added).max()  # nothing along the task
+    N = d.null_basis(robot, setup.task)
+    uniform = "up to" not in setup.gain_rule  # "posture × 10.4" (one factor) or "× up to 27.5"
+    assert uniform == (name == "tiago_dual:hand_left_index_link")
+    s = d.posture_stiffening(robot, setup.task, base, per_joint=not uniform)
+    np.testing.assert_allclose(K, d.posture_in_null_space(robot, setup.task, base, s * base))
+    np.testing.assert_allclose(N.T @ K @ N, N.T @ np.diag(s * base) @ N,
+                               atol=1e-9 * np.abs(K).max())
+    f = setup.force_axis
+    assert (_static_endpoint_stiffness(robot, setup, K)[f, f]
+            < _static_endpoint_stiffness(robot, setup, s * base)[f, f])
+
+
 def test_a_joint_too_light_for_a_spring_of_its_own_gets_one_factor_on_every_joint(monkeypatch):
     """Where the per-joint rounds need more than POSTURE_FACTOR_MAX on a joint, every joint gets
-    the one factor that holds the bound (Δq scales as 1/s: exactly NULL_DEFLECTION_RAD)."""
+    the one factor that holds the bound (raised until it does: NULL_DEFLECTION_RAD to 0.1 %)."""
     d = importlib.import_module("controller.validation.design")
     robot = _erd_arm("alex_nub_hands:Head")
     task = d.design(robot).task
@@ -521,7 +567,7 @@ def test_a_joint_too_light_for_a_spring_of_its_own_gets_one_factor_on_every_join
     s = d.posture_stiffening(robot, task, base)
     assert np.all(s == s[0]) and s[0] > 2.0
     sag = d.null_space_deflection(robot, task, s * base)
-    assert np.max(np.abs(sag)) == pytest.approx(d.NULL_DEFLECTION_RAD, rel=1e-9)
+    assert d.NULL_DEFLECTION_RAD * 0.5 < np.max(np.abs(sag)) <= d.NULL_DEFLECTION_RAD * 1.001
 
 
 def test_the_force_step_stays_within_the_ratings():
@@ -680,14 +726,16 @@ def test_where_two_friction_bands_overload_a_joint_the_band_is_where_friction_le
     """PR2's right arm: its pose task's band was 18.4 N, set by the upper-arm roll (1 cm of lever
     for a vertical force, 0.18 N·m of friction); two of them loaded the wrist to 137 % of its
     rating and the stiffness was raised to 192 N/m to keep the step short. Under 0.76 N friction
-    holds back half of conventional's displacement, and that is the band now."""
+    held back half of conventional's displacement on the pose (1.09 N on the position task the
+    arm has since its posture's stiffening went through the null-space projector), and that is
+    the band now."""
     d = importlib.import_module("controller.validation.design")
     robot = _erd_arm("pr2:r_gripper_l_finger_tip_frame")
     setup = d.design(robot)
     plant = d.plant_robot(robot)
     unit = setup.force / np.linalg.norm(setup.force)
     assert d.friction_band(plant, robot.q_home, unit, setup.task.rows) > 15.0
-    assert setup.friction_band < 1.0
+    assert setup.friction_band < 1.5
     assert setup.friction_band == pytest.approx(d.sliding_band(
         plant, robot.q_home, unit, setup.task.rows, setup.impedance.stiffness,
         setup.posture_stiffness), rel=1e-6)

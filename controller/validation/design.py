@@ -54,7 +54,9 @@ from controller.validation.posture import (  # noqa: F401 (re-exported: their ol
     POSTURE_FACTOR_MAX,
     POSTURE_ROUNDS,
     gravity_stiffness_magnitude,
+    null_basis,
     null_space_deflection,
+    posture_in_null_space,
     posture_springs,
     posture_stiffening,
 )
@@ -488,7 +490,7 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     # Stiffer where the null space would give way to the gravity-model error: K_q,i × s_i on
     # the joints that sag, the damping at each one's raised frequency (√s_i: same damping ratio).
     stiffen = posture_stiffening(robot, task, k_q, per_joint) if redundant else np.ones(nv)
-    k_q = stiffen * k_q
+    k_q = posture_in_null_space(robot, task, k_q, stiffen * k_q) if redundant else k_q
     raised = int(np.sum(stiffen > 1.0))
     error = f"{PLANT_MASS_SCALE - 1.0:.0%} gravity error"
     if not raised:
