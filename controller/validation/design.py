@@ -490,7 +490,13 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     # Stiffer where the null space would give way to the gravity-model error: K_q,i × s_i on
     # the joints that sag, the damping at each one's raised frequency (√s_i: same damping ratio).
     stiffen = posture_stiffening(robot, task, k_q, per_joint) if redundant else np.ones(nv)
-    k_q = posture_in_null_space(robot, task, k_q, stiffen * k_q) if redundant else k_q
+    # On the diagonal the springs at POSTURE_HZ; what the position fallback's FALLBACK_POSTURE_HZ
+    # and the factors add above them acts in the null space only (posture_in_null_space): on
+    # the diagonal, PR2's arms and TIAGo dual's right palms found no stable pose gains, and
+    # simple_humanoid_classical's right ankle read 6.3 % off K_o.
+    if redundant:
+        k_diag = posture_springs(robot, M, min(posture_hz, POSTURE_HZ))
+        k_q = posture_in_null_space(robot, task, k_diag, stiffen * k_q)
     raised = int(np.sum(stiffen > 1.0))
     error = f"{PLANT_MASS_SCALE - 1.0:.0%} gravity error"
     if not raised:

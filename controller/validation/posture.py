@@ -127,8 +127,9 @@ def _deflection(balance: _NullBalance, k_q: np.ndarray,
 def posture_in_null_space(robot: Robot, task: TaskSpace, k_q: np.ndarray,
                           stiffened: np.ndarray) -> np.ndarray:
     """``diag(k_q) + P diag(stiffened − k_q) P`` [N·m/rad]: the springs of
-    :func:`posture_springs` on the diagonal, and what :func:`posture_stiffening`'s factors add
-    above them through P = N Nᵀ, the projector on the task's null space at home
+    :func:`posture_springs` on the diagonal, and what :func:`posture_stiffening`'s factors (and
+    a higher posture frequency: the position fallback's) add above them through P = N Nᵀ, the
+    projector on the task's null space at home
     (:func:`null_basis`); ``stiffened`` itself where nothing is added.
 
     In the null space it is the stiffened springs (Nᵀ P D P N = Nᵀ D N), so
