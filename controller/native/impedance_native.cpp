@@ -125,7 +125,8 @@ struct Native {
         from_b.size() != size_t(3 * n) || to_b.size() != size_t(3 * n) ||
         imax_b.size() != size_t(n) || imin_b.size() != size_t(n) || Rd_b.size() != 9 ||
         lim_b.size() != size_t(nv) || nlim_b.size() != size_t(nv) ||
-        damp_b.size() != size_t(nv) || (kq_b.size() != size_t(nv) && kq_b.size() != size_t(nv) * size_t(nv)) || qpost_b.size() != size_t(nq) ||
+        damp_b.size() != size_t(nv) || qpost_b.size() != size_t(nq) ||
+        (kq_b.size() != size_t(nv) && kq_b.size() != size_t(nv) * size_t(nv)) ||
         int(rows.size()) != n || m.size() != size_t(n) || b.size() != size_t(n) ||
         k.size() != size_t(n))
       throw std::invalid_argument("impedance_native: buffer sizes do not match the model/task");

@@ -495,7 +495,7 @@ def stable_gains(robot: Robot, task: TaskSpace, plant: pin.Model, integral_limit
     # the diagonal, PR2's arms and TIAGo dual's right palms found no stable pose gains, and
     # simple_humanoid_classical's right ankle read 6.3 % off K_o.
     if redundant:
-        k_diag = posture_springs(robot, M, min(posture_hz, POSTURE_HZ))
+        k_diag = k_q if posture_hz <= POSTURE_HZ else posture_springs(robot, M, POSTURE_HZ)
         k_q = posture_in_null_space(robot, task, k_diag, stiffen * k_q)
     raised = int(np.sum(stiffen > 1.0))
     error = f"{PLANT_MASS_SCALE - 1.0:.0%} gravity error"

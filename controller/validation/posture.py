@@ -129,8 +129,8 @@ def posture_in_null_space(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     """``diag(k_q) + P diag(stiffened − k_q) P`` [N·m/rad]: the springs of
     :func:`posture_springs` on the diagonal, and what :func:`posture_stiffening`'s factors (and
     a higher posture frequency: the position fallback's) add above them through P = N Nᵀ, the
-    projector on the task's null space at home
-    (:func:`null_basis`); ``stiffened`` itself where nothing is added.
+    projector on the task's null space at home (:func:`null_basis`); ``stiffened`` itself
+    where nothing is added.
 
     In the null space it is the stiffened springs (Nᵀ P D P N = Nᵀ D N), so
     :func:`null_space_deflection` and the factors are unchanged; along the task the factors
@@ -138,7 +138,7 @@ def posture_in_null_space(robot: Robot, task: TaskSpace, k_q: np.ndarray,
     On the diagonal, TIAGo dual's left palm found no stable pose gains with its per-joint
     factors and took one factor, 10×, on every joint: a static endpoint stiffness 13× K_o, and
     the PID read 14 % off it. Through P the same factor leaves it at 1.3× K_o and it passes
-    (its three left palm chains alike; the right three pass on the position task).
+    (its three left palm chains alike).
     The springs themselves stay on the diagonal: their share along the task holds the
     conventional law against the gravity stiffness (Panda's gravity floor through P slows its
     conventional loop from 1.9 s to 4.2 s; every spring through P diverges). P is a constant
@@ -183,9 +183,9 @@ def posture_stiffening(robot: Robot, task: TaskSpace, k_q: np.ndarray,
 
     Per joint first: each round raises K_q,i by ``|Δq_i| / NULL_DEFLECTION_RAD`` (at most
     POSTURE_STEP_MAX) on the joints whose deflection exceeds it, until none does (or
-    POSTURE_ROUNDS). Only the joints that sag
-    are stiffened: the posture is not projected out of the task, so a spring on a joint the task
-    moves adds to the endpoint stiffness the PID integral has to work off. One factor on every
+    POSTURE_ROUNDS). Only the joints that sag are stiffened: the springs themselves stay on the
+    diagonal (:func:`posture_in_null_space`), so a spring on a joint the task moves adds to the
+    endpoint stiffness the PID integral has to work off. One factor on every
     joint stiffened TIAGo dual's left arm 13× to hold its light wrist, and the PID's stiffness
     came out 12 % off K_o in the battery; per joint it passes (as do the arms of alex's sake
     hand, G1's right hand, iCub's left arm, TIAGo's without a hand).
