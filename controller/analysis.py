@@ -175,10 +175,13 @@ def stable_target_inertia(
 
 
 def _discrete_plant(M_plant: np.ndarray, K_plant: np.ndarray, D_plant: np.ndarray, dt: float,
-                    lag_hz: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """(A_d, B_d) of the linearised plant over one period with the command held (exact ZOH).
+                    lag_hz: float | None, external: bool = False,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(A_d, B_d, B_ext) of the linearised plant over one period with its inputs held (exact
+    ZOH): B_d for the commanded torque; with ``external``, B_ext for a torque on the links
+    (Jᵀ F_e of an endpoint force, which no actuator lag delays), else None.
 
-    State ``(δq, v, τ_a)`` (``(δq, v)`` without a lag): ``M a = τ_a − K δq − D v``,
+    State ``(δq, v, τ_a)`` (``(δq, v)`` without a lag): ``M a = τ_a − K δq − D v + τ_ext``,
     ``τ̇_a = ω (τ_cmd − τ_a)`` with ``ω = 2π f_lag``.
     """
     nv = M_plant.shape[0]
@@ -192,10 +195,13 @@ def _discrete_plant(M_plant: np.ndarray, K_plant: np.ndarray, D_plant: np.ndarra
         A = np.block([[z, eye, z], [-Minv @ K_plant, -Minv @ D_plant, Minv], [z, z, -w * eye]])
         B = np.vstack([z, z, w * eye])
     ns = A.shape[0]
-    aug = np.zeros((ns + nv, ns + nv))
-    aug[:ns, :ns], aug[:ns, ns:] = A, B
+    m = 2 * nv if external else nv
+    aug = np.zeros((ns + m, ns + m))
+    aug[:ns, :ns], aug[:ns, ns:ns + nv] = A, B
+    if external:
+        aug[nv:2 * nv, ns + nv:] = Minv
     E = scipy.linalg.expm(aug * dt)
-    return E[:ns, :ns], E[:ns, ns:]
+    return E[:ns, :ns], E[:ns, ns:ns + nv], (E[:ns, ns + nv:] if external else None)
 
 
 def closed_loop_matrix(
@@ -248,6 +254,36 @@ def closed_loop_matrix(
         The square matrix acting on ``(δq, v, τ_a, â, v_prev, I)`` (τ_a without a lag, I
         without an integral term).
     """
+    return _closed_loop(
+        M_hat, J, impedance, compensator, dt, M_plant=M_plant,
+        gravity_stiffness_hat=gravity_stiffness_hat,
+        gravity_stiffness_plant=gravity_stiffness_plant, plant_damping=plant_damping,
+        joint_damping=joint_damping, posture_stiffness=posture_stiffness, filter_hz=filter_hz,
+        lag_hz=lag_hz).A
+
+
+@dataclasses.dataclass(frozen=True)
+class _Loop:
+    """:func:`closed_loop_matrix` and the maps a driven response needs: the commanded torque
+    ``τ_k = T x_k`` (before any input), the plant's ZOH input matrices for the command (Bd)
+    and for a torque on the links themselves (B_ext: an endpoint force, no actuator lag), and
+    the rows of the integral in the state (``ii``, empty without one)."""
+
+    A: np.ndarray
+    T: np.ndarray
+    Bd: np.ndarray
+    B_ext: np.ndarray | None
+    ns: int
+    ii: slice
+
+
+def _closed_loop(M_hat: np.ndarray, J: np.ndarray, impedance: Any, compensator: Any, dt: float,
+                 *, M_plant: np.ndarray | None = None,
+                 gravity_stiffness_hat: np.ndarray | None = None,
+                 gravity_stiffness_plant: np.ndarray | None = None,
+                 plant_damping: np.ndarray | None = None, joint_damping: np.ndarray | None = None,
+                 posture_stiffness: Any = None, filter_hz: float | None = 40.0,
+                 lag_hz: float | None = 20.0, external: bool = False) -> _Loop:
     nv = M_hat.shape[0]
     m_o, b_o, k_o = (np.asarray(g, dtype=float) for g in impedance)
     kp, kv, ki = (np.asarray(g, dtype=float) for g in compensator)
@@ -259,7 +295,7 @@ def closed_loop_matrix(
     D = np.zeros(nv) if joint_damping is None else np.asarray(joint_damping, dtype=float)
     K_q = posture_matrix(0.0 if posture_stiffness is None else posture_stiffness, nv)
 
-    Ad, Bd = _discrete_plant(M_p, G_p, D_p, dt, lag_hz)
+    Ad, Bd, B_ext = _discrete_plant(M_p, G_p, D_p, dt, lag_hz, external)
     ns = Ad.shape[0]
     n = J.shape[0]
     with_int = bool(np.any(ki > 0.0))
@@ -293,7 +329,7 @@ def closed_loop_matrix(
     A[ivp, iv] = np.eye(nv)
     if with_int:
         A[ii] = S_i
-    return A
+    return _Loop(A=A, T=T, Bd=Bd, B_ext=B_ext, ns=ns, ii=ii)
 
 
 def closed_loop_radius(*args: Any, **kw: Any) -> float:
@@ -393,26 +429,122 @@ def stability_of(
         q, plant_model, plant_damping, dt, lag_hz: As :func:`stability`.
         joint_damping, posture_stiffness, filter_hz: The law's options of the same names.
     """
-    q = robot.q_home if q is None else np.asarray(q, dtype=float)
-    model = robot.model
-    M_hat, G_hat = _model_terms(model, q)
-    M_p, G_p = (M_hat, G_hat) if plant_model is None else _model_terms(plant_model, q)
-    J = _jacobian(model, model.createData(), q, robot.frame_id)[task.rows]
-    n = task.dim
-    imp = [np.broadcast_to(np.asarray(g, dtype=float), (n,))
-           for g in (impedance.inertia, impedance.damping, impedance.stiffness)]
-    comp = [np.broadcast_to(np.asarray(g, dtype=float), (n,)) for g in compensator.for_mode(mode)]
+    t = _terms(robot, task, impedance, compensator, mode, q, plant_model)
     A = closed_loop_matrix(
-        M_hat, J, tuple(imp), tuple(comp), dt, M_plant=M_p, gravity_stiffness_hat=G_hat,
-        gravity_stiffness_plant=G_p, plant_damping=plant_damping, joint_damping=joint_damping,
+        t.M_hat, t.J, t.impedance, t.compensator, dt, M_plant=t.M_plant,
+        gravity_stiffness_hat=t.G_hat, gravity_stiffness_plant=t.G_plant,
+        plant_damping=plant_damping, joint_damping=joint_damping,
         posture_stiffness=posture_stiffness, filter_hz=filter_hz, lag_hz=lag_hz)
     lam = np.linalg.eigvals(A)
     k = int(np.argmax(np.abs(lam)))
     rho = float(abs(lam[k]))
     freq = abs(float(np.angle(lam[k]))) / (2.0 * math.pi * dt)
     tc = math.inf if abs(math.log(rho)) < 1e-15 else dt / abs(math.log(rho))
-    acc = acceleration_loop_radius(M_hat, M_p, J, imp[0], dt, filter_hz=filter_hz, lag_hz=lag_hz)
+    acc = acceleration_loop_radius(t.M_hat, t.M_plant, t.J, t.impedance[0], dt,
+                                   filter_hz=filter_hz, lag_hz=lag_hz)
     return Stability(radius=rho, frequency_hz=freq, time_constant_s=tc, acceleration_radius=acc)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Terms:
+    """The linearisation's inputs at q: both inertias and gravity stiffnesses, the task rows
+    of the Jacobian (and the frame's linear rows, for an endpoint force), the gains per row."""
+
+    M_hat: np.ndarray
+    G_hat: np.ndarray
+    M_plant: np.ndarray
+    G_plant: np.ndarray
+    J: np.ndarray
+    J_linear: np.ndarray
+    impedance: tuple[np.ndarray, np.ndarray, np.ndarray]
+    compensator: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _terms(robot: Robot, task: TaskSpace, impedance: Any, compensator: Any, mode: str,
+           q: np.ndarray | None, plant_model: pin.Model | None) -> _Terms:
+    q = robot.q_home if q is None else np.asarray(q, dtype=float)
+    model = robot.model
+    M_hat, G_hat = _model_terms(model, q)
+    M_p, G_p = (M_hat, G_hat) if plant_model is None else _model_terms(plant_model, q)
+    J6 = _jacobian(model, model.createData(), q, robot.frame_id)
+    n = task.dim
+    imp = tuple(np.broadcast_to(np.asarray(g, dtype=float), (n,))
+                for g in (impedance.inertia, impedance.damping, impedance.stiffness))
+    comp = tuple(np.broadcast_to(np.asarray(g, dtype=float), (n,))
+                 for g in compensator.for_mode(mode))
+    return _Terms(M_hat, G_hat, M_p, G_p, J6[task.rows], J6[:3], imp, comp)  # type: ignore[arg-type]
+
+
+def force_step_torque(
+    robot: Robot,
+    task: TaskSpace,
+    impedance: Any,
+    compensator: Any,
+    mode: str,
+    unit: np.ndarray,
+    q: np.ndarray | None = None,
+    *,
+    joint_damping: np.ndarray | None = None,
+    posture_stiffness: Any = None,
+    filter_hz: float | None = 40.0,
+    plant_model: pin.Model | None = None,
+    dt: float = 1e-3,
+    lag_hz: float | None = 20.0,
+    seconds: float = 3.0,
+) -> np.ndarray:
+    """The commanded joint torque's change per newton of a force step at the endpoint,
+    cycle by cycle, in the linearised closed loop of :func:`closed_loop_matrix` (N·m/N).
+
+    The step is a force along ``unit`` (world axes, 3-vector) that both pushes the arm
+    (``Jᵀ F_e`` on the links from cycle 0 on) and is sensed: the virtual reference of eq. 6
+    integrates it as the law does (semi-implicit Euler), and in the ``pd`` and ``pid`` modes the
+    compensator tracks X_m. Row k is ``τ_k − τ_(-1)`` for a 1 N step, so a step of s newtons
+    from a static load τ₀ commands ``τ₀ + s · row`` while the loop stays linear (no friction,
+    no saturation). Its peak is the transient's demand, which the final row (the static
+    ``−Jᵀ u``) understates wherever the gains overshoot or the joint damping and the posture
+    terms resist the task's motion (simple_humanoid's waist: 17 N·m static for a 72 N step,
+    saturated at 30 N·m within 0.3 s).
+
+    Args: as :func:`stability_of`; ``seconds``: the horizon.
+
+    Returns:
+        (round(seconds / dt), nv) array.
+    """
+    t = _terms(robot, task, impedance, compensator, mode, q, plant_model)
+    loop = _closed_loop(
+        t.M_hat, t.J, t.impedance, t.compensator, dt, M_plant=t.M_plant,
+        gravity_stiffness_hat=t.G_hat, gravity_stiffness_plant=t.G_plant,
+        joint_damping=joint_damping, posture_stiffness=posture_stiffness, filter_hz=filter_hz,
+        lag_hz=lag_hz, external=True)
+    assert loop.B_ext is not None
+    m_o, b_o, k_o = t.impedance
+    kp, kv, ki = t.compensator
+    unit = np.asarray(unit, dtype=float)
+    # The sensed force in the task's rows: its position rows (an endpoint force has no moment).
+    f_task = np.zeros(task.dim)
+    for row, axis in enumerate(task.position_axes):
+        f_task[row] = unit[axis]
+    tau_ext = t.J_linear.T @ unit
+    ext = loop.B_ext @ tau_ext  # the push on the plant per cycle, constant
+    steps = int(round(seconds / dt))
+    out = np.empty((steps, t.M_hat.shape[0]))
+    x = np.zeros(loop.A.shape[0])
+    delta, delta_v = np.zeros(task.dim), np.zeros(task.dim)
+    with_int = loop.ii.stop > loop.ii.start
+    for k in range(steps):
+        delta_v += dt * (f_task - b_o * delta_v - k_o * delta) / m_o  # eq. 6, as the law
+        delta += dt * delta_v
+        # the compensator's reference terms, the integral's share of X_m first
+        u_int = dt * delta if with_int else None
+        tau_ref = t.J.T @ (kp * delta + kv * delta_v + (ki * u_int if with_int else 0.0))
+        tau = loop.T @ x + tau_ref
+        out[k] = tau
+        x_next = loop.A @ x
+        x_next[:loop.ns] += loop.Bd @ tau_ref + ext
+        if with_int:
+            x_next[loop.ii] += u_int
+        x = x_next
+    return out
 
 
 def static_stiffness(robot: Robot, task: TaskSpace, stiffness: Any,

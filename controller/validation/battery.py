@@ -44,6 +44,7 @@ from controller.validation.arms import ArmJob
 from controller.validation.design import (
     CONTROL_DT,
     FRICTION_MARGIN,
+    STEP_LOAD_MAX,
     Setup,
     controller_for,
     design,
@@ -72,7 +73,7 @@ from controller.validation.verdict import (  # noqa: F401 (re-exported: the batt
     _validity_failures,
     summarise,
 )
-from rt.sim import SimulatedArm
+from rt.sim import PlantConfig, SimulatedArm
 
 _controller = controller_for
 
@@ -93,6 +94,9 @@ SINGULAR_S = 3.0
 #: does not tell a divergence from a transient (UR10's conventional run snaps its wrist over to
 #: another equilibrium of the posture springs in 2.5 s, then rests).
 SINGULAR_SETTLE_S = 3.0
+#: The singular approach's pace, slowed by the first of these factors the law on its own model
+#: follows within its torque budget (:func:`singular_pace`).
+SINGULAR_SLOWDOWNS = (1.0, 1.5, 2.0, 3.0, 4.0)
 #: Steady-state windows [s].
 WINDOW_S = 0.5
 
@@ -394,23 +398,16 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     }
 
 
-def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
-    """Battery item 4: the target follows FK(q(s)), q(s) from home to ``q_singular``.
-
-    ``s`` is a smoothstep over the first 2/3 of SINGULAR_S, then the target holds the singular
-    pose. Twist targets come from the nominal J·q̇ (exact), accelerations are left at 0.
-    """
+def _approach_target(robot: Robot, setup: Setup, t_move: float,
+                     ) -> Callable[[int, ImpedanceController, SimulatedArm], None]:
+    """The singular approach's target as a :func:`closed_loop` hook: FK(q(s)), q(s) from home
+    to ``q_singular`` along a smoothstep over ``t_move``; the twist from the nominal J·q̇
+    (exact), the acceleration left at 0."""
     model = robot.model
     data = model.createData()
-    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-    arm.reset(robot.q_home)
-    ctrl = _controller(robot, setup, mode)
-    t_move = SINGULAR_S * 2.0 / 3.0
     delta = pin.difference(model, robot.q_home, setup.q_singular)
     axes = list(setup.task.position_axes)
     rows = setup.task.rows
-    sv_end = np.linalg.svd(_jacobian(model, data, setup.q_singular, robot.frame_id)[rows],
-                           compute_uv=False)
 
     def hook(k: int, c: ImpedanceController, a: SimulatedArm) -> None:
         if k == 0:
@@ -425,20 +422,67 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
         c.set_target(oMf.translation[axes], twist, None,
                      oMf.rotation.copy() if c.task.orientation else None)
 
+    return hook
+
+
+def singular_pace(robot: Robot, setup: Setup) -> float:
+    """The first of SINGULAR_SLOWDOWNS at which the PID law on its own model (the plant
+    :meth:`rt.sim.PlantConfig.ideal` with the design's armature and the 20 Hz lag it was
+    designed for: no friction, noise or model error) follows the singular approach with every
+    torque within STEP_LOAD_MAX of its rating; the last where none does.
+
+    The approach is a test of the law at a singularity, not of the arm's speed: a chain that
+    cannot swing through it at the nominal pace is moved slower (simple_humanoid's arm: its
+    waist joints, 22 kg·m² of joint inertia against a 30 N·m rating, saturated on 73 % of the
+    approach at the nominal pace, from its joint damping alone at 0.13 rad/s, and on none at
+    three times its duration). The pace follows from the design: one per arm, all modes."""
+    for factor in SINGULAR_SLOWDOWNS:
+        t_move = SINGULAR_S * 2.0 / 3.0 * factor
+        arm = SimulatedArm(robot, dataclasses.replace(
+            PlantConfig.ideal(physics_dt=5e-4), torque_lag_hz=20.0, armature=setup.armature))
+        arm.reset(robot.q_home)
+        try:
+            tr = closed_loop(_controller(robot, setup, "pid"), arm, t_move,
+                             _approach_target(robot, setup, t_move))
+        except ImpedanceError:  # a target the law refuses: not a pace question
+            return 1.0
+        if tr.finite and float(np.max(tr.tau_ratio, initial=0.0)) <= STEP_LOAD_MAX:
+            return factor
+    return SINGULAR_SLOWDOWNS[-1]
+
+
+def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
+    """Battery item 4: the target follows FK(q(s)), q(s) from home to ``q_singular``.
+
+    ``s`` is a smoothstep over the first 2/3 of SINGULAR_S (× ``setup.singular_slowdown``,
+    :func:`singular_pace`), then the target holds the singular pose for SINGULAR_S / 3. Twist
+    targets come from the nominal J·q̇ (exact), accelerations are left at 0.
+    """
+    model = robot.model
+    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+    arm.reset(robot.q_home)
+    ctrl = _controller(robot, setup, mode)
+    t_move = SINGULAR_S * 2.0 / 3.0 * setup.singular_slowdown
+    seconds = t_move + SINGULAR_S / 3.0
+    sv_end = np.linalg.svd(
+        _jacobian(model, model.createData(), setup.q_singular, robot.frame_id)[setup.task.rows],
+        compute_uv=False)
+    hook = _approach_target(robot, setup, t_move)
     k_hold = int(round(t_move / CONTROL_DT))
-    tr = closed_loop(ctrl, arm, SINGULAR_S, hook)
+    tr = closed_loop(ctrl, arm, seconds, hook)
     out = _singular_figures(robot, tr, k_hold, sv_end)
     if not out["stable"] and out["unstable_reason"].endswith("envelope growing"):
         # The same run (same plant, same noise) with a longer hold: its figures and verdict.
         arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
         arm.reset(robot.q_home)
         longer = closed_loop(_controller(robot, setup, mode), arm,
-                             SINGULAR_S + SINGULAR_SETTLE_S, hook)
+                             seconds + SINGULAR_SETTLE_S, hook)
         growing = out["unstable_reason"]
         out = _singular_figures(robot, longer, k_hold, sv_end)
         out.update(settle_s=SINGULAR_SETTLE_S, growing_at_hold_end=growing)
         if not out["stable"]:
             out["unstable_reason"] += f" (after a {SINGULAR_SETTLE_S:g} s longer hold)"
+    out["slowdown"] = setup.singular_slowdown
     return out
 
 
@@ -603,6 +647,8 @@ def validate_arm(job: ArmJob, robot: Robot | None = None) -> dict[str, Any]:
                                       f"{job.variant}: {exc}", robot=robot)
             return _failed_record(job, None, "refused", f"mujoco plant: {exc}", robot=robot,
                                   status="refused")
+    if "singular" in RUNS:
+        setup = dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
     runs: dict[str, dict[str, Any]] = {}
     for mode in MODES:
         runs[mode] = {test: run_safely(test, robot, setup, job, mode) for test in RUNS}
@@ -619,11 +665,14 @@ def design_record(job: ArmJob, robot: Robot) -> dict[str, Any]:
     status ``designed``, :func:`~controller.validation.design.design_hash`, the task, the gain
     rule, the design plant's closed-loop radius and the force step."""
     setup = design(robot, job.variant)
+    setup = dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
     return {**_identity(job, robot), "status": "designed", "passed": True, "failures": [],
             "nv": robot.nv, "task": str(setup.task), "task_reason": setup.task_reason,
             "design_hash": design_hash(robot, setup), "gain_rule": setup.gain_rule,
             "closed_loop_radius": None if setup.stability is None else setup.stability.radius,
-            "force_n": float(np.linalg.norm(setup.force))}
+            "force_n": float(np.linalg.norm(setup.force)),
+            "acceleration_filter_hz": setup.acceleration_filter_hz,
+            "singular_slowdown": setup.singular_slowdown}
 
 
 def _safe_validate(job: ArmJob, design_only: bool = False) -> dict[str, Any]:

@@ -30,6 +30,13 @@ from controller.analysis import Stability, _jacobian, mass_matrix, stability_of,
 from controller.home import GRAVITY_FRACTION
 from controller.robots import URDF_DIR
 from controller.task import task_fit, task_for  # noqa: F401 (task_for: re-exported)
+from controller.validation.budget import (  # noqa: F401 (re-exported: their old home)
+    FILTER_HZ,
+    STEP_LOAD_MAX,
+    acceleration_filter,
+    step_load_cap,
+    step_response,
+)
 from controller.validation.plant import (  # noqa: F401 (re-exported: the old home of these)
     ARMATURE_FRACTION,
     BAND_MOBILITY,
@@ -78,7 +85,8 @@ class Setup:
         force: Sensed force of the force step, world axes [N]: along ``hold_disturbance``
             (world ±z, or ± the task's last position axis), sized for 5 cm at K_o (at most
             10 % of the reach and AXIS_REACH_USE of the chain's travel along it,
-            :func:`axis_reach`), within STEP_LOAD_MAX of the ratings, and at least
+            :func:`axis_reach`), its load within STEP_LOAD_MAX of the ratings at rest and in
+            its transient (:func:`controller.validation.budget.step_load_cap`), and at least
             FRICTION_MARGIN friction bands.
         force_axis: Task row of the force step.
         hold_disturbance: Unsensed constant endpoint force during the hold and the force step,
@@ -97,6 +105,11 @@ class Setup:
         stability: The linearised closed loop of the least stable mode on the design plant
             (:func:`controller.analysis.stability_of`); ``stability.stable`` False when no
             candidate is stable (the battery refuses the arm).
+        acceleration_filter_hz: The law's acceleration estimator cut-off [Hz]: its default,
+            lower where the velocity noise through the law would take more than
+            NOISE_LOAD_MAX of a rating (:func:`controller.validation.budget.acceleration_filter`).
+        singular_slowdown: The singular approach's duration over its nominal one: set by the
+            battery (:func:`controller.validation.battery.singular_pace`), 1 in the design.
     """
 
     task: TaskSpace
@@ -116,12 +129,15 @@ class Setup:
     gain_rule: str = ""
     stability: Stability | None = None
     task_reason: str = ""
+    acceleration_filter_hz: float = FILTER_HZ[0]
+    singular_slowdown: float = 1.0
 
 
 def design_hash(robot: Robot, setup: Setup) -> str:
     """16 hex digits of SHA-256 over everything of the design a battery run reads: the home, the
-    locked joints, the task, the gains (impedance, compensator, joint damping, posture), the
-    forces, the stroke, the singular pose, the armature, bit for bit.
+    locked joints, the task, the gains (impedance, compensator, joint damping, posture, the
+    acceleration filter where it is not the law's default), the forces, the stroke, the
+    singular pose and the battery's pace towards it (where slowed), the armature, bit for bit.
 
     The runs are deterministic for a given plant, variant and seed, so an arm whose hash did
     not change between two versions of the rules validates the same: re-run only the others
@@ -135,6 +151,11 @@ def design_hash(robot: Robot, setup: Setup) -> str:
               setup.q_singular, setup.armature, [setup.reach, setup.friction_band]):
         a = np.ascontiguousarray(np.asarray(x if x is not None else [], dtype=np.float64))
         h.update(np.int64(a.size).tobytes() + a.tobytes())
+    # At their defaults these two leave the hashes of the versions before them unchanged.
+    if setup.acceleration_filter_hz != FILTER_HZ[0]:
+        h.update(np.float64(setup.acceleration_filter_hz).tobytes())
+    if setup.singular_slowdown != 1.0:
+        h.update(b"pace" + np.float64(setup.singular_slowdown).tobytes())
     locked = sorted((k, tuple(float(x) for x in v)) for k, v in robot.locked_values.items())
     h.update(repr((robot.locked, locked, tuple(setup.task.rows), setup.force_axis)).encode())
     return h.hexdigest()[:16]
@@ -176,13 +197,6 @@ AXIS_REACH_USE = 0.5
 #: gets a push.
 TRAVEL_MIN = 1e-3
 DISP_MIN = 1e-4
-#: The force step's static load at home (the plant's gravity, the unsensed hold disturbance and
-#: the step, against each joint's rating) stays within this fraction where the stiffness would
-#: ask for more: a stiff target (one raised to the gravity floor: 32 kN/m on alex's spine-and-
-#: neck chain) times the nominal displacement asked 1.6 kN, 223 % of the spine's rating, and the
-#: battery's runs saturated and diverged on the battery's own push. The friction floor of the
-#: step (FRICTION_MARGIN bands) is not cut: where it alone is infeasible the runs say so.
-STEP_LOAD_MAX = 0.8
 
 
 def design(robot: Robot, variant: str = "nominal") -> Setup:
@@ -232,13 +246,16 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     # expected displacement under the force step [m]
     disp = max(min(0.05, 0.1 * reach, AXIS_REACH_USE * travel), DISP_MIN)
     nominal_plant = plant_robot(robot)
+    design_plant = design_plant_model(robot, armature)
     gains, chosen = _gains_for_the_step(
-        robot, task, design_plant_model(robot, armature), nominal_plant, unit, reach,
+        robot, task, design_plant, nominal_plant, unit, reach,
         max(min(STEP_REACH_FRACTION * reach, AXIS_REACH_USE * travel), DISP_MIN))
     if chosen is not task:
         task_reason += ("; no stable gains hold the pose with the paper's target inertia: "
                         "position xyz (orientation left to the null-space terms)")
         task = chosen
+    filter_hz, filter_note, stability = acceleration_filter(robot, task, gains, design_plant,
+                                                            CONTROL_DT)
     rows = task.rows
     imp, comp, d_q, k_q = gains.impedance, gains.compensator, gains.joint_damping, gains.posture
     Lam = task_inertia(model, q, robot.frame_id, rows)
@@ -256,19 +273,26 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     if band > 0.0:
         unit = hold_direction(robot, plant, unit)
     hold_disturbance = unit * FRICTION_MARGIN * band
+    # The push's load, at rest and through its transient in every mode, within STEP_LOAD_MAX:
+    # simple_humanoid's waist held 60 % of its rating at rest under a 72 N step and saturated
+    # at 0.3 s (the linearised loop: a 130 % peak in the PID mode, the joint damping resisting
+    # the task's motion).
+    response = step_response(robot, task, gains, unit, design_plant, filter_hz, CONTROL_DT)
     push = min(float(imp.stiffness[force_row]) * disp,
-               step_load_cap(robot, plant, unit, hold_disturbance))
+               step_load_cap(robot, plant, unit, hold_disturbance, response))
     force = unit * max(push, FRICTION_MARGIN * band)
     stroke = np.zeros(3)
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
         stroke[ax] = a / math.sqrt(min(2, len(pos_axes)))
+    q_singular = singular_configuration(robot, task)
     return Setup(
         task=task, impedance=imp, compensator=comp, joint_damping=d_q, posture_stiffness=k_q,
         reach=reach, force=force, force_axis=force_row, hold_disturbance=hold_disturbance,
         friction_band=band, stroke=stroke,
-        q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
-        gain_rule=gains.rule, stability=gains.stability, task_reason=task_reason,
+        q_singular=q_singular, armature=armature, mu_max=mu,
+        gain_rule=gains.rule + filter_note, stability=stability, task_reason=task_reason,
+        acceleration_filter_hz=filter_hz,
     )
 
 
@@ -307,23 +331,6 @@ def battery_band(robot: Robot, plant: Robot, unit: np.ndarray, rows: tuple[int, 
                                       posture_stiffness))
     except ArithmeticError:  # the QP did not solve: the band as friction_band sizes it
         return band
-
-
-def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray,
-                  hold_disturbance: np.ndarray) -> float:
-    """The largest push ``s`` [N] along ``unit`` whose static load at home,
-    ``g − Jᵀ (d + s u)`` (the plant's masses × PLANT_MASS_SCALE, as the battery's torque check),
-    stays within STEP_LOAD_MAX of every joint's rating; 0 where gravity and the hold disturbance
-    alone exceed it, ∞ where no joint bounds it."""
-    g, jt = static_load(robot, plant)
-    a = g - jt @ hold_disturbance  # the load before the push ...
-    b = -jt @ unit  # ... and its rate per newton of push
-    cap = STEP_LOAD_MAX * np.asarray(robot.torque_limit, dtype=float)
-    if np.any(np.abs(a) > cap):
-        return 0.0
-    room = np.where(b > 0, (cap - a) / np.where(b > 0, b, 1.0),
-                    np.where(b < 0, (cap + a) / np.where(b < 0, -b, 1.0), np.inf))
-    return float(np.min(room))
 
 
 def search_gains(robot: Robot, task: TaskSpace, plant_model: pin.Model, reach: float,
@@ -611,6 +618,7 @@ def controller_for(robot: Robot, setup: Setup, mode: str) -> ImpedanceController
     return ImpedanceController(
         robot, setup.task, setup.impedance, setup.compensator, mode=mode,
         joint_damping=setup.joint_damping, posture_stiffness=setup.posture_stiffness,
+        acceleration_filter_hz=setup.acceleration_filter_hz,
     )
 
 

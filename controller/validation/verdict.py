@@ -187,6 +187,8 @@ def _record(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str, A
             "friction_band_n": setup.friction_band,
             "armature": setup.armature.tolist(),
             "singular_cond": runs["pid"]["singular"]["cond_end"],
+            "singular_slowdown": setup.singular_slowdown,
+            "acceleration_filter_hz": setup.acceleration_filter_hz,
         },
         "runs": runs,
         "wall_s": wall_s,
