@@ -67,10 +67,106 @@ def stripped_urdf(robot: Robot) -> str:
     for limit in root.iter("limit"):  # joint limits are off on both plants; MuJoCo would warn
         for key in ("lower", "upper"):  # (into ./MUJOCO_LOG.TXT) about an empty range
             limit.attrib.pop(key, None)
+    fuse_fixed_links(root)
     mj = ET.SubElement(root, "mujoco")
     ET.SubElement(mj, "compiler", discardvisual="true", fusestatic="false",
                   balanceinertia="false", strippath="true")
     return ET.tostring(root, encoding="unicode")
+
+
+#: The mass [kg] and principal inertia [kg·m²] a massless moving link is given for MuJoCo's
+#: compiler (it refuses a moving body without either): a URDF's virtual link between two
+#: joints, which Pinocchio takes as massless; the inertia also goes to a moving point mass
+#: (iCub's l_wrist_1: 0.1 kg, no rotational inertia; r_hip_2: −5.4e-20 kg·m²). Far below what the load-time check of M
+#: resolves (rt.mujoco_sim.AGREEMENT_TOLERANCE).
+MASSLESS_MASS = 1e-9
+MASSLESS_INERTIA = 1e-12
+
+
+def _origin(element: ET.Element | None) -> pin.SE3:
+    """A URDF ``<origin xyz rpy>`` (absent: identity)."""
+    if element is None:
+        return pin.SE3.Identity()
+    xyz = [float(v) for v in element.get("xyz", "0 0 0").split()]
+    rpy = [float(v) for v in element.get("rpy", "0 0 0").split()]
+    return pin.SE3(pin.rpy.rpyToMatrix(*rpy), np.array(xyz))
+
+
+def _inertia(inertial: ET.Element) -> pin.Inertia:
+    """A URDF ``<inertial>`` as Pinocchio's spatial inertia, in its link's frame."""
+    mass = float(inertial.find("mass").get("value", "0"))  # type: ignore[union-attr]
+    e = inertial.find("inertia")
+    get = (lambda k: 0.0) if e is None else (lambda k: float(e.get(k, "0")))
+    rot = np.array([[get("ixx"), get("ixy"), get("ixz")],
+                    [get("ixy"), get("iyy"), get("iyz")],
+                    [get("ixz"), get("iyz"), get("izz")]])
+    o = _origin(inertial.find("origin"))
+    # FromDynamicParameters, not the constructor: it takes a URDF's non-physical inertia as
+    # Pinocchio's parser does (iCub's links), for MuJoCo to judge the sum.
+    c = o.translation
+    about_origin = o.rotation @ rot @ o.rotation.T + mass * (c @ c * np.eye(3) - np.outer(c, c))
+    i = about_origin
+    return pin.Inertia.FromDynamicParameters(np.array(
+        [mass, *(mass * c), i[0, 0], i[0, 1], i[1, 1], i[0, 2], i[1, 2], i[2, 2]]))
+
+
+def _write_inertial(link: ET.Element, inertia: pin.Inertia) -> None:
+    for old in link.findall("inertial"):
+        link.remove(old)
+    el = ET.SubElement(link, "inertial")
+    c, r = inertia.lever, inertia.inertia
+    num = lambda x: repr(float(x))  # noqa: E731 (full precision, plain text)
+    ET.SubElement(el, "origin", xyz=" ".join(num(x) for x in c), rpy="0 0 0")
+    ET.SubElement(el, "mass", value=num(inertia.mass))
+    ET.SubElement(el, "inertia", ixx=num(r[0, 0]), ixy=num(r[0, 1]), ixz=num(r[0, 2]),
+                  iyy=num(r[1, 1]), iyz=num(r[1, 2]), izz=num(r[2, 2]))
+
+
+def fuse_fixed_links(root: ET.Element) -> None:
+    """Every link welded to a moving link by fixed joints gives its inertia to that link, as
+    Pinocchio's URDF parser does; the links welded to the root give theirs to nothing (they do
+    not move). In place, on the URDF tree.
+
+    MuJoCo's compiler checks each body's own inertia (positive definite, the triangle
+    inequality A + B ≥ C), also the welded ones; Pinocchio sums a moving link's welded links
+    first. 89 of example-robot-data's arms carry a welded link MuJoCo refuses (TIAGo's
+    ``base_antenna_left_link``: an inertia with a negative eigenvalue) where the sums are
+    physical. A moving link whose sum is not is still refused, by MuJoCo, naming it; one with
+    no mass at all (a virtual link between two joints) gets MASSLESS_MASS and
+    MASSLESS_INERTIA, a point mass MASSLESS_INERTIA.
+    """
+    links = {link.get("name"): link for link in root.iter("link")}
+    parent_joint = {j.find("child").get("link"): j  # type: ignore[union-attr]
+                    for j in root.iter("joint") if j.find("child") is not None}
+    moving_links = {name for name, j in parent_joint.items() if j.get("type") != "fixed"}
+    fused: dict[str, pin.Inertia] = {}
+    for name, link in links.items():
+        inertials = link.findall("inertial")
+        own = _inertia(inertials[0]) if inertials else pin.Inertia.Zero()
+        if not own.mass > 0.0:  # a massless inertial (TIAGo's wrist_ft_link): nothing to give
+            own = pin.Inertia.Zero()
+        anchor, placement = name, pin.SE3.Identity()
+        while anchor not in moving_links and anchor in parent_joint:
+            j = parent_joint[anchor]
+            placement = _origin(j.find("origin")) * placement
+            anchor = j.find("parent").get("link")  # type: ignore[union-attr]
+        if anchor not in moving_links:  # welded to the root: never moves
+            for old in inertials:
+                link.remove(old)
+            continue
+        if anchor != name:
+            for old in inertials:
+                link.remove(old)
+        fused[anchor] = fused.get(anchor, pin.Inertia.Zero()) + placement.act(own)
+    for name in moving_links:
+        inertia = fused.get(name, pin.Inertia.Zero())
+        if inertia.mass <= 0.0:
+            inertia = pin.Inertia(MASSLESS_MASS, np.zeros(3), MASSLESS_INERTIA * np.eye(3))
+        elif np.max(np.abs(inertia.inertia)) < MASSLESS_INERTIA:  # a point mass (± rounding:
+            # iCub's r_hip_2 reads −5.4e-20)
+            inertia = pin.Inertia(inertia.mass, inertia.lever, MASSLESS_INERTIA * np.eye(3))
+        if name in links:
+            _write_inertial(links[name], inertia)
 
 
 def _quat(R: np.ndarray) -> list[float]:

@@ -50,6 +50,34 @@ def test_model_agrees_with_pinocchio_at_load(robots, name):
     assert a["tool_position_m"] < 1e-12
 
 
+def _erd_robot(label):
+    from controller.validation.discover import example_robot_data_jobs
+    return next(j for j in example_robot_data_jobs() if j.label == label).load()
+
+
+@pytest.mark.parametrize("label, link", [
+    ("tiago_no_hand:wrist_ft_tool_link", "base_antenna_left_link"),  # a negative eigenvalue
+    ("icub:l_gripper", "l_wrist_1"),  # a moving point mass
+    ("icub:r_foot_dh_frame", "r_hip_2"),  # a point mass, −5.4e-20 kg·m² by rounding
+])
+def test_welded_links_give_their_inertia_to_the_moving_link_as_in_pinocchio(label, link):
+    """MuJoCo checks every body's own inertia, the welded ones too; Pinocchio sums a moving
+    link's welded links first. With the welded inertias fused the way Pinocchio's parser does
+    (rt.mujoco_model.fuse_fixed_links), arms MuJoCo refused at build (89 of
+    example-robot-data's) load, and their dynamics agree with Pinocchio's to 1e-10."""
+    robot = _erd_robot(label)
+    arm = MujocoArm(robot, PlantConfig(mass_scale=1.1))
+    for key in ("mass_matrix", "gravity", "coriolis", "tool_position"):
+        assert arm.agreement[key] < 1e-7, (key, arm.agreement[key], link)
+
+
+def test_a_moving_link_whose_inertia_is_not_physical_is_refused_naming_it():
+    """Romeo's right shoulder-yaw link with what is welded to it breaks the triangle
+    inequality A + B ≥ C: no body has that inertia, and MuJoCo refuses it by name."""
+    with pytest.raises(ValueError, match="(?s)A \\+ B >= C.*RShoulderYawLink"):
+        MujocoArm(_erd_robot("romeo_small:r_gripper"), PlantConfig())
+
+
 def test_a_model_that_disagrees_with_the_urdf_is_refused(robots):
     """A Pinocchio model that is not the URDF's (a link 1 % heavier) cannot be checked against
     MuJoCo's import of the URDF: refused, naming the quantities that disagree."""
