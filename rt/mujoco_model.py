@@ -101,6 +101,8 @@ def _inertia(inertial: ET.Element) -> pin.Inertia:
                     [get("ixy"), get("iyy"), get("iyz")],
                     [get("ixz"), get("iyz"), get("izz")]])
     o = _origin(inertial.find("origin"))
+    if not mass > 0.0:  # rotational inertia alone (Bolt's feet: 0 kg), the same about any point
+        return pin.Inertia(0.0, np.zeros(3), o.rotation @ rot @ o.rotation.T)
     # FromDynamicParameters, not the constructor: it takes a URDF's non-physical inertia as
     # Pinocchio's parser does (iCub's links), for MuJoCo to judge the sum.
     c = o.translation
@@ -143,8 +145,6 @@ def fuse_fixed_links(root: ET.Element) -> None:
     for name, link in links.items():
         inertials = link.findall("inertial")
         own = _inertia(inertials[0]) if inertials else pin.Inertia.Zero()
-        if not own.mass > 0.0:  # a massless inertial (TIAGo's wrist_ft_link): nothing to give
-            own = pin.Inertia.Zero()
         anchor, placement = name, pin.SE3.Identity()
         while anchor not in moving_links and anchor in parent_joint:
             j = parent_joint[anchor]

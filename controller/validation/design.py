@@ -216,6 +216,9 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
       ``D = 2·1.0·(2π·0.5 Hz) M̂_ii`` on the diagonal of the nominal inertia at home, K_q
       scaled up on each joint that would give way more than :data:`NULL_DEFLECTION_RAD` to
       a 10 % gravity error (:func:`posture_stiffening`; docs/VALIDATION.md).
+    * The acceleration filter: the law's 40 Hz, lower where the velocity noise through the law
+      would take more than NOISE_LOAD_MAX of a rating; the force step within STEP_LOAD_MAX at
+      rest and through its transient (:mod:`controller.validation.budget`).
     """
     model = robot.model
     data = model.createData()
@@ -285,12 +288,11 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
         stroke[ax] = a / math.sqrt(min(2, len(pos_axes)))
-    q_singular = singular_configuration(robot, task)
     return Setup(
         task=task, impedance=imp, compensator=comp, joint_damping=d_q, posture_stiffness=k_q,
         reach=reach, force=force, force_axis=force_row, hold_disturbance=hold_disturbance,
         friction_band=band, stroke=stroke,
-        q_singular=q_singular, armature=armature, mu_max=mu,
+        q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
         gain_rule=gains.rule + filter_note, stability=stability, task_reason=task_reason,
         acceleration_filter_hz=filter_hz,
     )
