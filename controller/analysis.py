@@ -500,12 +500,14 @@ def force_step_torque(
     integrates it as the law does (semi-implicit Euler), and in the ``pd`` and ``pid`` modes the
     compensator tracks X_m. Row k is ``τ_k − τ_(-1)`` for a 1 N step, so a step of s newtons
     from a static load τ₀ commands ``τ₀ + s · row`` while the loop stays linear (no friction,
-    no saturation). Its peak is the transient's demand, which the final row (the static
-    ``−Jᵀ u``) understates wherever the gains overshoot or the joint damping and the posture
-    terms resist the task's motion (simple_humanoid's waist: 17 N·m static for a 72 N step,
-    saturated at 30 N·m within 0.3 s).
+    no saturation). Its peak is the transient's demand, which the static ``−Jᵀ u`` at home
+    understates wherever the gains overshoot or the joint damping and the posture terms resist
+    the task's motion (simple_humanoid's waist: 17 N·m static for a 72 N step, saturated at
+    30 N·m within 0.3 s); the last rows also hold the settled load where the arm has moved
+    ``F / K_o`` (gravity's and the posture's change with it).
 
-    Args: as :func:`stability_of`; ``seconds``: the horizon.
+    Args: as :func:`stability_of` (no plant damping: none is assumed); ``seconds``: the
+    horizon.
 
     Returns:
         (round(seconds / dt), nv) array.

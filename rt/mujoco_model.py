@@ -101,15 +101,23 @@ def _inertia(inertial: ET.Element) -> pin.Inertia:
                     [get("ixy"), get("iyy"), get("iyz")],
                     [get("ixz"), get("iyz"), get("izz")]])
     o = _origin(inertial.find("origin"))
-    if not mass > 0.0:  # rotational inertia alone (Bolt's feet: 0 kg), the same about any point
-        return pin.Inertia(0.0, np.zeros(3), o.rotation @ rot @ o.rotation.T)
+    if mass == 0.0:  # rotational inertia alone (Bolt's feet: 0 kg), the same about any point
+        return _rotational(o.rotation @ rot @ o.rotation.T)
     # FromDynamicParameters, not the constructor: it takes a URDF's non-physical inertia as
     # Pinocchio's parser does (iCub's links), for MuJoCo to judge the sum.
     c = o.translation
-    about_origin = o.rotation @ rot @ o.rotation.T + mass * (c @ c * np.eye(3) - np.outer(c, c))
-    i = about_origin
+    i = o.rotation @ rot @ o.rotation.T + mass * (c @ c * np.eye(3) - np.outer(c, c))
     return pin.Inertia.FromDynamicParameters(np.array(
         [mass, *(mass * c), i[0, 0], i[0, 1], i[1, 1], i[0, 2], i[1, 2], i[2, 2]]))
+
+
+def _rotational(tensor: np.ndarray, mass: float = 0.0) -> pin.Inertia:
+    """A spatial inertia of ``mass`` at the origin with this rotational ``tensor``, unchecked
+    (the constructor refuses a tensor with a negative entry, −1e-20 of rounding included)."""
+    inertia = pin.Inertia.Zero()
+    inertia.inertia = tensor
+    inertia.mass = mass
+    return inertia
 
 
 def _write_inertial(link: ET.Element, inertia: pin.Inertia) -> None:
@@ -134,8 +142,8 @@ def fuse_fixed_links(root: ET.Element) -> None:
     first. 89 of example-robot-data's arms carry a welded link MuJoCo refuses (TIAGo's
     ``base_antenna_left_link``: an inertia with a negative eigenvalue) where the sums are
     physical. A moving link whose sum is not is still refused, by MuJoCo, naming it; one with
-    no mass at all (a virtual link between two joints) gets MASSLESS_MASS and
-    MASSLESS_INERTIA, a point mass MASSLESS_INERTIA.
+    no mass (a virtual link between two joints) gets MASSLESS_MASS, one without a rotational
+    inertia (a point mass, or nothing) MASSLESS_INERTIA.
     """
     links = {link.get("name"): link for link in root.iter("link")}
     parent_joint = {j.find("child").get("link"): j  # type: ignore[union-attr]
@@ -144,7 +152,6 @@ def fuse_fixed_links(root: ET.Element) -> None:
     fused: dict[str, pin.Inertia] = {}
     for name, link in links.items():
         inertials = link.findall("inertial")
-        own = _inertia(inertials[0]) if inertials else pin.Inertia.Zero()
         anchor, placement = name, pin.SE3.Identity()
         while anchor not in moving_links and anchor in parent_joint:
             j = parent_joint[anchor]
@@ -157,14 +164,17 @@ def fuse_fixed_links(root: ET.Element) -> None:
         if anchor != name:
             for old in inertials:
                 link.remove(old)
+        own = _inertia(inertials[0]) if inertials else pin.Inertia.Zero()  # urdfdom: the first
         fused[anchor] = fused.get(anchor, pin.Inertia.Zero()) + placement.act(own)
     for name in moving_links:
         inertia = fused.get(name, pin.Inertia.Zero())
-        if inertia.mass <= 0.0:
-            inertia = pin.Inertia(MASSLESS_MASS, np.zeros(3), MASSLESS_INERTIA * np.eye(3))
-        elif np.max(np.abs(inertia.inertia)) < MASSLESS_INERTIA:  # a point mass (± rounding:
-            # iCub's r_hip_2 reads −5.4e-20)
-            inertia = pin.Inertia(inertia.mass, inertia.lever, MASSLESS_INERTIA * np.eye(3))
+        tensor = inertia.inertia
+        if np.max(np.abs(tensor)) < MASSLESS_INERTIA:  # a point mass or nothing (± rounding:
+            tensor = tensor + MASSLESS_INERTIA * np.eye(3)  # iCub's r_hip_2 reads −5.4e-20)
+        if inertia.mass == 0.0:  # a virtual link: its tensor (if any) kept, a trace of mass
+            inertia = _rotational(tensor, MASSLESS_MASS)
+        else:
+            inertia.inertia = tensor
         if name in links:
             _write_inertial(links[name], inertia)
 

@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 
 from controller import load_robot
-from controller.analysis import force_step_torque
+from controller.analysis import _discrete_plant, _model_terms, force_step_torque
 from controller.validation import battery, budget
 from controller.validation.discover import example_robot_data_jobs
 from rt.sim import PlantConfig, SimulatedArm
@@ -77,6 +77,53 @@ def test_the_step_transient_is_the_simulated_one(name, mode):
     assert peak > f * float(np.max(np.abs(_jacobian_t(robot) @ unit))) * 0.5  # not a trivial 0
 
 
+@pytest.mark.parametrize("name, mode", [("panda", "pid"), ("xarm7", "pd"),
+                                        ("artra3", "conventional")])
+def test_the_step_transient_is_the_law_on_the_linear_plant(name, mode):
+    """The same, on the linear plant the analysis assumes (its ZOH matrices, driven by the
+    ImpedanceController itself at the state's configuration and velocity): equal to 1e-4 of the
+    peak, which a force sensed one cycle late (7e-3) or an integral a cycle behind would break.
+    The force is off every axis and the Panda's task is a pose: the sensed moment about the
+    control frame and the task's rotational rows take part."""
+    robot = load_robot(name)
+    setup = _design.design(robot)
+    model, data = robot.model, robot.model.createData()
+    q0, nv = robot.q_home.copy(), robot.nv
+    plant = _with_armature(robot, setup.armature)
+    M, G = _model_terms(plant, q0)
+    Ad, Bd, B_ext = _discrete_plant(M, G, np.zeros((nv, nv)), 1e-3, 20.0, external=True)
+    unit = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])
+    cycles = 600
+    predicted = force_step_torque(
+        robot, setup.task, setup.impedance, setup.compensator, mode, unit,
+        joint_damping=setup.joint_damping, posture_stiffness=setup.posture_stiffness,
+        plant_model=plant, seconds=cycles * 1e-3)
+    ctrl = _design.controller_for(robot, setup, mode)
+    ctrl.reset(q0, np.zeros(nv))
+    g0 = pin.computeGeneralizedGravity(model, data, q0).copy()
+    f = 1e-4 * unit  # small: the loop stays linear
+    x = np.zeros(3 * nv)  # (δq, v, τ_a − g0)
+    out, before = [], None
+    for k in range(-50, cycles):
+        q, v = pin.integrate(model, q0, x[:nv]), x[nv:2 * nv]
+        pin.framesForwardKinematics(model, data, q)
+        oMs, oMe = data.oMf[robot.sensor_frame_id], data.oMf[robot.frame_id]
+        fk = f if k >= 0 else 0.0 * f
+        moment = np.cross(oMe.translation - oMs.translation, fk)
+        wrench = np.concatenate([oMs.rotation.T @ fk, oMs.rotation.T @ moment])
+        tau = ctrl.update(q, v, wrench, 1e-3 if k > -50 else 0.0).copy()
+        if k == -1:
+            before = tau
+        if k >= 0:
+            out.append(tau)
+        J = pin.computeFrameJacobian(model, data, q, robot.frame_id,
+                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        x = Ad @ x + Bd @ (tau - g0) + B_ext @ (J.T @ fk)
+    simulated = (np.array(out) - before) / 1e-4
+    peak = float(np.max(np.abs(predicted)))
+    assert float(np.max(np.abs(simulated - predicted))) <= 1e-4 * peak
+
+
 def _jacobian_t(robot):
     data = robot.model.createData()
     J = pin.computeFrameJacobian(robot.model, data, robot.q_home, robot.frame_id,
@@ -104,8 +151,9 @@ def test_the_torque_noise_is_the_simulated_one(name, filter_hz):
 
 
 def test_the_design_lowers_the_acceleration_filter_where_the_noise_would_saturate():
-    """simple_humanoid's waist (22 kg·m² of joint inertia, rated 30 N·m): 2 mrad/s of velocity
-    noise through the 40 Hz estimator is 3σ = 87 % of WAIST_P's rating. The design lowers the
+    """simple_humanoid's waist (21 kg·m² of joint inertia, rated 30 N·m): 2 mrad/s of velocity
+    noise through the 40 Hz estimator is 3σ = 95 % of WAIST_R's rating on the right arm's
+    chain (21 % at 10 Hz, 8 % at 5 Hz). The design lowers the
     cut-off until it fits NOISE_LOAD_MAX, keeps the loop stable, and says so in the rule; an
     arm whose noise fits keeps the law's default."""
     robot = _erd_robot("simple_humanoid:r_wrist")

@@ -59,12 +59,14 @@ def _erd_robot(label):
     ("tiago_no_hand:wrist_ft_tool_link", "base_antenna_left_link"),  # a negative eigenvalue
     ("icub:l_gripper", "l_wrist_1"),  # a moving point mass
     ("icub:r_foot_dh_frame", "r_hip_2"),  # a point mass, −5.4e-20 kg·m² by rounding
+    ("bolt:FL_FOOT", "FL_FOOT"),  # a welded 0 kg link with a rotational inertia
 ])
 def test_welded_links_give_their_inertia_to_the_moving_link_as_in_pinocchio(label, link):
     """MuJoCo checks every body's own inertia, the welded ones too; Pinocchio sums a moving
     link's welded links first. With the welded inertias fused the way Pinocchio's parser does
     (rt.mujoco_model.fuse_fixed_links), arms MuJoCo refused at build (89 of
-    example-robot-data's) load, and their dynamics agree with Pinocchio's to 1e-10."""
+    example-robot-data's) load, and their dynamics agree with Pinocchio's (1e-16 to 1e-11
+    relative; the load check's tolerance is 1e-6, asserted here at 1e-7)."""
     robot = _erd_robot(label)
     arm = MujocoArm(robot, PlantConfig(mass_scale=1.1))
     for key in ("mass_matrix", "gravity", "coriolis", "tool_position"):

@@ -429,7 +429,7 @@ def singular_pace(robot: Robot, setup: Setup) -> float:
     """The first of SINGULAR_SLOWDOWNS at which the PID law on its own model (the plant
     :meth:`rt.sim.PlantConfig.ideal` with the design's armature and the 20 Hz lag it was
     designed for: no friction, noise or model error) follows the singular approach with every
-    torque within STEP_LOAD_MAX of its rating; the last where none does.
+    torque within STEP_LOAD_MAX of its rating and nothing refused; the last where none does.
 
     The approach is a test of the law at a singularity, not of the arm's speed: a chain that
     cannot swing through it at the nominal pace is moved slower (simple_humanoid's arm: its
@@ -444,8 +444,8 @@ def singular_pace(robot: Robot, setup: Setup) -> float:
         try:
             tr = closed_loop(_controller(robot, setup, "pid"), arm, t_move,
                              _approach_target(robot, setup, t_move))
-        except ImpedanceError:  # a target the law refuses: not a pace question
-            return 1.0
+        except ImpedanceError:  # a target or a state the law refuses: slower, then
+            continue
         if tr.finite and float(np.max(tr.tau_ratio, initial=0.0)) <= STEP_LOAD_MAX:
             return factor
     return SINGULAR_SLOWDOWNS[-1]
@@ -665,7 +665,8 @@ def design_record(job: ArmJob, robot: Robot) -> dict[str, Any]:
     status ``designed``, :func:`~controller.validation.design.design_hash`, the task, the gain
     rule, the design plant's closed-loop radius and the force step."""
     setup = design(robot, job.variant)
-    setup = dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
+    if "singular" in RUNS:  # as validate_arm: the same hash
+        setup = dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
     return {**_identity(job, robot), "status": "designed", "passed": True, "failures": [],
             "nv": robot.nv, "task": str(setup.task), "task_reason": setup.task_reason,
             "design_hash": design_hash(robot, setup), "gain_rule": setup.gain_rule,

@@ -89,14 +89,17 @@ def noise_share(robot: Robot, task: TaskSpace, gains: Any, filter_hz: float) -> 
 
 
 def acceleration_filter(robot: Robot, task: TaskSpace, gains: Any, plant_model: Any,
-                        dt: float) -> tuple[float, str, Stability]:
+                        dt: float, stable_radius: float) -> tuple[float, str, Stability]:
     """The acceleration estimator's cut-off [Hz], a note for the gain rule ("" at the law's
     default) and the least stable mode's closed loop with it: the first of FILTER_HZ whose
-    torque noise fits NOISE_LOAD_MAX of every rating with the closed loop stable in every mode
-    (:func:`stability_of` on the design plant); where none fits, the quietest stable one, said
-    in the note. The default is always tried: the gains were searched with it
-    (``gains.stability``)."""
-    names = [robot.model.names[i] for i in range(1, robot.model.njoints)]
+    torque noise fits NOISE_LOAD_MAX of every rating (:func:`noise_share`); a lower cut-off
+    only where the closed loop stays as stable as the design asks in every mode
+    (:func:`stability_of` on the design plant: ρ below ``stable_radius``, or below the
+    default's own ρ where that is above it). Where none fits, the quietest of those tried (the
+    default, with the gains' stability, is always one), said in the note unless it is the
+    default."""
+    names = [robot.model.names[j] for j in range(1, robot.model.njoints)
+             for _ in range(robot.model.nvs[j])]  # per degree of freedom
     tried: list[tuple[float, np.ndarray, Stability]] = []
     for hz in FILTER_HZ:
         if hz == FILTER_HZ[0]:
@@ -107,7 +110,7 @@ def acceleration_filter(robot: Robot, task: TaskSpace, gains: Any, plant_model: 
                                       posture_stiffness=gains.posture, filter_hz=hz,
                                       plant_model=plant_model, dt=dt) for mode in MODES),
                         key=lambda st: st.radius)
-            if not worst.stable:
+            if not worst.radius < max(stable_radius, gains.stability.radius):
                 continue
         tried.append((hz, noise_share(robot, task, gains, hz), worst))
         if np.all(tried[-1][1] <= NOISE_LOAD_MAX):
@@ -138,9 +141,8 @@ def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray, hold_disturbance
     cap = STEP_LOAD_MAX * np.asarray(robot.torque_limit, dtype=float)
     if np.any(np.abs(a) > cap):
         return 0.0
-    with np.errstate(divide="ignore"):
-        room = np.where(b > 0, (cap - a) / np.where(b > 0, b, 1.0),
-                        np.where(b < 0, (cap + a) / np.where(b < 0, -b, 1.0), np.inf))
+    room = np.where(b > 0, (cap - a) / np.where(b > 0, b, 1.0),
+                    np.where(b < 0, (cap + a) / np.where(b < 0, -b, 1.0), np.inf))
     return float(np.min(room))
 
 

@@ -258,7 +258,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
                         "position xyz (orientation left to the null-space terms)")
         task = chosen
     filter_hz, filter_note, stability = acceleration_filter(robot, task, gains, design_plant,
-                                                            CONTROL_DT)
+                                                            CONTROL_DT, STABLE_RADIUS)
     rows = task.rows
     imp, comp, d_q, k_q = gains.impedance, gains.compensator, gains.joint_damping, gains.posture
     Lam = task_inertia(model, q, robot.frame_id, rows)
