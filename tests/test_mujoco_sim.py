@@ -73,6 +73,27 @@ def test_welded_links_give_their_inertia_to_the_moving_link_as_in_pinocchio(labe
         assert arm.agreement[key] < 1e-7, (key, arm.agreement[key], link)
 
 
+def test_an_arm_mujoco_refused_before_the_fusion_passes_the_battery_on_mujoco():
+    """finger_edu (issue 11's arm: the analysis against two plants) was refused by MuJoCo for
+    a welded link's inertia; fused, the full battery runs on MuJoCo's physics and gives the
+    verdict and, within friction's share, the figures of the project's plant (the
+    conventional hold error 2.71 mm on MuJoCo, 2.47 mm on ours: on a finger the friction band
+    is the disturbance, and MuJoCo's creeps where Karnopp's sticks; the median over the 201
+    arms that pass on both is 0.4 %)."""
+    import dataclasses
+
+    from controller.validation import validate_arm
+    from controller.validation.discover import example_robot_data_jobs
+
+    job = next(j for j in example_robot_data_jobs() if j.label == "finger_edu")
+    on_mujoco = validate_arm(dataclasses.replace(job, plant="mujoco"))
+    ours = validate_arm(job)
+    assert on_mujoco["status"] == ours["status"] == "pass", on_mujoco["reason"]
+    assert on_mujoco["design_hash"] == ours["design_hash"]
+    for mode in ("conventional", "pd"):  # d / K_o and d / (K_o + K_p) on both plants
+        assert on_mujoco["sse_m"][mode] == pytest.approx(ours["sse_m"][mode], rel=0.15)
+
+
 def test_a_moving_link_whose_inertia_is_not_physical_is_refused_naming_it():
     """Romeo's right shoulder-yaw link with what is welded to it breaks the triangle
     inequality A + B ≥ C: no body has that inertia, and MuJoCo refuses it by name."""
