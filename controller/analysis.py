@@ -33,6 +33,7 @@ import pinocchio as pin
 import scipy.linalg
 
 from controller.allocation import compute_minverse
+from controller.gains import ACCELERATION_FILTER_HZ
 from controller.robots import Robot
 from controller.task import TaskSpace
 
@@ -70,7 +71,7 @@ def acceleration_loop_matrix(
     J: np.ndarray,
     m_o: np.ndarray,
     dt: float,
-    filter_hz: float | None = 40.0,
+    filter_hz: float | None = ACCELERATION_FILTER_HZ,
     lag_hz: float | None = 20.0,
 ) -> np.ndarray:
     """Iteration matrix of the acceleration feedback of the law, per control cycle (SPEC §2).
@@ -123,7 +124,7 @@ def acceleration_loop_radius_at(
     q: np.ndarray | None = None,
     *,
     dt: float = 1e-3,
-    filter_hz: float | None = 40.0,
+    filter_hz: float | None = ACCELERATION_FILTER_HZ,
     lag_hz: float | None = 20.0,
     plant_armature: float | np.ndarray = 0.0,
 ) -> float:
@@ -217,7 +218,7 @@ def closed_loop_matrix(
     plant_damping: np.ndarray | None = None,
     joint_damping: np.ndarray | None = None,
     posture_stiffness: np.ndarray | None = None,
-    filter_hz: float | None = 40.0,
+    filter_hz: float | None = ACCELERATION_FILTER_HZ,
     lag_hz: float | None = 20.0,
 ) -> np.ndarray:
     """Iteration matrix of the whole control cycle, linearised about a configuration at rest.
@@ -282,7 +283,7 @@ def _closed_loop(M_hat: np.ndarray, J: np.ndarray, impedance: Any, compensator: 
                  gravity_stiffness_hat: np.ndarray | None = None,
                  gravity_stiffness_plant: np.ndarray | None = None,
                  plant_damping: np.ndarray | None = None, joint_damping: np.ndarray | None = None,
-                 posture_stiffness: Any = None, filter_hz: float | None = 40.0,
+                 posture_stiffness: Any = None, filter_hz: float | None = ACCELERATION_FILTER_HZ,
                  lag_hz: float | None = 20.0, external: bool = False) -> _Loop:
     nv = M_hat.shape[0]
     m_o, b_o, k_o = (np.asarray(g, dtype=float) for g in impedance)
@@ -412,7 +413,7 @@ def stability_of(
     *,
     joint_damping: np.ndarray | None = None,
     posture_stiffness: np.ndarray | None = None,
-    filter_hz: float | None = 40.0,
+    filter_hz: float | None = ACCELERATION_FILTER_HZ,
     plant_model: pin.Model | None = None,
     plant_damping: np.ndarray | None = None,
     dt: float = 1e-3,
@@ -486,7 +487,7 @@ def force_step_torque(
     *,
     joint_damping: np.ndarray | None = None,
     posture_stiffness: Any = None,
-    filter_hz: float | None = 40.0,
+    filter_hz: float | None = ACCELERATION_FILTER_HZ,
     plant_model: pin.Model | None = None,
     dt: float = 1e-3,
     lag_hz: float | None = 20.0,

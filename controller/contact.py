@@ -102,6 +102,7 @@ from scipy import linalg, optimize, signal
 
 from controller.analysis import _jacobian, inverse_mass_matrix
 from controller.errors import ConfigError, InvalidGainError
+from controller.gains import ACCELERATION_FILTER_HZ
 
 __all__ = [
     "ACCEL_FILTER_HZ",
@@ -138,7 +139,7 @@ ACTUATOR_BANDWIDTH_HZ = 20.0
 #: wrench filter; a stiff sensor spring with a light tool resonates far above the loop bandwidth.
 SENSOR_BANDWIDTH_HZ: float | None = None
 #: Default cut-off of the acceleration estimator [Hz] (controller/law.py's default).
-ACCEL_FILTER_HZ = 40.0
+ACCEL_FILTER_HZ = ACCELERATION_FILTER_HZ
 #: Default control period [s] (1 kHz).
 SAMPLE_PERIOD_S = 1e-3
 #: Default environment damping ratio, relative to sqrt(k_e m) **[choice]**.

@@ -274,6 +274,9 @@ class CompensatorGains:
 
 
 MODES = ("conventional", "pd", "pid")
+#: The law's acceleration estimator cut-off by default [Hz] (``ImpedanceController``'s
+#: ``acceleration_filter_hz``); the analysis and the validation design assume it unless told.
+ACCELERATION_FILTER_HZ = 40.0
 
 
 def check_mode(mode: object) -> None:

@@ -59,7 +59,13 @@ from controller.checks import (  # noqa: F401  (the bounds are re-exported: cont
     torque_limit_vector,
 )
 from controller.errors import ConfigError, InvalidGainError, InvalidStateError
-from controller.gains import ArrayLike, CompensatorGains, TargetImpedance, check_mode
+from controller.gains import (
+    ACCELERATION_FILTER_HZ,
+    ArrayLike,
+    CompensatorGains,
+    TargetImpedance,
+    check_mode,
+)
 from controller.robots import Robot
 from controller.schedule import GainSchedule
 from controller.task import TaskSpace
@@ -140,7 +146,7 @@ class ImpedanceController:
         compensator: CompensatorGains | None = None,
         mode: str = "pid",
         *,
-        acceleration_filter_hz: float = 40.0,
+        acceleration_filter_hz: float = ACCELERATION_FILTER_HZ,
         joint_damping: ArrayLike = 0.0,
         posture_stiffness: ArrayLike = 0.0,
         q_posture: ArrayLike | None = None,

@@ -29,6 +29,7 @@ import numpy as np
 
 from controller import Robot, TaskSpace
 from controller.analysis import Stability, _terms, force_step_torque, stability_of
+from controller.gains import ACCELERATION_FILTER_HZ
 from controller.validation.plant import static_load
 
 #: The force step's load (static and transient: gravity, the hold disturbance, the step)
@@ -46,7 +47,7 @@ NOISE_SIGMAS = 3.0
 #: (:class:`rt.sim.PlantConfig`'s ``velocity_noise``).
 VELOCITY_NOISE = 2e-3
 #: The acceleration estimator's cut-offs tried, the law's default first [Hz].
-FILTER_HZ = (40.0, 20.0, 10.0, 5.0)
+FILTER_HZ = (ACCELERATION_FILTER_HZ, 20.0, 10.0, 5.0)
 #: The horizon of the step's transient [s]: the slowest target (1 Hz, ζ 0.4) has peaked.
 TRANSIENT_S = 2.0
 MODES = ("conventional", "pd", "pid")
