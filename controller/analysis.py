@@ -315,9 +315,8 @@ def _closed_loop(M_hat: np.ndarray, J: np.ndarray, impedance: Any, compensator: 
         S_i[:, iq] = -dt * J
         S_i[:, ii] = np.eye(n)
     # τ_k = K_a â_k + K_x δq_k + K_v v_k + K_i I_k
-    K_a = M_hat - J.T @ (m_o[:, None] * J)
+    K_a, K_v = feedback_matrices(M_hat, J, m_o, b_o, kv, D)
     K_x = G_hat - J.T @ ((k_o + kp)[:, None] * J) - K_q
-    K_v = -J.T @ ((b_o + kv)[:, None] * J) - np.diag(D)
     T = K_a @ S_a
     T[:, iq] += K_x
     T[:, iv] += K_v
@@ -331,6 +330,16 @@ def _closed_loop(M_hat: np.ndarray, J: np.ndarray, impedance: Any, compensator: 
     if with_int:
         A[ii] = S_i
     return _Loop(A=A, T=T, Bd=Bd, B_ext=B_ext, ns=ns, ii=ii)
+
+
+def feedback_matrices(M_hat: np.ndarray, J: np.ndarray, m_o: np.ndarray, b_o: np.ndarray,
+                      kv: np.ndarray, joint_damping: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The law's linearised feedback of the estimated acceleration and of the velocity:
+    ``K_a = M̂ − Jᵀ M_o J`` and ``K_v = −Jᵀ (B_o + K_v) J − D`` (per task row: M_o, B_o, the
+    compensator's K_v; D per joint), as :func:`closed_loop_matrix` has them."""
+    K_a = M_hat - J.T @ (m_o[:, None] * J)
+    K_v = -J.T @ ((b_o + kv)[:, None] * J) - np.diag(np.asarray(joint_damping, dtype=float))
+    return K_a, K_v
 
 
 def closed_loop_radius(*args: Any, **kw: Any) -> float:
@@ -538,8 +547,8 @@ def force_step_torque(
         delta_v += dt * (f_task - b_o * delta_v - k_o * delta) / m_o  # eq. 6, as the law
         delta += dt * delta_v
         # the compensator's reference terms, the integral's share of X_m first
-        u_int = dt * delta if with_int else None
-        tau_ref = t.J.T @ (kp * delta + kv * delta_v + (ki * u_int if with_int else 0.0))
+        u_int = dt * delta
+        tau_ref = t.J.T @ (kp * delta + kv * delta_v + ki * u_int)
         tau = loop.T @ x + tau_ref
         out[k] = tau
         x_next = loop.A @ x

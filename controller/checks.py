@@ -83,6 +83,18 @@ def joint_vector(name: str, value: object, nv: int) -> np.ndarray:
     return np.broadcast_to(arr, (nv,)).copy()
 
 
+def nonnegative_joint_vector(name: str, value: object, nv: int) -> np.ndarray:
+    """:func:`joint_vector` with every entry finite and >= 0 (a gain per joint), else
+    InvalidGainError."""
+    return _nonnegative(name, value, joint_vector(name, value, nv))
+
+
+def _nonnegative(name: str, value: object, k: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(k)) or np.any(k < 0.0):
+        raise InvalidGainError(name, value, "must be finite and >= 0")
+    return k
+
+
 def joint_stiffness(name: str, value: object, nv: int) -> np.ndarray:
     """A joint stiffness as a fresh float64 array: a scalar or (nv,) vector of springs, each
     finite and >= 0, or a symmetric positive semi-definite (nv, nv) matrix; else
@@ -105,9 +117,7 @@ def joint_stiffness(name: str, value: object, nv: int) -> np.ndarray:
     except InvalidGainError:
         raise InvalidGainError(name, value, f"expected a real number, {nv} of them (one per "
                                f"joint) or a symmetric ({nv}, {nv}) matrix") from None
-    if not np.all(np.isfinite(k)) or np.any(k < 0.0):
-        raise InvalidGainError(name, value, "must be finite and >= 0")
-    return k
+    return _nonnegative(name, value, k)
 
 
 def as_vector(name: str, value: object, size: int) -> np.ndarray:

@@ -55,6 +55,7 @@ from controller.checks import (  # noqa: F401  (the bounds are re-exported: cont
     joint_stiffness,
     joint_vector,
     nonfinite_block,
+    nonnegative_joint_vector,
     selector,
     torque_limit_vector,
 )
@@ -196,10 +197,7 @@ class ImpedanceController:
         self.acceleration_filter_hz = float(acceleration_filter_hz)
         self.switch_time = float(switch_time)
         self.max_dt = float(max_dt)
-        damping = joint_vector("joint_damping", joint_damping, nv)
-        if not np.all(np.isfinite(damping)) or np.any(damping < 0.0):
-            raise InvalidGainError("joint_damping", joint_damping, "must be finite and >= 0")
-        self.joint_damping = damping
+        self.joint_damping = nonnegative_joint_vector("joint_damping", joint_damping, nv)
         k_q = joint_stiffness("posture_stiffness", posture_stiffness, nv)
         self.posture_stiffness = k_q
         self._posture_on = bool(k_q.any())

@@ -24,9 +24,8 @@ def _erd_robot(label):
 def _plant(robot, armature, velocity_noise=0.0, seed=0):
     """The analysis's plant: the controller's model, the design's armature, the 20 Hz lag;
     no friction, no model error, only the velocity noise asked."""
-    cfg = PlantConfig(physics_dt=1e-4, torque_lag_hz=20.0, armature=armature, friction_scale=0.0,
-                      viscous_scale=0.0, linearity_error=0.0, encoder_resolution=0.0,
-                      velocity_noise=velocity_noise, force_noise=0.0, force_resolution=0.0)
+    cfg = dataclasses.replace(PlantConfig.ideal(physics_dt=1e-4), torque_lag_hz=20.0,
+                              armature=armature, velocity_noise=velocity_noise)
     arm = SimulatedArm(robot, cfg, seed=seed)
     arm.tau_actuator[:] = pin.computeGeneralizedGravity(robot.model, robot.model.createData(),
                                                         arm.q)

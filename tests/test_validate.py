@@ -490,16 +490,6 @@ def _posture_base(robot):
                                                          robot.q_home), d.POSTURE_HZ)
 
 
-def _static_endpoint_stiffness(robot, setup, k_q):
-    """(J (Jᵀ K_o J + K_q)⁻¹ Jᵀ)⁻¹: the endpoint stiffness of the task springs and the
-    (unprojected) posture springs together, statically (no integral)."""
-    J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
-                      robot.frame_id)[setup.task.rows]
-    K_o = np.diag(setup.impedance.stiffness)
-    K_q = analysis.posture_matrix(k_q, robot.nv)
-    return np.linalg.inv(J @ np.linalg.solve(J.T @ K_o @ J + K_q, J.T))
-
-
 @pytest.mark.parametrize("name", ["g1_29dof_rev_1_0:right_rubber_hand", "alex_nub_hands:Head"])
 def test_the_posture_is_stiffened_only_on_the_joints_that_sag(name):
     """One factor on every joint (13x on TIAGo's left arm, to hold its light wrist) made the
@@ -517,8 +507,9 @@ def test_the_posture_is_stiffened_only_on_the_joints_that_sag(name):
     sag = d.null_space_deflection(robot, setup.task, setup.posture_stiffness)
     assert np.max(np.abs(sag)) <= d.NULL_DEFLECTION_RAD * 1.001  # the rounds converge
     f = setup.force_axis
-    k_joint = _static_endpoint_stiffness(robot, setup, setup.posture_stiffness)[f, f]
-    k_uniform = _static_endpoint_stiffness(robot, setup, s.max() * base)[f, f]
+    k_o = setup.impedance.stiffness  # the endpoint stiffness with the posture, statically
+    k_joint = analysis.static_stiffness(robot, setup.task, k_o, setup.posture_stiffness)[f, f]
+    k_uniform = analysis.static_stiffness(robot, setup.task, k_o, s.max() * base)[f, f]
     assert k_joint <= 2.5 * setup.impedance.stiffness[f] < k_uniform
 
 
@@ -550,8 +541,9 @@ def test_what_the_stiffening_adds_to_the_posture_acts_in_the_null_space_only(nam
     np.testing.assert_allclose(N.T @ K @ N, N.T @ np.diag(s * base) @ N,
                                atol=1e-9 * np.abs(K).max())
     f = setup.force_axis
-    assert (_static_endpoint_stiffness(robot, setup, K)[f, f]
-            < _static_endpoint_stiffness(robot, setup, s * base)[f, f])
+    k_o = setup.impedance.stiffness  # the endpoint stiffness with the posture, statically
+    assert (analysis.static_stiffness(robot, setup.task, k_o, K)[f, f]
+            < analysis.static_stiffness(robot, setup.task, k_o, s * base)[f, f])
 
 
 def test_a_joint_too_light_for_a_spring_of_its_own_gets_one_factor_on_every_joint(monkeypatch):

@@ -39,6 +39,7 @@ import pinocchio as pin
 from controller import ImpedanceController, Robot
 from controller.analysis import _jacobian
 from controller.errors import ImpedanceError
+from controller.home import _dof_names
 from controller.task import task_fit
 from controller.validation.arms import ArmJob
 from controller.validation.design import (
@@ -451,6 +452,14 @@ def singular_pace(robot: Robot, setup: Setup) -> float:
     return SINGULAR_SLOWDOWNS[-1]
 
 
+def _paced(robot: Robot, setup: Setup) -> Setup:
+    """``setup`` with the singular approach's pace (:func:`singular_pace`) where the battery
+    runs it."""
+    if "singular" not in RUNS:
+        return setup
+    return dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
+
+
 def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     """Battery item 4: the target follows FK(q(s)), q(s) from home to ``q_singular``.
 
@@ -545,8 +554,7 @@ def torque_feasibility(robot: Robot, setup: Setup, variant: str = "nominal") -> 
     g, jt = static_load(robot, plant_robot(robot, variant))
     loaded = g - jt @ (setup.hold_disturbance + setup.force)
     limit = np.asarray(robot.torque_limit, dtype=float)
-    names = [robot.model.names[j] for j in range(1, robot.model.njoints)
-             for _ in range(robot.model.nvs[j])]
+    names = _dof_names(robot.model)
     out: dict[str, Any] = {}
     for key, tau in (("gravity", g), ("loaded", loaded)):
         ratio = np.abs(tau) / limit
@@ -647,8 +655,7 @@ def validate_arm(job: ArmJob, robot: Robot | None = None) -> dict[str, Any]:
                                       f"{job.variant}: {exc}", robot=robot)
             return _failed_record(job, None, "refused", f"mujoco plant: {exc}", robot=robot,
                                   status="refused")
-    if "singular" in RUNS:
-        setup = dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
+    setup = _paced(robot, setup)
     runs: dict[str, dict[str, Any]] = {}
     for mode in MODES:
         runs[mode] = {test: run_safely(test, robot, setup, job, mode) for test in RUNS}
@@ -664,9 +671,7 @@ def design_record(job: ArmJob, robot: Robot) -> dict[str, Any]:
     """The design of one arm without its battery (``impedance validate --design-only``):
     status ``designed``, :func:`~controller.validation.design.design_hash`, the task, the gain
     rule, the design plant's closed-loop radius and the force step."""
-    setup = design(robot, job.variant)
-    if "singular" in RUNS:  # as validate_arm: the same hash
-        setup = dataclasses.replace(setup, singular_slowdown=singular_pace(robot, setup))
+    setup = _paced(robot, design(robot, job.variant))  # as validate_arm: the same hash
     return {**_identity(job, robot), "status": "designed", "passed": True, "failures": [],
             "nv": robot.nv, "task": str(setup.task), "task_reason": setup.task_reason,
             "design_hash": design_hash(robot, setup), "gain_rule": setup.gain_rule,

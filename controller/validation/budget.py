@@ -28,8 +28,15 @@ from typing import Any
 import numpy as np
 
 from controller import Robot, TaskSpace
-from controller.analysis import Stability, _terms, force_step_torque, stability_of
-from controller.gains import ACCELERATION_FILTER_HZ
+from controller.analysis import (
+    Stability,
+    _terms,
+    feedback_matrices,
+    force_step_torque,
+    stability_of,
+)
+from controller.gains import ACCELERATION_FILTER_HZ, MODES
+from controller.home import _dof_names
 from controller.validation.plant import static_load
 
 #: The force step's load (static and transient: gravity, the hold disturbance, the step)
@@ -50,7 +57,6 @@ VELOCITY_NOISE = 2e-3
 FILTER_HZ = (ACCELERATION_FILTER_HZ, 20.0, 10.0, 5.0)
 #: The horizon of the step's transient [s]: the slowest target (1 Hz, ζ 0.4) has peaked.
 TRANSIENT_S = 2.0
-MODES = ("conventional", "pd", "pid")
 
 
 def velocity_noise_torque(robot: Robot, task: TaskSpace, impedance: Any, compensator: Any,
@@ -69,10 +75,7 @@ def velocity_noise_torque(robot: Robot, task: TaskSpace, impedance: Any, compens
     """
     t = _terms(robot, task, impedance, compensator, mode, None, None)
     m_o, b_o, _ = t.impedance
-    _, kv, _ = t.compensator
-    J = t.J
-    K_a = t.M_hat - J.T @ (m_o[:, None] * J)
-    K_v = -J.T @ ((b_o + kv)[:, None] * J) - np.diag(np.asarray(joint_damping, dtype=float))
+    K_a, K_v = feedback_matrices(t.M_hat, t.J, m_o, b_o, t.compensator[1], joint_damping)
     alpha = 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
     beta = 1.0 - alpha
     g = K_a * (alpha / dt)
@@ -99,8 +102,6 @@ def acceleration_filter(robot: Robot, task: TaskSpace, gains: Any, plant_model: 
     default's own ρ where that is above it). Where none fits, the quietest of those tried (the
     default, with the gains' stability, is always one), said in the note unless it is the
     default."""
-    names = [robot.model.names[j] for j in range(1, robot.model.njoints)
-             for _ in range(robot.model.nvs[j])]  # per degree of freedom
     tried: list[tuple[float, np.ndarray, Stability]] = []
     for hz in FILTER_HZ:
         if hz == FILTER_HZ[0]:
@@ -115,15 +116,16 @@ def acceleration_filter(robot: Robot, task: TaskSpace, gains: Any, plant_model: 
                 continue
         tried.append((hz, noise_share(robot, task, gains, hz), worst))
         if np.all(tried[-1][1] <= NOISE_LOAD_MAX):
+            hz, share, worst = tried[-1]
             break
-    else:
-        tried.sort(key=lambda t: float(np.max(t[1])))  # none fits: the quietest
-    hz, share, worst = tried[-1] if np.all(tried[-1][1] <= NOISE_LOAD_MAX) else tried[0]
+    else:  # none fits: the quietest
+        hz, share, worst = min(tried, key=lambda t: float(np.max(t[1])))
     if hz == FILTER_HZ[0]:
         return hz, "", worst
     j = int(np.argmax(share))
     return hz, (f", acceleration filter {hz:g} Hz (the velocity noise through the law: "
-                f"{NOISE_SIGMAS:g}σ {100 * share[j]:.0f} % of {names[j]}'s rating)"), worst
+                f"{NOISE_SIGMAS:g}σ {100 * share[j]:.0f} % of "
+                f"{_dof_names(robot.model)[j]}'s rating)"), worst
 
 
 def step_load_cap(robot: Robot, plant: Robot, unit: np.ndarray, hold_disturbance: np.ndarray,
