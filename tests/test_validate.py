@@ -413,15 +413,24 @@ def _erd_arm(label):
 
 
 def test_the_force_step_stays_within_a_third_of_the_reach_where_friction_sizes_it():
-    """Kinova Gen2's URDF at the paper's 79 N/m: two friction bands (13.6 N) would step
-    0.17 m of a 0.26 m reach, into the workspace boundary; the design raises the stiffness
-    instead."""
+    """Kinova Gen2's URDF at the paper's 79 N/m: two friction bands along z (13.6 N) would
+    step 0.17 m of a 0.26 m reach, into the workspace boundary; the design raises the
+    stiffness instead. (Those 13.6 N, held and stepped, also load a joint past STEP_LOAD_MAX:
+    the design's step goes along y, where the step fits the reach at the paper's stiffness.)"""
+    from controller.task import task_fit
+
     d = importlib.import_module("controller.validation.design")
     robot = _erd_arm("kinova")
-    setup = d.design(robot)
-    step = np.linalg.norm(setup.force) / setup.impedance.stiffness[setup.force_axis]
-    assert step <= d.STEP_REACH_FRACTION * setup.reach * (1 + 1e-9)
-    assert "friction floor" in setup.gain_rule and setup.stability.stable
+    fit = task_fit(robot)
+    along_z, why = d._design_along(robot, fit.task, fit.reason, "nominal", 2)
+    assert "would load a joint past" in why
+    chosen = d.design(robot)
+    assert chosen.force[1] != 0.0 and "the force step along y" in chosen.task_reason
+    for setup in (along_z, chosen):
+        step = np.linalg.norm(setup.force) / setup.impedance.stiffness[setup.force_axis]
+        assert step <= d.STEP_REACH_FRACTION * setup.reach * (1 + 1e-9)
+        assert setup.stability.stable
+    assert "friction floor" in along_z.gain_rule
     # where friction does not size the step, the paper's values stay
     paper = d.design(load_robot("artra2"))
     np.testing.assert_allclose(paper.impedance.stiffness, 2.0 * (2 * np.pi) ** 2)
@@ -457,9 +466,7 @@ def test_the_posture_holds_the_null_space_against_the_gravity_error_and_its_inte
     design stiffens the finger to the bound, 0.05 rad, and the hold gives 0.083 (the rest is
     not in the linear balance at home: the stiffening acts through the null-space projector of
     home, and the arm moves), within the check; without the stiffening it fails the check."""
-    import pinocchio as pin
 
-    from controller.validation.posture import null_basis
 
     d = importlib.import_module("controller.validation.design")
     robot = _erd_arm("tiago:hand_ring_flex_3_link")
@@ -468,20 +475,9 @@ def test_the_posture_holds_the_null_space_against_the_gravity_error_and_its_inte
     predicted = float(np.max(np.abs(d.null_space_deflection(robot, setup.task,
                                                             setup.posture_stiffness))))
     assert predicted <= d.NULL_DEFLECTION_RAD * 1.001
-    N = null_basis(robot, setup.task)
-
-    def hold(s):  # the PID hold's null-space excursion on the plant (heavier, friction, noise)
-        arm = d.plant_for(robot, s, "nominal", 0)
-        arm.reset(robot.q_home)
-        arm.disturbance_force = s.hold_disturbance.copy()
-        trace = battery.closed_loop(d.controller_for(robot, s, "pid"), arm, battery.HOLD_S)
-        assert trace.finite
-        dq = np.array([pin.difference(robot.model, trace.q[0], q) for q in trace.q])
-        return float(np.max(np.abs(dq @ N @ N.T)))
-
-    assert 0.7 * predicted < hold(setup) < battery.NULL_DRIFT_MAX_RAD
+    assert 0.7 * predicted < _null_hold(robot, setup) < battery.NULL_DRIFT_MAX_RAD
     soft = dataclasses.replace(setup, posture_stiffness=_posture_base(robot))
-    assert hold(soft) > battery.NULL_DRIFT_MAX_RAD
+    assert _null_hold(robot, soft) > battery.NULL_DRIFT_MAX_RAD
 
 
 def _posture_base(robot):
@@ -586,6 +582,91 @@ def test_the_force_step_stays_within_the_ratings():
     assert battery.torque_feasibility(robot, at_cap)["loaded"] == pytest.approx(d.STEP_LOAD_MAX)
 
 
+def _geometric_stiffness(robot, unit):
+    """∂(J(q)ᵀ u)/∂q at home from Pinocchio's analytic Jacobian time variation: column j is
+    J̇(q, e_j)ᵀ u (an independent route to what budget.buckling_load differentiates)."""
+    import pinocchio as pin
+
+    m, data = robot.model, robot.model.createData()
+    cols = []
+    for e in np.eye(m.nv):
+        pin.computeJointJacobiansTimeVariation(m, data, robot.q_home, e)
+        pin.updateFramePlacements(m, data)
+        dJ = pin.getFrameJacobianTimeVariation(m, data, robot.frame_id, pin.LOCAL_WORLD_ALIGNED)
+        cols.append(dJ[:3].T @ unit)
+    H = np.column_stack(cols)
+    return 0.5 * (H + H.T)
+
+
+def test_the_buckling_load_is_where_the_static_stiffness_gives_way():
+    """PR2's laser tilt: its torso's friction asked 120 N along z, held and stepped, and every
+    mode diverged (the tilt joint at 339 rad/s): a push along z tips the 0.65 N·m tilt joint,
+    whose only spring is the task's x stiffness through a 3 cm lever. budget.buckling_load is
+    the force at which ``Jᵀ K J + K_q − F H_u`` stops being positive definite (H_u here from
+    Pinocchio's Jacobian time variation, not the finite differences the design uses)."""
+    d = importlib.import_module("controller.validation.design")
+    budget = importlib.import_module("controller.validation.budget")
+    robot = _erd_arm("pr2:laser_tilt_link")
+    setup = d.design(robot)
+    k = setup.impedance.stiffness + np.minimum(setup.compensator.kp, setup.compensator.kp_pid)
+    J = val._jacobian(robot.model, robot.model.createData(), robot.q_home,
+                      robot.frame_id)[setup.task.rows]
+    K = J.T @ (k[:, None] * J) + analysis.posture_matrix(setup.posture_stiffness, robot.nv)
+    down = np.array([0.0, 0.0, -1.0])
+    load = budget.buckling_load(robot, setup.task, k, setup.posture_stiffness, down)
+    assert load < 10.0  # against 2 x 120 N of friction floor along z
+    H = _geometric_stiffness(robot, down)
+    assert np.linalg.eigvalsh(K - 0.99 * load * H).min() > 0.0
+    assert np.linalg.eigvalsh(K - 1.01 * load * H).min() < 0.0
+    assert abs(np.linalg.eigvalsh(K - load * H)).min() < 1e-4 * np.abs(K).max()
+    # Along x the force has no lever on the tilt: it does not buckle the arm.
+    assert budget.buckling_load(robot, setup.task, k, setup.posture_stiffness,
+                                np.array([-1.0, 0.0, 0.0])) > 1e3
+
+
+def test_a_force_step_that_would_buckle_the_arm_goes_along_another_axis():
+    """Alex's left arm buckles at 40 N along z with its compensated stiffness; its friction
+    floor there, 11 N held and 11 N stepped, took more than half of that, and the PID hold
+    drifted its null space 0.13 rad (limit 0.1). Along x it would too; along y its joints carry
+    the floor, the step goes that way, the reason says why, and the hold keeps its null space."""
+    from controller.task import task_fit
+
+    d = importlib.import_module("controller.validation.design")
+    robot = _erd_arm("alex_nub_hands:leftNub")
+    setup = d.design(robot)
+    assert np.flatnonzero(setup.force).tolist() == [1]
+    assert np.flatnonzero(setup.hold_disturbance).tolist() == [1]
+    assert "the force step along y: along z" in setup.task_reason
+    assert "would buckle the arm" in setup.task_reason
+    fit = task_fit(robot)
+    along_z, why = d._design_along(robot, fit.task, fit.reason, "nominal", 2)
+    assert "buckle" in why
+    floor = d.FRICTION_MARGIN * along_z.friction_band
+    k = along_z.impedance.stiffness + np.minimum(along_z.compensator.kp,
+                                                 along_z.compensator.kp_pid)
+    unit = along_z.force / np.linalg.norm(along_z.force)
+    load = d.buckling_load(robot, along_z.task, k, along_z.posture_stiffness, unit)
+    assert 2.0 * floor > d.BUCKLING_USE * load
+    assert _null_hold(robot, setup) < battery.NULL_DRIFT_MAX_RAD
+    assert _null_hold(robot, along_z) > battery.NULL_DRIFT_MAX_RAD
+
+
+def _null_hold(robot, setup):
+    """The PID hold's largest null-space excursion [rad] on the battery's plant, as the
+    battery's null-space check reads it."""
+    import pinocchio as pin
+
+    d = importlib.import_module("controller.validation.design")
+    arm = d.plant_for(robot, setup, "nominal", 0)
+    arm.reset(robot.q_home)
+    arm.disturbance_force = setup.hold_disturbance.copy()
+    trace = battery.closed_loop(d.controller_for(robot, setup, "pid"), arm, battery.HOLD_S)
+    assert trace.finite
+    N = d.null_basis(robot, setup.task)
+    dq = np.array([pin.difference(robot.model, trace.q[0], q) for q in trace.q])
+    return float(np.max(np.abs(dq @ N @ N.T)))
+
+
 def test_the_integral_bound_is_the_first_joint_to_saturate_along_each_axis():
     """TIAGo: a 3 N·m wrist taken at the full reach capped the integral at 2.3 N, below the
     hold's own disturbance; along each axis the bound is min_i τ_max,i / |J_ri|."""
@@ -679,17 +760,20 @@ def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_h
 
 
 def test_a_run_past_a_joint_range_is_noted():
-    """Romeo small's right arm, PID, at its singular pose: the wrist yaw goes 1.01 rad past its
-    URDF range (the plant has no joint stops); the record says so, as a note, not a failure."""
+    """Kinova's PID approach to its singular pose takes its second joint 0.29 rad past its
+    URDF range (the plant has no joint stops); the record says so, as a note, not a failure.
+    (Romeo small's right arm did, 1.01 rad on its wrist yaw, with the versions of numpy and
+    scipy of 2026-12-21; its approach now ends inside its ranges.)"""
+    from controller.validation.arms import ArmJob
     from controller.validation.verdict import range_notes
 
     d = importlib.import_module("controller.validation.design")
-    job = _erd_job("romeo_small:r_gripper")
-    robot = job.load()
-    r = battery.approach_singular(robot, d.design(robot), job, "pid")
-    assert r["range_excess_joint"] == "RWristYaw" and r["range_excess"] > 0.9
+    robot = load_robot("kinova")
+    r = battery.approach_singular(robot, d.design(robot), ArmJob(robot="kinova"), "pid")
+    assert r["range_excess_joint"] == "j2s6s200_joint_2" and r["range_excess"] > 0.2
+    assert r["stable"]
     note, = range_notes({"pid": {"singular": r}})
-    assert note.startswith("singular (pid) took RWristYaw 1.")
+    assert note.startswith("singular (pid) took j2s6s200_joint_2 0.")
 
 
 def test_a_run_within_the_joint_ranges_has_no_range_excess():

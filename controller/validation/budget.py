@@ -18,6 +18,12 @@ Two shares of every joint's rating, fixed before any run:
 
 The two add up to the rating: a run that keeps to the budget does not saturate but for
 friction and the model error, which the battery measures.
+
+Besides the ratings, the endpoint force itself has a stiffness: ``∂(J(q)ᵀ F)/∂q`` turns a
+push along one axis into a torque on the joints that move the others, and where it outweighs
+the law's static stiffness the arm buckles under the battery's own push
+(:func:`buckling_load`; PR2's laser tilt: 0.13 N along z against the 240 N of its torso's
+friction floor).
 """
 
 from __future__ import annotations
@@ -26,13 +32,16 @@ import math
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from controller import Robot, TaskSpace
 from controller.analysis import (
     Stability,
+    _jacobian,
     _terms,
     feedback_matrices,
     force_step_torque,
+    posture_matrix,
     stability_of,
 )
 from controller.gains import ACCELERATION_FILTER_HZ, MODES
@@ -44,8 +53,13 @@ from controller.validation.plant import static_load
 #: a stiff target (one raised to the gravity floor: 32 kN/m on alex's spine-and-neck chain)
 #: times the nominal displacement asked 1.6 kN, 223 % of the spine's rating, and the battery's
 #: runs saturated and diverged on the battery's own push. The friction floor of the step
-#: (FRICTION_MARGIN bands) is not cut: where it alone is infeasible the runs say so.
+#: (FRICTION_MARGIN bands) is not cut: where it alone is infeasible the design takes another
+#: axis (:func:`controller.validation.design.design`), and where none carries it the runs say so.
 STEP_LOAD_MAX = 0.8
+#: The hold disturbance and the force step together stay within this fraction of the
+#: :func:`buckling_load` along their axis **[choice: a 2× margin for the plant's heavier links
+#: and the arm moving off home]**.
+BUCKLING_USE = 0.5
 #: Three standard deviations of the torque noise stay within this fraction of each rating
 #: (the rest of it: STEP_LOAD_MAX).
 NOISE_LOAD_MAX = 1.0 - STEP_LOAD_MAX
@@ -160,3 +174,34 @@ def step_response(robot: Robot, task: TaskSpace, gains: Any, unit: np.ndarray,
         filter_hz=filter_hz, plant_model=plant_model, dt=dt, seconds=TRANSIENT_S)
         for mode in MODES])
 
+
+
+def buckling_load(robot: Robot, task: TaskSpace, stiffness: np.ndarray,
+                  posture_stiffness: Any, unit: np.ndarray) -> float:
+    """The endpoint force along ``unit`` [N] at which the arm buckles at home: where the
+    static stiffness ``Jᵀ diag(stiffness) J + K_q`` stops being positive definite against the
+    force's geometric stiffness ``H_u = ∂(J(q)ᵀ u)/∂q``, i.e. ``1 / λ_max(K⁻¹ H_u)``; ∞ where
+    no force along ``unit`` buckles it (λ_max ≤ 0, or a static stiffness that is singular: the
+    stability analysis judges that one). ``stiffness`` per task row: the design passes
+    K_o + K_p, the compensated modes' (the battery judges the stiffness in those; the
+    conventional law's K_o alone buckles sooner, and the Panda's passes the battery with its
+    hold and step above that load: friction and the arm moving off home hold it). H_u by
+    central differences of Pinocchio's frame Jacobian along the tangent space; analysis only
+    (the law inverts nothing)."""
+    model = robot.model
+    data = model.createData()
+    q = robot.q_home
+    J = _jacobian(model, data, q, robot.frame_id)[list(task.rows)]
+    K = J.T @ (np.asarray(stiffness, dtype=float)[:, None] * J)
+    K = K + posture_matrix(posture_stiffness, model.nv)
+
+    def torque(dq: np.ndarray) -> np.ndarray:
+        return _jacobian(model, data, pin.integrate(model, q, dq), robot.frame_id)[:3].T @ unit
+
+    h = 1e-6
+    H = np.column_stack([(torque(h * e) - torque(-h * e)) / (2.0 * h) for e in np.eye(model.nv)])
+    try:
+        lam = float(np.max(np.linalg.eigvals(np.linalg.solve(K, 0.5 * (H + H.T))).real))
+    except np.linalg.LinAlgError:
+        return math.inf
+    return 1.0 / lam if lam > 0.0 else math.inf

@@ -31,9 +31,11 @@ from controller.home import GRAVITY_FRACTION
 from controller.robots import URDF_DIR
 from controller.task import task_fit, task_for  # noqa: F401 (task_for: re-exported)
 from controller.validation.budget import (  # noqa: F401 (re-exported: their old home)
+    BUCKLING_USE,
     FILTER_HZ,
     STEP_LOAD_MAX,
     acceleration_filter,
+    buckling_load,
     step_load_cap,
     step_response,
 )
@@ -83,8 +85,9 @@ class Setup:
         posture_stiffness: Null-space posture stiffness K_q [N·m/rad] (0 for non-redundant).
         reach: Distance from the first joint to the endpoint at home [m].
         force: Sensed force of the force step, world axes [N]: along ``hold_disturbance``
-            (world ±z, or ± the task's last position axis), sized for 5 cm at K_o (at most
-            10 % of the reach and AXIS_REACH_USE of the chain's travel along it,
+            (world ±z, or ± the task's last position axis; another position axis where the
+            joints cannot carry FRICTION_MARGIN friction bands along that one), sized for 5 cm
+            at K_o (at most 10 % of the reach and AXIS_REACH_USE of the chain's travel along it,
             :func:`axis_reach`), its load within STEP_LOAD_MAX of the ratings at rest and in
             its transient (:func:`controller.validation.budget.step_load_cap`), and at least
             FRICTION_MARGIN friction bands.
@@ -219,12 +222,40 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     * The acceleration filter: the law's 40 Hz, lower where the velocity noise through the law
       would take more than NOISE_LOAD_MAX of a rating; the force step within STEP_LOAD_MAX at
       rest and through its transient (:mod:`controller.validation.budget`).
+    * The force step's axis: world z where the task has it (else its last position axis);
+      where FRICTION_MARGIN friction bands along it would load a joint past STEP_LOAD_MAX of
+      its rating (PR2's laser tilt: its torso's 60 N band against a 0.65 N·m tilt joint), the
+      next position axis whose bands the joints carry, said in ``task_reason``.
     """
+    fit = task_fit(robot)
+    pos_axes = fit.task.position_axes
+    first = 2 if 2 in pos_axes else pos_axes[-1]
+    refused: list[str] = []  # why each axis tried could not carry its friction floor
+    for axis in (first, *(a for a in pos_axes if a != first)):
+        setup, why = _design_along(robot, fit.task, fit.reason, variant, axis)
+        if why is None or not refused:
+            chosen = setup
+        if why is None:
+            break
+        refused.append(f"along {'xyz'[axis]}, {why}")
+    else:
+        return dataclasses.replace(chosen, task_reason=chosen.task_reason + (
+            f"; no axis carries the force step's friction floor ({'; '.join(refused)})"))
+    if refused:
+        chosen = dataclasses.replace(chosen, task_reason=chosen.task_reason + (
+            f"; the force step along {'xyz'[axis]}: {'; '.join(refused)}"))
+    return chosen
+
+
+def _design_along(robot: Robot, task: TaskSpace, task_reason: str, variant: str,
+                  force_axis_world: int) -> tuple[Setup, str | None]:
+    """:func:`design` with the force step along world axis ``force_axis_world``, and why the
+    joints cannot carry its friction floor (FRICTION_MARGIN bands, hold and step) within
+    STEP_LOAD_MAX of their ratings and BUCKLING_USE of the buckling load (``None`` where
+    they can)."""
     model = robot.model
     data = model.createData()
     q = robot.q_home
-    fit = task_fit(robot)
-    task, task_reason = fit.task, fit.reason
     M = mass_matrix(model, data, q)
     nv = model.nv
     if robot.urdf_path.resolve().parent == URDF_DIR:  # the project's arms (artra2, artra3)
@@ -237,7 +268,6 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     reach = float(np.linalg.norm(p_ee - data.oMi[first].translation))
     reach = max(reach, 0.05)
     pos_axes = task.position_axes
-    force_axis_world = 2 if 2 in pos_axes else pos_axes[-1]
     unit = np.zeros(3)
     unit[force_axis_world] = -1.0
     # How far the chain can go along the force axis, either way (the sign is the plant's).
@@ -281,9 +311,20 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
     # at 0.3 s (the linearised loop: a 130 % peak in the PID mode, the joint damping resisting
     # the task's motion).
     response = step_response(robot, task, gains, unit, design_plant, filter_hz, CONTROL_DT)
-    push = min(float(imp.stiffness[force_row]) * disp,
-               step_load_cap(robot, plant, unit, hold_disturbance, response))
-    force = unit * max(push, FRICTION_MARGIN * band)
+    # The friction floor, held and stepped, within BUCKLING_USE of the buckling load too, or
+    # the step goes along another axis (design): alex's left arm buckles at 40 N along z, and
+    # its hold and step of 11 N each drifted its null space 0.13 rad.
+    loaded = step_load_cap(robot, plant, unit, hold_disturbance, response)
+    buckling = buckling_load(robot, task, imp.stiffness + np.minimum(comp.kp, comp.kp_pid), k_q,
+                             unit)
+    push = min(float(imp.stiffness[force_row]) * disp, loaded)
+    floor = FRICTION_MARGIN * band
+    force = unit * max(push, floor)
+    why = None
+    if floor > min(loaded, BUCKLING_USE * buckling - floor):
+        why = (f"{FRICTION_MARGIN:g} friction bands ({floor:.3g} N) "
+               + (f"would load a joint past {STEP_LOAD_MAX:.0%} of its rating" if floor > loaded
+                  else f"held and stepped would buckle the arm (at {buckling:.3g} N)"))
     stroke = np.zeros(3)
     a = min(0.04, 0.1 * reach)
     for ax in pos_axes[:2]:
@@ -295,7 +336,7 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
         q_singular=singular_configuration(robot, task), armature=armature, mu_max=mu,
         gain_rule=gains.rule + filter_note, stability=stability, task_reason=task_reason,
         acceleration_filter_hz=filter_hz,
-    )
+    ), why
 
 
 def _gains_for_the_step(robot: Robot, task: TaskSpace, plant_model: pin.Model,
