@@ -587,6 +587,23 @@ def conventional_joint_stiffness(J: np.ndarray, stiffness: Any,
     return J.T @ (k[:, None] * J) + posture_matrix(posture_stiffness, J.shape[1])
 
 
+def geometric_stiffness(robot: Robot, rows: Any, force: np.ndarray) -> np.ndarray:
+    """``∂(J(q)ᵀ F)/∂q`` at home, symmetrised [N·m/rad]: the stiffness of a constant force
+    ``F`` on the frame's Jacobian ``rows`` (world-aligned), by central differences along the
+    tangent space (``pin.integrate``, step 1e-6). Analysis only."""
+    model = robot.model
+    data = model.createData()
+    q = robot.q_home
+    rows = list(rows)
+
+    def torque(dq: np.ndarray) -> np.ndarray:
+        return _jacobian(model, data, pin.integrate(model, q, dq), robot.frame_id)[rows].T @ force
+
+    h = 1e-6
+    H = np.column_stack([(torque(h * e) - torque(-h * e)) / (2.0 * h) for e in np.eye(model.nv)])
+    return 0.5 * (H + H.T)
+
+
 def posture_matrix(posture_stiffness: Any, nv: int) -> np.ndarray:
     """The law's posture stiffness as an (nv, nv) matrix: a scalar or (nv,) springs on the
     diagonal, an (nv, nv) matrix as it is [N·m/rad]."""

@@ -32,7 +32,6 @@ import math
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from controller import Robot, TaskSpace
 from controller.analysis import (
@@ -41,6 +40,7 @@ from controller.analysis import (
     _terms,
     feedback_matrices,
     force_step_torque,
+    geometric_stiffness,
     posture_matrix,
     stability_of,
 )
@@ -175,33 +175,25 @@ def step_response(robot: Robot, task: TaskSpace, gains: Any, unit: np.ndarray,
         for mode in MODES])
 
 
-
 def buckling_load(robot: Robot, task: TaskSpace, stiffness: np.ndarray,
                   posture_stiffness: Any, unit: np.ndarray) -> float:
     """The endpoint force along ``unit`` [N] at which the arm buckles at home: where the
     static stiffness ``Jᵀ diag(stiffness) J + K_q`` stops being positive definite against the
     force's geometric stiffness ``H_u = ∂(J(q)ᵀ u)/∂q``, i.e. ``1 / λ_max(K⁻¹ H_u)``; ∞ where
     no force along ``unit`` buckles it (λ_max ≤ 0, or a static stiffness that is singular: the
-    stability analysis judges that one). ``stiffness`` per task row: the design passes
+    stability analysis judges that one; H_u: :func:`controller.analysis.geometric_stiffness`).
+    ``stiffness`` per task row: the design passes
     K_o + K_p, the compensated modes' (the battery judges the stiffness in those; the
     conventional law's K_o alone buckles sooner, and the Panda's passes the battery with its
-    hold and step above that load: friction and the arm moving off home hold it). H_u by
-    central differences of Pinocchio's frame Jacobian along the tangent space; analysis only
-    (the law inverts nothing)."""
+    hold and step above that load: friction and the arm moving off home hold it). Analysis
+    only (the law inverts nothing)."""
     model = robot.model
-    data = model.createData()
-    q = robot.q_home
-    J = _jacobian(model, data, q, robot.frame_id)[list(task.rows)]
+    J = _jacobian(model, model.createData(), robot.q_home, robot.frame_id)[list(task.rows)]
     K = J.T @ (np.asarray(stiffness, dtype=float)[:, None] * J)
     K = K + posture_matrix(posture_stiffness, model.nv)
-
-    def torque(dq: np.ndarray) -> np.ndarray:
-        return _jacobian(model, data, pin.integrate(model, q, dq), robot.frame_id)[:3].T @ unit
-
-    h = 1e-6
-    H = np.column_stack([(torque(h * e) - torque(-h * e)) / (2.0 * h) for e in np.eye(model.nv)])
+    H = geometric_stiffness(robot, range(3), unit)
     try:
-        lam = float(np.max(np.linalg.eigvals(np.linalg.solve(K, 0.5 * (H + H.T))).real))
+        lam = float(np.max(np.linalg.eigvals(np.linalg.solve(K, H)).real))
     except np.linalg.LinAlgError:
         return math.inf
     return 1.0 / lam if lam > 0.0 else math.inf

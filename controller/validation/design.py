@@ -224,8 +224,9 @@ def design(robot: Robot, variant: str = "nominal") -> Setup:
       rest and through its transient (:mod:`controller.validation.budget`).
     * The force step's axis: world z where the task has it (else its last position axis);
       where FRICTION_MARGIN friction bands along it would load a joint past STEP_LOAD_MAX of
-      its rating (PR2's laser tilt: its torso's 60 N band against a 0.65 N·m tilt joint), the
-      next position axis whose bands the joints carry, said in ``task_reason``.
+      its rating, or held and stepped take more than BUCKLING_USE of the buckling load (PR2's
+      laser tilt: its torso's 60 N band against a tilt joint that buckles at 0.5 N), the next
+      position axis whose bands the joints carry, said in ``task_reason``.
     """
     fit = task_fit(robot)
     pos_axes = fit.task.position_axes

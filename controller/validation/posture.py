@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from controller import Robot, TaskSpace
-from controller.analysis import _jacobian, posture_matrix
+from controller.analysis import _jacobian, geometric_stiffness, posture_matrix
 from controller.validation.plant import PLANT_MASS_SCALE
 
 #: The target stiffness of each task axis is at least this fraction of the gravity stiffness
@@ -98,14 +98,8 @@ def _null_balance(robot: Robot, task: TaskSpace) -> _NullBalance:
     G = np.array(pin.computeGeneralizedGravityDerivatives(model, data, q))
     rows = list(task.rows)
     f1 = np.linalg.lstsq(_jacobian(model, data, q, robot.frame_id)[rows].T, g, rcond=None)[0]
-
-    def torque(dq: np.ndarray) -> np.ndarray:
-        return _jacobian(model, data, pin.integrate(model, q, dq), robot.frame_id)[rows].T @ f1
-
-    h = 1e-6
-    eye = np.eye(model.nv)
-    H = np.column_stack([(torque(h * e) - torque(-h * e)) / (2.0 * h) for e in eye])
-    return _NullBalance(null_basis(robot, task), g, 0.5 * (G + G.T), 0.5 * (H + H.T))
+    H = geometric_stiffness(robot, rows, f1)
+    return _NullBalance(null_basis(robot, task), g, 0.5 * (G + G.T), H)
 
 
 def _deflection(balance: _NullBalance, k_q: np.ndarray,
