@@ -759,6 +759,21 @@ def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_h
     assert r["stable"] and r["settle_s"] == battery.SINGULAR_SETTLE_S
 
 
+def test_a_track_still_ringing_when_its_rest_ends_is_judged_on_a_longer_rest():
+    """ANYmal's leg under the conventional law: its slowest mode (0.56 Hz, ζ about 0.2) is
+    slower than the 1.5 s rest, so the error rises through all three of the rest's windows
+    (27 → 43 mm) and read as a divergence. Held 4.5 s longer, it settles at 32 mm."""
+    d = importlib.import_module("controller.validation.design")
+    job = _erd_job("anymal_b_simple_description/anymal:LF_FOOT")
+    robot = job.load()
+    setup = d.design(robot)
+    r = battery.track(robot, setup, job, "conventional")
+    assert r["growing_at_rest_end"] == "error envelope growing"
+    assert r["stable"] and r["settle_s"] == battery.TRACK_SETTLE_S
+    # A track that rests within its 1.5 s is judged on it, as before: no second run.
+    assert "settle_s" not in battery.track(robot, setup, job, "pid")
+
+
 def test_a_run_past_a_joint_range_is_noted():
     """Kinova's PID approach to its singular pose takes its second joint 0.29 rad past its
     URDF range (the plant has no joint stops); the record says so, as a note, not a failure.

@@ -95,6 +95,11 @@ SINGULAR_S = 3.0
 #: does not tell a divergence from a transient (UR10's conventional run snaps its wrist over to
 #: another equilibrium of the posture springs in 2.5 s, then rests).
 SINGULAR_SETTLE_S = 3.0
+#: A track whose rest still shows growth is run again with the rest this much longer **[choice:
+#: 3× the rest]**, and judged on that: a lightly damped mode slower than the rest rises through
+#: all of its three windows (ANYmal's leg under the conventional law: 0.56 Hz, ζ 0.2, its error
+#: rising 27 → 43 mm over the 1.5 s rest, then settling at 32 mm within 2 s more).
+TRACK_SETTLE_S = 4.5
 #: The singular approach's pace, slowed by the first of these factors the law on its own model
 #: follows within its torque budget (:func:`singular_pace`).
 SINGULAR_SLOWDOWNS = (1.0, 1.5, 2.0, 3.0, 4.0)
@@ -348,7 +353,10 @@ def _hold_excursion(robot: Robot, setup: Setup, qs: np.ndarray) -> tuple[float, 
 
 
 def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
-    """Battery item 3: X_d = X_0 + stroke (1 − cos ω t)/2, ω = 2π·0.25 Hz, for TRACK_S."""
+    """Battery item 3: X_d = X_0 + stroke (1 − cos ω t)/2, ω = 2π·0.25 Hz, for TRACK_S, then
+    its end point held for TRACK_REST_S; a rest whose envelope still grows is run again
+    TRACK_SETTLE_S longer and judged on that (the SINGULAR_SETTLE_S rule of the singular
+    approach)."""
     arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
     arm.reset(robot.q_home)
     ctrl = _controller(robot, setup, mode)
@@ -380,13 +388,30 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
                      R0 if c.task.orientation else None)
 
     tr = closed_loop(ctrl, arm, TRACK_S + TRACK_REST_S, hook)
+    out = _track_figures(tr, k_rest, robot)
+    if not out["stable"] and out["unstable_reason"].endswith("envelope growing"):
+        # The same run (same plant, same noise, same stroke) with a longer rest: its verdict.
+        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+        arm.reset(robot.q_home)
+        longer = closed_loop(_controller(robot, setup, mode), arm,
+                             TRACK_S + TRACK_REST_S + TRACK_SETTLE_S, hook)
+        growing = out["unstable_reason"]
+        out = _track_figures(longer, k_rest, robot)
+        out.update(settle_s=TRACK_SETTLE_S, growing_at_rest_end=growing)
+        if not out["stable"]:
+            out["unstable_reason"] += f" (after a {TRACK_SETTLE_S:g} s longer rest)"
+    return out
+
+
+def _track_figures(tr: Trace, k_rest: int, robot: Robot) -> dict[str, Any]:
+    """A track's figures: tracking RMS over the stroke, stability over the rest (speeds bounded
+    over the whole run, growth judged over the rest: a tracking error that follows the stroke's
+    phase is not a divergence)."""
     if not tr.finite:
         return {"finite": False, "stable": False, "unstable_reason": "non-finite state or torque",
                 "rms_m": math.inf, "peak_tau_ratio": float(np.max(tr.tau_ratio, initial=0.0)),
                 "saturation": 1.0}
     e = np.linalg.norm(tr.x[1:k_rest] - tr.x_d[1:k_rest], axis=1)
-    # Speeds bounded over the whole run; growth judged over the rest, where the reference no
-    # longer moves (a tracking error that follows the stroke's phase is not a divergence).
     ok, why = _stable(tr, 1, growth_start=k_rest)
     return {
         "finite": True,
