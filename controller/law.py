@@ -638,6 +638,13 @@ class ImpedanceController:
         return self._int.copy()
 
     @property
+    def integral_bound(self) -> np.ndarray:
+        """The anti-windup bound on |∫e| in effect now, per task axis [m·s]: integral_limit /
+        K_i (over the schedule's scale), inf where K_i = 0. Where ``|integral|`` reaches it,
+        the integral force is at its limit and the compensator can add no more."""
+        return self._integral_max.copy()
+
+    @property
     def task_force(self) -> np.ndarray:
         """Task-space force of U_o + U_c of the last cycle [N, N·m]."""
         return self._force.copy()

@@ -378,3 +378,32 @@ def test_cli_sets_the_base_locks_home_and_torque_limits_of_a_urdf(capsys):
     assert "the value of 'a' must be a finite number" in capsys.readouterr().err
     with pytest.raises(Exception, match="--home set the arm of --urdf PATH"):
         jobs_from_args(parser.parse_args(["validate", "--home", "1,2"]))
+
+
+def test_a_figure_read_with_the_integral_at_its_bound_says_so(tiny_battery, pendulum):
+    """PR2's left fingertip read 46 % off K_o with its PID integral at the anti-windup bound on
+    z and rx through the force step (the stiffened posture, projected at home, resists 11 cm
+    away): the run records the axes where the integral sat at its bound, and the verdict names
+    them, so that the figure is read as the bound's, not the law's."""
+    import dataclasses
+
+    setup = design(pendulum)
+    tight = dataclasses.replace(setup.compensator, integral_limit=1e-3)
+    out = battery.hold_and_force_step(pendulum, dataclasses.replace(setup, compensator=tight),
+                                      ArmJob(robot="double_pendulum"), "pid")
+    assert out["integral_at_bound"]["force step"] == setup.task.labels
+    free = battery.hold_and_force_step(pendulum, setup, ArmJob(robot="double_pendulum"), "pid")
+    assert free["integral_at_bound"] == {"hold": [], "force step": []}
+
+    ok = {"stable": True, "finite": True, "sse_m": 2e-3, "stiffness_error_pct": 1.0,
+          "displacement_m": 0.05, "peak_tau_ratio": 0.3, "saturation": 0.0,
+          "null_drift_rad": 0.0}
+    track = {"stable": True, "rms_m": 1e-3, "peak_tau_ratio": 0.3, "saturation": 0.0}
+    sing = {"stable": True, "peak_tau_ratio": 0.3, "saturation": 0.0, "cond_end": 1e-3}
+    runs = {m: {"hold_force": dict(ok), "track": dict(track), "singular": dict(sing)}
+            for m in battery.MODES}
+    runs["pid"]["hold_force"].update(sse_m=1e-5, stiffness_error_pct=46.0,
+                                     integral_at_bound={"hold": [], "force step": ["z", "rx"]})
+    rec = battery.summarise(ArmJob(robot="double_pendulum"), pendulum, setup, runs, 0.0)
+    assert rec["reason"].endswith("(the PID integral at its anti-windup bound on z, rx: "
+                                  "design.integral_limits)")

@@ -128,6 +128,8 @@ class Trace:
     v_max: np.ndarray  # max |v_true| [rad/s]
     q: np.ndarray
     finite: bool
+    #: Per cycle and task axis: the PID integral at its anti-windup bound (``integral_bound``).
+    at_bound: np.ndarray | None = None
 
 
 def closed_loop(
@@ -150,6 +152,7 @@ def closed_loop(
     sat = np.zeros(n, dtype=bool)
     vmax = np.empty(n)
     qs = np.empty((n, arm.model.nq))
+    at_bound = np.zeros((n, ctrl.task.dim), dtype=bool)
     limit = ctrl.torque_limit
     finite = True
     for k in range(n):
@@ -169,14 +172,16 @@ def closed_loop(
             rot[k] = float(np.linalg.norm(ctrl.target_error[3:]))
         vmax[k] = float(np.max(np.abs(arm.v)))
         qs[k] = arm.q
+        bound = ctrl.integral_bound
+        at_bound[k] = (bound > 0.0) & (np.abs(ctrl.integral) >= bound * (1.0 - 1e-9))
         if not (np.all(np.isfinite(arm.q)) and vmax[k] < 1e3):
             finite = False
             break
     if not finite:
         k += 1
-        x, xt, xd, xm, rot, ratio, sat, vmax, qs = (
-            a[:k] for a in (x, xt, xd, xm, rot, ratio, sat, vmax, qs))
-    return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite)
+        x, xt, xd, xm, rot, ratio, sat, vmax, qs, at_bound = (
+            a[:k] for a in (x, xt, xd, xm, rot, ratio, sat, vmax, qs, at_bound))
+    return Trace(x, xt, xd, xm, rot, ratio, sat, vmax, qs, finite, at_bound)
 
 
 def range_excess(robot: Robot, qs: np.ndarray) -> dict[str, Any]:
@@ -333,9 +338,21 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
         saturation=float(np.mean(tr.saturated)),
         null_drift_rad=drift,
         joint_excursion_rad=excursion,
+        integral_at_bound={"hold": _bound_axes(setup, tr, hold),
+                           "force step": _bound_axes(setup, tr, end)},
         **range_excess(robot, tr.q),
     )
     return out
+
+
+def _bound_axes(setup: Setup, tr: Trace, window: slice) -> list[str]:
+    """The task axes whose PID integral sat at its anti-windup bound for most of ``window``
+    (the window a steady-state figure is read over): there the compensator could add no more
+    force, and that figure is the bound's, not the law's."""
+    if tr.at_bound is None or not len(tr.at_bound[window]):
+        return []
+    share = np.mean(tr.at_bound[window], axis=0)
+    return [setup.task.labels[i] for i in np.flatnonzero(share > 0.5)]
 
 
 def _hold_excursion(robot: Robot, setup: Setup, qs: np.ndarray) -> tuple[float, float]:

@@ -102,15 +102,18 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
                     "saturated" if saturated else "performance")
     singular_note = (f" (home near-singular: σ_min/σ_max {home_cond:.3g} of the task Jacobian)"
                      if near_singular else "")
+    bound = pid["hold_force"].get("integral_at_bound", {})
     stiff = pid["hold_force"]["stiffness_error_pct"]
     if ok["pid"]["hold_force"] and not stiff <= STIFFNESS_TOL_PCT:
         fail(figure_cause, f"stiffness (pid) realised {stiff:.2f} % off K_o "
-                           f"(limit {STIFFNESS_TOL_PCT} %)" + singular_note)
+                           f"(limit {STIFFNESS_TOL_PCT} %)" + singular_note
+             + _bound_note(bound.get("force step", [])))
     sse = {m: runs[m]["hold_force"]["sse_m"] for m in MODES}
     if (ok["pid"]["hold_force"] and ok["conventional"]["hold_force"]
             and not (sse["pid"] <= SSE_RATIO * sse["conventional"] or sse["pid"] <= SSE_FLOOR_M)):
         fail(figure_cause, f"steady-state error (pid) {1e3 * sse['pid']:.3f} mm not far "
-                           f"below conventional's {1e3 * sse['conventional']:.3f} mm" + singular_note)
+                           f"below conventional's {1e3 * sse['conventional']:.3f} mm" + singular_note
+             + _bound_note(bound.get("hold", [])))
     if saturated:
         fail("torque_infeasible" if loaded else "saturated",
              f"torque (pid) saturated on {100 * sat:.1f} % of cycles"
@@ -129,6 +132,15 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
     rec = _record(job, robot, setup, runs, diagnoses, stable, home_cond, peak, torque, wall_s)
     rec["notes"] += range_notes(runs)
     return rec
+
+
+def _bound_note(axes: list[str]) -> str:
+    """" (the PID integral at its anti-windup bound on z, rx)" where a figure was read with
+    the integral there (:func:`~controller.validation.battery._bound_axes`), else ""."""
+    if not axes:
+        return ""
+    return (f" (the PID integral at its anti-windup bound on {', '.join(axes)}: "
+            f"design.integral_limits)")
 
 
 def range_notes(runs: dict[str, dict[str, Any]]) -> list[str]:
