@@ -60,7 +60,27 @@ def machine_info() -> dict[str, Any]:
                     break
     except OSError:
         pass
+    info["packages"] = package_versions()
     return info
+
+
+#: The distributions whose versions a figure can depend on (a validation verdict flipped with
+#: the packages once, and the versions before were not on record: docs/VALIDATION.md).
+PACKAGES = ("impedance-pid", "pin", "numpy", "scipy", "proxsuite", "example-robot-data",
+            "mujoco", "nanobind")
+
+
+def package_versions() -> dict[str, str | None]:
+    """The installed version of each of :data:`PACKAGES` (None where it is not installed)."""
+    from importlib import metadata
+
+    out: dict[str, str | None] = {}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def run_benchmarks(which: str, quick: bool, priority: int | None = None,

@@ -259,7 +259,11 @@ def format_reasons(results: Iterable[dict[str, Any]]) -> str:
 
 
 def to_json(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The ``--json`` document: ``{"arms": [...], "passed": bool, "settings": {...}}``."""
+    """The ``--json`` document: ``{"arms": [...], "passed": bool, "counts": {...},
+    "settings": {...}, "machine": {...}}`` (``machine``: where it ran, with the versions of the
+    packages the figures depend on, :func:`bench.bench_cmd.machine_info`)."""
+    from bench.bench_cmd import machine_info
+
     return {
         "arms": [_jsonable(r) for r in results],
         "passed": all(r["passed"] for r in results),
@@ -267,6 +271,7 @@ def to_json(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
                    for k in ("pass", "fail", "refused")},
         "settings": {"control_dt_s": CONTROL_DT, "physics_dt_s": PHYSICS_DT,
                      "stiffness_tol_pct": STIFFNESS_TOL_PCT, "sse_ratio": SSE_RATIO},
+        "machine": machine_info(),
     }
 
 

@@ -317,6 +317,13 @@ def test_cli_urdf_dir_records_pass_fail_and_refused_with_reasons(tiny_battery, u
     assert arms["floating"]["status"] == "refused" and "floating base" in arms["floating"]["reason"]
     assert arms["massless"]["status"] == "refused" and "mass" in arms["massless"]["reason"]
     assert doc["counts"]["refused"] == 3
+    # Where it ran, with the versions a verdict can depend on (a verdict flipped with them once).
+    import numpy
+    import scipy
+
+    packages = doc["machine"]["packages"]
+    assert packages["numpy"] == numpy.__version__ and packages["scipy"] == scipy.__version__
+    assert packages["pin"] and packages["proxsuite"] and packages["example-robot-data"]
     printed = capsys.readouterr().out
     assert "Traceback" not in printed and "REFUSED  floating: floating base" in printed
     assert code == 1
