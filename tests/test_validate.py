@@ -774,6 +774,20 @@ def test_a_track_still_ringing_when_its_rest_ends_is_judged_on_a_longer_rest():
     assert "settle_s" not in battery.track(robot, setup, job, "pid")
 
 
+def test_a_hold_still_sagging_when_the_step_comes_is_judged_on_a_longer_hold():
+    """PR2's stereo camera under the conventional law sags 2 mm a window through its 4 s hold
+    (the d / K_o sag of an unsensed load, ρ of its rises about 1): judged on the hold alone,
+    8 s longer, the rises shrink and the hold is stable; its figures stay the 4 s hold's."""
+    d = importlib.import_module("controller.validation.design")
+    job = _erd_job("pr2:narrow_stereo_gazebo_r_stereo_camera_optical_frame")
+    robot = job.load()
+    setup = d.design(robot)
+    r = battery.hold_and_force_step(robot, setup, job, "conventional")
+    assert r["hold_growing_at_end"] == "error envelope growing"
+    assert r["stable"] and r["hold_settle_s"] == battery.HOLD_SETTLE_S
+    assert 0.01 < r["sse_m"] < 0.03  # the sag at 4 s (16.9 mm), not at 12 s (47 mm)
+
+
 def test_a_run_past_a_joint_range_is_noted():
     """Kinova's PID approach to its singular pose takes its second joint 0.29 rad past its
     URDF range (the plant has no joint stops); the record says so, as a note, not a failure.

@@ -109,6 +109,12 @@ def test_a_diverging_run_is_diverged_and_its_figures_are_not_judged(tiny_battery
                              "or torque")
     assert [d["cause"] for d in rec["diagnoses"]] == ["diverged"]
     assert "friction" not in rec["reason"]
+    # A finite run that lost stability while the torque saturated says how much it did.
+    runs["pd"]["hold_force"] = {**ok, "stable": False, "saturation": 0.674,
+                                "unstable_reason": "joint speed 40.6 rad/s >= 20"}
+    rec = battery.summarise(ArmJob(robot="double_pendulum"), pendulum, setup, runs, 0.0)
+    assert rec["reason"] == ("diverged: hold_force (pd) not stable: joint speed 40.6 rad/s >= 20; "
+                             "torque saturated on 67 % of its cycles")
 
 
 def test_a_real_closed_loop_divergence_is_found(tiny_battery, pendulum):

@@ -100,6 +100,12 @@ SINGULAR_SETTLE_S = 3.0
 #: all of its three windows (ANYmal's leg under the conventional law: 0.56 Hz, ζ 0.2, its error
 #: rising 27 → 43 mm over the 1.5 s rest, then settling at 32 mm within 2 s more).
 TRACK_SETTLE_S = 4.5
+#: A hold whose envelope still grows when the force step comes is run again alone, this much
+#: longer **[choice: 2× the hold]**, and its stability judged on that (its figures stay those
+#: of the 4 s hold): the conventional law's sag under the unsensed disturbance can be slower
+#: than the hold (PR2's stereo camera: 2.0–2.1 mm a window through the 4 s, rises ρ ≈ 1; the
+#: rises shrink to 1.56 mm by 12 s).
+HOLD_SETTLE_S = 8.0
 #: The singular approach's pace, slowed by the first of these factors the law on its own model
 #: follows within its torque budget (:func:`singular_pace`).
 SINGULAR_SLOWDOWNS = (1.0, 1.5, 2.0, 3.0, 4.0)
@@ -286,7 +292,10 @@ def _stable(tr: Trace, start: int = 0, stop: int | None = None,
 
 
 def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
-    """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S."""
+    """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S.
+
+    A hold still growing at the step is judged on the hold alone, HOLD_SETTLE_S longer (the
+    rule of the track's rest and of the singular approach's hold)."""
     arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
     arm.reset(robot.q_home)
     arm.disturbance_force = setup.hold_disturbance.copy()  # unsensed, the whole run
@@ -321,6 +330,17 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
     k_true = f / abs(dx_true) if dx_true != 0.0 else math.inf
     excursion, drift = _hold_excursion(robot, setup, tr.q[:k_step])
     ok_hold, why_hold = _stable(tr, 0, k_step)
+    settled: dict[str, Any] = {}
+    if not ok_hold and why_hold.endswith("envelope growing"):
+        # The hold alone (same plant, same noise, same disturbance), HOLD_SETTLE_S longer.
+        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+        arm.reset(robot.q_home)
+        arm.disturbance_force = setup.hold_disturbance.copy()
+        longer = closed_loop(_controller(robot, setup, mode), arm, HOLD_S + HOLD_SETTLE_S)
+        settled = {"hold_settle_s": HOLD_SETTLE_S, "hold_growing_at_end": why_hold}
+        ok_hold, why_hold = _stable(longer)
+        if not ok_hold:
+            why_hold += f" (after a {HOLD_SETTLE_S:g} s longer hold)"
     ok_force, why_force = _stable(tr, k_step)
     out.update(
         stable=ok_hold and ok_force,
@@ -341,6 +361,7 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
         integral_at_bound={"hold": _bound_axes(setup, tr, hold),
                            "force step": _bound_axes(setup, tr, end)},
         **range_excess(robot, tr.q),
+        **settled,
     )
     return out
 

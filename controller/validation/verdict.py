@@ -82,6 +82,10 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
                 why = m.get("unstable_reason")
                 cause = _run_cause(test, m, plant_unstable)
                 text = f"{test} ({mode}) not stable" + (f": {why}" if why else "")
+                sat = m.get("saturation", 0.0)
+                if m.get("finite", True) and sat > SATURATION_MAX:
+                    # Cause or consequence, the reader is told (PR2's laser tilt: 67 %).
+                    text += f"; torque saturated on {100 * sat:.0f} % of its cycles"
                 if cause == "plant_unstable":
                     text += f" ({plant_unstable})"
                 fail(cause, text)
