@@ -117,6 +117,12 @@ class TaskFit:
     length: float
 
 
+#: A position direction the chain moves at under this fraction of its best direction
+#: (σ_i / σ_max of the position rows at home) is left out of a position task **[choice: the
+#: validation's near-singular home, HOME_COND_MIN]**.
+POSITION_COND_MIN = 0.02
+
+
 def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
     """The task that fits the chain at ``q`` (default: its home).
 
@@ -124,7 +130,8 @@ def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
     Jacobian (angular rows × the reach L, so both halves are in m/rad) has rank 6; otherwise a
     position task on the world axes the chain moves: r = rank of the position rows J_p, the axes
     the first r pivots of a column-pivoted QR of J_pᵀ (the best-conditioned r rows), in x, y, z
-    order. Rank counts singular values above ``RANK_TOL`` × L (:mod:`controller.home`).
+    order. Rank counts singular values above ``RANK_TOL`` × L (:mod:`controller.home`) and,
+    for the position rows, above :data:`POSITION_COND_MIN` of the largest.
     """
     import pinocchio as pin  # noqa: PLC0415 (task.py stays importable without a model)
     import scipy.linalg  # noqa: PLC0415
@@ -143,6 +150,11 @@ def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
     svp = np.linalg.svd(J[:3], compute_uv=False)
     rank6 = int(np.sum(sv6 > tol))
     rankp = int(np.sum(svp > tol))
+    # A direction the chain moves at under POSITION_COND_MIN of its best is not one it can be
+    # stiff along: the task leaves out the axis nearest to it (alex's head: σ 0.0114 m/rad
+    # vertically against 0.6 across, its stiffness read 6.9 % off K_o along z).
+    weak = rankp - int(np.sum(svp > max(tol, POSITION_COND_MIN * float(svp[0]))))
+    rankp -= weak
     fit = dict(singular_values=tuple(float(x) for x in sv6),
                position_singular_values=tuple(float(x) for x in svp), length=float(length))
     nv = model.nv
@@ -164,6 +176,9 @@ def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
     moved = ("along x, y and z" if rankp == 3 else
              f"along {rankp} world axes only ({', '.join('xyz'[a] for a in axes)}; position "
              f"rows rank {rankp})")
+    if weak:
+        moved += (f"; the next direction at σ {svp[rankp]:.3g} m/rad, {svp[rankp] / svp[0]:.2g} "
+                  f"of its best (under {POSITION_COND_MIN:g}): too weak to be stiff along")
     return TaskFit(task, f"position {task}: {why}; the chain moves the frame {moved}", **fit)
 
 

@@ -360,6 +360,19 @@ def test_task_fit_matches_the_quoted_tasks_of_the_registered_arms():
         assert str(task_for(load_robot(name))) == task, name
 
 
+def test_a_direction_the_chain_barely_moves_is_left_out_of_the_position_task():
+    """alex's head chain (spine and neck, 5 joints): at its best home the position rows reach
+    σ 0.0114 m/rad in their weakest direction, 1.9 % of the best; the stiffness read 6.9 % off
+    K_o on xyz, and passes on the two axes it moves (0.47 %)."""
+    from controller.task import POSITION_COND_MIN
+
+    robot = load_urdf(ERD / "alex_description/urdf/alex_nub_hands.urdf", frame="Head")
+    fit = task_fit(robot)
+    sv = fit.position_singular_values
+    assert sv[2] < POSITION_COND_MIN * sv[0] < sv[1]
+    assert fit.task.dim == 2 and "too weak to be stiff along" in fit.reason
+
+
 def test_a_rank_deficient_six_joint_chain_gets_a_position_task():
     robot = load_robot("ur5")
     q = robot.q_home.copy()

@@ -40,7 +40,7 @@ CAUSES = ("torque_infeasible", "plant_unstable", "error", "diverged", "singular"
 #: Home conditioning below which a stiffness or steady-state failure is blamed on a near-singular
 #: home: σ_min / σ_max of the task Jacobian (the stiffness seen along the weak direction is then
 #: that of the arm's kinematics, not of the law).
-HOME_COND_MIN = 0.02
+HOME_COND_MIN = 0.02  # as controller.task.POSITION_COND_MIN, which a position task leaves out
 
 #: A run's excursion beyond a joint's URDF range [rad or m] noted in the record (not judged).
 RANGE_NOTE_MIN = 1e-3
