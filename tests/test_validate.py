@@ -884,3 +884,22 @@ def test_the_null_space_check_judges_the_null_space_part_of_the_hold_excursion()
     qs = robot.q_home + s * 0.2 * N[:, 0]
     excursion, null = battery._hold_excursion(robot, setup, qs)
     assert null == pytest.approx(excursion) == pytest.approx(0.2 * np.max(np.abs(N)))
+
+
+def test_the_verdict_names_a_loop_the_urdf_damping_slows():
+    """TIAGo pro's right gripper: the design judges its loop on a plant without friction or
+    damping (PID's slowest mode 3.2 s); with the URDF's joint damping (1000 N·s/m on the torso
+    lift) the battery's plants have, the same loop decays in about 28 s, and its 10 s force step
+    reads 29 % off K_o. The record carries both figures and a failure read that way says so;
+    the Panda, whose URDF damping is 0.003, is as the design saw it."""
+    d = importlib.import_module("controller.validation.design")
+    verdict = importlib.import_module("controller.validation.verdict")
+    job = _erd_job("tiago_pro:gripper_right_fingertip_left_link")
+    robot = job.load()
+    decay = verdict.decay_with_plant_damping(robot, d.design(robot))
+    assert 2.0 < decay["design_plant"] < 5.0 and 20.0 < decay["with_urdf_damping"] < 40.0
+    assert verdict._slow_note(decay).startswith(" (the PID loop's slowest mode decays in 2")
+    panda = load_robot("panda")
+    decay = verdict.decay_with_plant_damping(panda, d.design(panda))
+    assert decay["with_urdf_damping"] == pytest.approx(decay["design_plant"], rel=0.05)
+    assert verdict._slow_note(decay) == ""

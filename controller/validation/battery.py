@@ -106,6 +106,10 @@ TRACK_SETTLE_S = 4.5
 #: than the hold (PR2's stereo camera: 2.0–2.1 mm a window through the 4 s, rises ρ ≈ 1; the
 #: rises shrink to 1.56 mm by 12 s).
 HOLD_SETTLE_S = 8.0
+#: The longer rest and hold are for a slow mode, not for a saturated loop: they are run only
+#: where the torque saturated on at most this fraction of the phase's cycles (the PID's own
+#: saturation limit, verdict.SATURATION_MAX).
+SLOW_SATURATION_MAX = 0.01
 #: The singular approach's pace, slowed by the first of these factors the law on its own model
 #: follows within its torque budget (:func:`singular_pace`).
 SINGULAR_SLOWDOWNS = (1.0, 1.5, 2.0, 3.0, 4.0)
@@ -331,8 +335,11 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
     excursion, drift = _hold_excursion(robot, setup, tr.q[:k_step])
     ok_hold, why_hold = _stable(tr, 0, k_step)
     settled: dict[str, Any] = {}
-    if not ok_hold and why_hold.endswith("envelope growing"):
+    if (not ok_hold and why_hold.endswith("envelope growing")
+            and float(np.mean(tr.saturated[:k_step])) <= SLOW_SATURATION_MAX):
         # The hold alone (same plant, same noise, same disturbance), HOLD_SETTLE_S longer.
+        # Not where the torque saturates: a saturated divergence settles into a bounded limit
+        # cycle (a 400 × target inertia on the double pendulum: 100 % of cycles), not a rest.
         arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
         arm.reset(robot.q_home)
         arm.disturbance_force = setup.hold_disturbance.copy()
@@ -427,7 +434,8 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
 
     tr = closed_loop(ctrl, arm, TRACK_S + TRACK_REST_S, hook)
     out = _track_figures(tr, k_rest, robot)
-    if not out["stable"] and out["unstable_reason"].endswith("envelope growing"):
+    if (not out["stable"] and out["unstable_reason"].endswith("envelope growing")
+            and out["saturation"] <= SLOW_SATURATION_MAX):
         # The same run (same plant, same noise, same stroke) with a longer rest: its verdict.
         arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
         arm.reset(robot.q_home)

@@ -8,15 +8,17 @@ that was not run. The thresholds are module constants read at call time.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from controller import Robot
-from controller.analysis import _jacobian, static_stiffness
+from controller.analysis import _jacobian, stability_of, static_stiffness
 from controller.validation.arms import ArmJob
-from controller.validation.design import Setup, design_hash
+from controller.validation.design import STABLE_RADIUS, Setup, design_hash, design_plant_model
+from controller.validation.plant import CONTROL_DT
 
 MODES = ("conventional", "pd", "pid")
 
@@ -107,17 +109,19 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
     singular_note = (f" (home near-singular: σ_min/σ_max {home_cond:.3g} of the task Jacobian)"
                      if near_singular else "")
     bound = pid["hold_force"].get("integral_at_bound", {})
+    decay = decay_with_plant_damping(robot, setup)
+    slow = _slow_note(decay)
     stiff = pid["hold_force"]["stiffness_error_pct"]
     if ok["pid"]["hold_force"] and not stiff <= STIFFNESS_TOL_PCT:
         fail(figure_cause, f"stiffness (pid) realised {stiff:.2f} % off K_o "
                            f"(limit {STIFFNESS_TOL_PCT} %)" + singular_note
-             + _bound_note(bound.get("force step", [])))
+             + _bound_note(bound.get("force step", [])) + slow)
     sse = {m: runs[m]["hold_force"]["sse_m"] for m in MODES}
     if (ok["pid"]["hold_force"] and ok["conventional"]["hold_force"]
             and not (sse["pid"] <= SSE_RATIO * sse["conventional"] or sse["pid"] <= SSE_FLOOR_M)):
         fail(figure_cause, f"steady-state error (pid) {1e3 * sse['pid']:.3f} mm not far "
                            f"below conventional's {1e3 * sse['conventional']:.3f} mm" + singular_note
-             + _bound_note(bound.get("hold", [])))
+             + _bound_note(bound.get("hold", [])) + slow)
     if saturated:
         fail("torque_infeasible" if loaded else "saturated",
              f"torque (pid) saturated on {100 * sat:.1f} % of cycles"
@@ -131,9 +135,10 @@ def summarise(job: ArmJob, robot: Robot, setup: Setup, runs: dict[str, dict[str,
     if ok["pid"]["hold_force"] and redundant and not drift <= NULL_DRIFT_MAX_RAD:
         fail("saturated" if saturated else "performance",
              f"null space (pid) drifted {drift:.3f} rad while holding "
-             f"(limit {NULL_DRIFT_MAX_RAD})")
+             f"(limit {NULL_DRIFT_MAX_RAD})" + slow)
     peak = max(m["peak_tau_ratio"] for r in runs.values() for m in r.values())
     rec = _record(job, robot, setup, runs, diagnoses, stable, home_cond, peak, torque, wall_s)
+    rec["design"]["pid_decay_s"] = decay
     rec["notes"] += range_notes(runs)
     return rec
 
@@ -145,6 +150,42 @@ def _bound_note(axes: list[str]) -> str:
         return ""
     return (f" (the PID integral at its anti-windup bound on {', '.join(axes)}: "
             f"design.integral_limits)")
+
+
+#: The design's decay target [s]: the time constant of its STABLE_RADIUS (2 s, half the hold).
+DECAY_TARGET_S = CONTROL_DT / -math.log(STABLE_RADIUS)
+
+
+def decay_with_plant_damping(robot: Robot, setup: Setup, mode: str = "pid") -> dict[str, float]:
+    """The slowest decay time [s] of ``mode``'s linearised loop on the design plant, as the
+    design judged it (``design_plant``: no friction, no damping) and with the URDF's viscous
+    joint damping the battery's plants have (``with_urdf_damping``).
+
+    The design leaves the damping out because a loop that is only stable with it is not
+    stable; but a heavy damping also slows the loop: TIAGo's and PR2's torso lifts (1000 and
+    20 000 N·s/m) make PID modes of 3 to 41 s where the design saw 0.8 to 4.3 s, and their
+    force steps and holds do not settle in the battery's phases (docs/VALIDATION.md).
+    """
+    plant = design_plant_model(robot, setup.armature)
+    out = {}
+    for key, damping in (("design_plant", None), ("with_urdf_damping", robot.model.damping)):
+        st = stability_of(robot, setup.task, setup.impedance, setup.compensator, mode,
+                          joint_damping=setup.joint_damping,
+                          posture_stiffness=setup.posture_stiffness, plant_model=plant,
+                          plant_damping=None if damping is None else np.asarray(damping, float),
+                          filter_hz=setup.acceleration_filter_hz, dt=CONTROL_DT)
+        out[key] = st.time_constant_s
+    return out
+
+
+def _slow_note(decay: dict[str, float]) -> str:
+    """" (the PID loop's slowest mode decays in 41.5 s with the URDF's joint damping, 4.34 s
+    without)" where the damping makes it slower than DECAY_TARGET_S, else ""."""
+    damped, bare = decay["with_urdf_damping"], decay["design_plant"]
+    if not damped > max(DECAY_TARGET_S, bare * 1.5):
+        return ""
+    return (f" (the PID loop's slowest mode decays in {damped:.3g} s with the URDF's joint "
+            f"damping, {bare:.3g} s without)")
 
 
 def range_notes(runs: dict[str, dict[str, Any]]) -> list[str]:
