@@ -151,8 +151,8 @@ def task_fit(robot: Robot, q: np.ndarray | None = None) -> TaskFit:
     rank6 = int(np.sum(sv6 > tol))
     rankp = int(np.sum(svp > tol))
     # A direction the chain moves at under POSITION_COND_MIN of its best is not one it can be
-    # stiff along: the task leaves out the axis nearest to it (alex's head: σ 0.0114 m/rad
-    # vertically against 0.6 across, its stiffness read 6.9 % off K_o along z).
+    # stiff along: the task leaves out the axis nearest to it (alex's head: σ 0.0114 m/rad in
+    # its weakest direction against 0.6 in its best; on xyz its stiffness read 6.9 % off K_o).
     weak = rankp - int(np.sum(svp > max(tol, POSITION_COND_MIN * float(svp[0]))))
     rankp -= weak
     fit = dict(singular_values=tuple(float(x) for x in sv6),

@@ -184,6 +184,8 @@ def _slow_note(decay: dict[str, float]) -> str:
     damped, bare = decay["with_urdf_damping"], decay["design_plant"]
     if not damped > max(DECAY_TARGET_S, bare * 1.5):
         return ""
+    if not math.isfinite(damped):
+        return " (the PID loop has a mode that does not decay with the URDF's joint damping)"
     return (f" (the PID loop's slowest mode decays in {damped:.3g} s with the URDF's joint "
             f"damping, {bare:.3g} s without)")
 
