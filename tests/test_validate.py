@@ -559,12 +559,14 @@ def test_a_joint_too_light_for_a_spring_of_its_own_gets_one_factor_on_every_join
 
 
 def test_the_force_step_stays_within_the_ratings():
-    """Alex's spine-and-neck chain: its target stiffness (32 kN/m, raised to the gravity floor)
-    times the nominal 5 cm asked a 1.6 kN push, 223 % of the spine's rating, and every mode
-    saturated and diverged on the battery's own push. The step is capped at STEP_LOAD_MAX of
-    the ratings, gravity and the hold disturbance included."""
+    """The human model's head chain: its target stiffness times the nominal 5 cm asks a
+    push of 859 N, more than the 738 N at which a joint reaches STEP_LOAD_MAX of its rating.
+    The step is capped there, gravity and the hold disturbance included. (Alex's spine-and-neck
+    chain was the case on xyz: 1.6 kN, 223 % of the spine's rating, every mode saturated and
+    diverged on the battery's own push; on the two axes it moves, x and z, the cap no longer
+    binds.)"""
     d = importlib.import_module("controller.validation.design")
-    robot = _erd_arm("alex_nub_hands:Head")
+    robot = _erd_arm("human:middle_head")
     setup = d.design(robot)
     push = float(np.linalg.norm(setup.force))
     unit = setup.force / push
