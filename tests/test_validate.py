@@ -412,6 +412,14 @@ def _erd_arm(label):
     return _erd_job(label).load()
 
 
+def _erd_designed(label):
+    """(job, robot, design) of an example-robot-data arm."""
+    d = importlib.import_module("controller.validation.design")
+    job = _erd_job(label)
+    robot = job.load()
+    return job, robot, d.design(robot)
+
+
 def test_the_force_step_stays_within_a_third_of_the_reach_where_friction_sizes_it():
     """Kinova Gen2's URDF at the paper's 79 N/m: two friction bands along z (13.6 N) would
     step 0.17 m of a 0.26 m reach, into the workspace boundary; the design raises the
@@ -752,10 +760,7 @@ def test_a_singular_run_still_growing_when_its_hold_ends_is_judged_on_a_longer_h
     """TIAGo dual's head camera, conventional: the error envelope is still rising when the 1 s
     hold at the singular pose ends (UR10 joint-limited's wrist did so until its posture's
     fallback springs went through the null-space projector). Held 3 s longer, the run rests."""
-    d = importlib.import_module("controller.validation.design")
-    job = _erd_job("tiago_dual:xtion_depth_optical_frame")
-    robot = job.load()
-    setup = d.design(robot)
+    job, robot, setup = _erd_designed("tiago_dual:xtion_depth_optical_frame")
     r = battery.approach_singular(robot, setup, job, "conventional")
     assert r["growing_at_hold_end"] == "error envelope growing"
     assert r["stable"] and r["settle_s"] == battery.SINGULAR_SETTLE_S
@@ -765,10 +770,7 @@ def test_a_track_still_ringing_when_its_rest_ends_is_judged_on_a_longer_rest():
     """ANYmal's leg under the conventional law: its slowest mode (0.56 Hz, ζ about 0.2) is
     slower than the 1.5 s rest, so the error rises through all three of the rest's windows
     (27 → 43 mm) and read as a divergence. Held 4.5 s longer, it settles at 32 mm."""
-    d = importlib.import_module("controller.validation.design")
-    job = _erd_job("anymal_b_simple_description/anymal:LF_FOOT")
-    robot = job.load()
-    setup = d.design(robot)
+    job, robot, setup = _erd_designed("anymal_b_simple_description/anymal:LF_FOOT")
     r = battery.track(robot, setup, job, "conventional")
     assert r["growing_at_rest_end"] == "error envelope growing"
     assert r["stable"] and r["settle_s"] == battery.TRACK_SETTLE_S
@@ -780,10 +782,7 @@ def test_a_hold_still_sagging_when_the_step_comes_is_judged_on_a_longer_hold():
     """PR2's stereo camera under the conventional law sags 2 mm a window through its 4 s hold
     (the d / K_o sag of an unsensed load, ρ of its rises about 1): judged on the hold alone,
     8 s longer, the rises shrink and the hold is stable; its figures stay the 4 s hold's."""
-    d = importlib.import_module("controller.validation.design")
-    job = _erd_job("pr2:narrow_stereo_gazebo_r_stereo_camera_optical_frame")
-    robot = job.load()
-    setup = d.design(robot)
+    job, robot, setup = _erd_designed("pr2:narrow_stereo_gazebo_r_stereo_camera_optical_frame")
     r = battery.hold_and_force_step(robot, setup, job, "conventional")
     assert r["hold_growing_at_end"] == "error envelope growing"
     assert r["stable"] and r["hold_settle_s"] == battery.HOLD_SETTLE_S

@@ -295,14 +295,22 @@ def _stable(tr: Trace, start: int = 0, stop: int | None = None,
     return True, ""
 
 
+def _fresh_plant(robot: Robot, setup: Setup, job: ArmJob, held: bool = False) -> SimulatedArm:
+    """The job's plant (variant, seed, engine) at home; ``held``: with the hold's unsensed
+    disturbance on for the whole run. Every run and every longer re-run starts from one."""
+    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
+    arm.reset(robot.q_home)
+    if held:
+        arm.disturbance_force = setup.hold_disturbance.copy()
+    return arm
+
+
 def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     """Battery items 1 and 2 in one run: hold for HOLD_S, then the sensed force for FORCE_S.
 
     A hold still growing at the step is judged on the hold alone, HOLD_SETTLE_S longer (the
     rule of the track's rest and of the singular approach's hold)."""
-    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-    arm.reset(robot.q_home)
-    arm.disturbance_force = setup.hold_disturbance.copy()  # unsensed, the whole run
+    arm = _fresh_plant(robot, setup, job, held=True)  # unsensed, the whole run
     ctrl = _controller(robot, setup, mode)
     k_step = int(round(HOLD_S / CONTROL_DT))
     force = setup.force.copy()
@@ -340,10 +348,8 @@ def hold_and_force_step(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> d
         # The hold alone (same plant, same noise, same disturbance), HOLD_SETTLE_S longer.
         # Not where the torque saturates: a saturated divergence settles into a bounded limit
         # cycle (a 400 × target inertia on the double pendulum: 100 % of cycles), not a rest.
-        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-        arm.reset(robot.q_home)
-        arm.disturbance_force = setup.hold_disturbance.copy()
-        longer = closed_loop(_controller(robot, setup, mode), arm, HOLD_S + HOLD_SETTLE_S)
+        longer = closed_loop(_controller(robot, setup, mode),
+                             _fresh_plant(robot, setup, job, held=True), HOLD_S + HOLD_SETTLE_S)
         settled = {"hold_settle_s": HOLD_SETTLE_S, "hold_growing_at_end": why_hold}
         ok_hold, why_hold = _stable(longer)
         if not ok_hold:
@@ -402,8 +408,7 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     its end point held for TRACK_REST_S; a rest whose envelope still grows is run again
     TRACK_SETTLE_S longer and judged on that (the SINGULAR_SETTLE_S rule of the singular
     approach)."""
-    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-    arm.reset(robot.q_home)
+    arm = _fresh_plant(robot, setup, job)
     ctrl = _controller(robot, setup, mode)
     w = 2.0 * math.pi * 0.25
     axes = list(setup.task.position_axes)
@@ -437,9 +442,7 @@ def track(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dict[str, Any]:
     if (not out["stable"] and out["unstable_reason"].endswith("envelope growing")
             and out["saturation"] <= SLOW_SATURATION_MAX):
         # The same run (same plant, same noise, same stroke) with a longer rest: its verdict.
-        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-        arm.reset(robot.q_home)
-        longer = closed_loop(_controller(robot, setup, mode), arm,
+        longer = closed_loop(_controller(robot, setup, mode), _fresh_plant(robot, setup, job),
                              TRACK_S + TRACK_REST_S + TRACK_SETTLE_S, hook)
         growing = out["unstable_reason"]
         out = _track_figures(longer, k_rest, robot)
@@ -539,8 +542,7 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
     targets come from the nominal J·q̇ (exact), accelerations are left at 0.
     """
     model = robot.model
-    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-    arm.reset(robot.q_home)
+    arm = _fresh_plant(robot, setup, job)
     ctrl = _controller(robot, setup, mode)
     t_move = SINGULAR_S * 2.0 / 3.0 * setup.singular_slowdown
     seconds = t_move + SINGULAR_S / 3.0
@@ -553,9 +555,7 @@ def approach_singular(robot: Robot, setup: Setup, job: ArmJob, mode: str) -> dic
     out = _singular_figures(robot, tr, k_hold, sv_end)
     if not out["stable"] and out["unstable_reason"].endswith("envelope growing"):
         # The same run (same plant, same noise) with a longer hold: its figures and verdict.
-        arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-        arm.reset(robot.q_home)
-        longer = closed_loop(_controller(robot, setup, mode), arm,
+        longer = closed_loop(_controller(robot, setup, mode), _fresh_plant(robot, setup, job),
                              seconds + SINGULAR_SETTLE_S, hook)
         growing = out["unstable_reason"]
         out = _singular_figures(robot, longer, k_hold, sv_end)
@@ -649,8 +649,7 @@ def plant_alone(robot: Robot, setup: Setup, job: ArmJob, seconds: float) -> str:
     Run when a closed-loop run went non-finite: a plant that blows up on its own is
     ``plant_unstable``, not the law's divergence.
     """
-    arm = plant_for(robot, setup, job.variant, job.seed, plant=job.plant)
-    arm.reset(robot.q_home)
+    arm = _fresh_plant(robot, setup, job)
     zero = np.zeros(robot.nv)
     n = int(round(seconds / CONTROL_DT))
     try:
