@@ -38,10 +38,10 @@ from controller.analysis import (
     Stability,
     _jacobian,
     _terms,
+    conventional_joint_stiffness,
     feedback_matrices,
     force_step_torque,
     geometric_stiffness,
-    posture_matrix,
     stability_of,
 )
 from controller.gains import ACCELERATION_FILTER_HZ, MODES
@@ -189,8 +189,7 @@ def buckling_load(robot: Robot, task: TaskSpace, stiffness: np.ndarray,
     only (the law inverts nothing)."""
     model = robot.model
     J = _jacobian(model, model.createData(), robot.q_home, robot.frame_id)[list(task.rows)]
-    K = J.T @ (np.asarray(stiffness, dtype=float)[:, None] * J)
-    K = K + posture_matrix(posture_stiffness, model.nv)
+    K = conventional_joint_stiffness(J, stiffness, posture_stiffness)
     H = geometric_stiffness(robot, range(3), unit)
     try:
         lam = float(np.max(np.linalg.eigvals(np.linalg.solve(K, H)).real))
