@@ -297,7 +297,8 @@ def _jobs(args: argparse.Namespace) -> list[ArmJob]:
     if args.frame and not args.urdf:
         raise UsageError("--frame is the control frame of --urdf PATH, which is missing")
     given = [f for f, v in (("--base", args.base), ("--lock", args.lock), ("--home", args.home),
-                            ("--torque-limit", args.torque_limit)) if v]
+                            ("--torque-limit", args.torque_limit),
+                            ("--transmissions", args.transmissions)) if v]
     if given and not args.urdf:
         raise UsageError(f"{', '.join(given)} set the arm of --urdf PATH, which is missing "
                          "(for --urdf-dir, put them in a <stem>.toml next to the URDF)")
@@ -315,7 +316,8 @@ def _jobs(args: argparse.Namespace) -> list[ArmJob]:
             raise UsageError("--urdf needs --frame FRAME")
         return [ArmJob(urdf=str(args.urdf), frame=args.frame, variant=v, seed=args.seed,
                        base=args.base, home=args.home, lock=tuple(args.lock or ()),
-                       torque_limit=args.torque_limit) for v in variants]
+                       torque_limit=args.torque_limit,
+                       transmissions=args.transmissions or "lock") for v in variants]
     names = args.robot or ["artra2"]
     return [ArmJob(robot=n, variant=v, seed=args.seed) for n in names for v in variants]
 
@@ -417,6 +419,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--torque-limit", metavar="T[,T2,...]", type=float_list(unit="N·m"),
                    help="--urdf: torque limits, one or one per joint (default: the URDF's; "
                    "where it has none, 2 × each joint's largest gravity torque, noted)")
+    p.add_argument("--transmissions", choices=("lock", "ignore"), default=None,
+                   help="--urdf: 'lock' (default) the chain joints the URDF's ros_control "
+                   "elements declare without an effort interface, where they declare one "
+                   "for other joints (position-controlled or passive on the robot); 'ignore' "
+                   "takes every chain joint as torque-controlled")
     p.add_argument("--urdf-dir", metavar="DIR", type=input_dir(),
                    help="every URDF under DIR: one arm per chain ending in a moving leaf link, "
                    "or as named in <stem>.toml next to it (frame, base, home)")

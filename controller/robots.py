@@ -24,6 +24,10 @@ decided:
   locked (``lock_joints=["gripper_joint"]``: a gripper held shut on the arm), when it is locked
   with it; off the chain it is locked with the rest (its placement follows its locked primary).
   ``mimic=False`` reads the URDF as before, every mimic joint an independent one.
+* **joints a torque law cannot command** are locked too: where the URDF's ros_control
+  elements declare an effort interface for some joints, a chain joint declared without one
+  (TIAGo's position-controlled torso lift, head and hand drives, its passive finger joints) is
+  locked with a note (:mod:`controller.transmissions`; ``transmissions="ignore"`` keeps them).
 * **the home**: given (``home=`` joint values, ``q_home=`` a configuration) or automatic,
   :func:`controller.home.automatic_home` (σ_min of the task Jacobian maximised within the limits,
   gravity ≤ 50 % of each rating); :func:`controller.home.gravity_load` says when gravity at the
@@ -43,6 +47,8 @@ import numpy as np
 import pinocchio as pin
 
 from controller.errors import ConfigError, FrameNotFoundError, RobotNotFoundError, UrdfError
+from controller.transmissions import describe as describe_interfaces
+from controller.transmissions import not_torque_controlled
 from controller.urdf_check import MAX_EFFORT, MAX_URDF_BYTES, check_urdf_tree
 
 #: Directory of the project's own URDFs (``urdf/`` beside the packages).
@@ -354,6 +360,7 @@ def _check_inertias(path: Path, model: pin.Model) -> None:
 
 #: What the ``floating=`` argument of :func:`load_urdf` accepts.
 FLOATING_POLICIES = ("fix", "refuse")
+TRANSMISSION_POLICIES = ("lock", "ignore")
 
 _FLOATING_KINDS = {"JointModelFreeFlyer": "floating", "JointModelPlanar": "planar"}
 
@@ -373,6 +380,7 @@ def load_urdf(
     root_joint: pin.JointModel | None = None,
     floating: str = "fix",
     mimic: bool = True,
+    transmissions: str = "lock",
     torque_limit: Sequence[float] | float | np.ndarray | None = None,
     name: str | None = None,
 ) -> Robot:
@@ -405,6 +413,11 @@ def load_urdf(
             its ``lock`` value, with a note.
         mimic: Load mimic joints as such (default). A mimic joint on the chain is refused
             (module docstring), one off the chain is locked. ``False``: independent joints.
+        transmissions: ``"lock"`` (default): a chain joint the URDF's ros_control elements
+            declare without an effort interface, where they declare one for other joints, is
+            not torque-controlled on the robot and is locked, with a note (TIAGo's torso lift,
+            head and hand: :mod:`controller.transmissions`); ``"ignore"``: every chain joint
+            is taken as torque-controlled (as with ``chain=False``).
         torque_limit: Per-joint torque limit [N·m] of the arm (after locking); required where
             the URDF gives no effort, unless ``"gravity"``: the URDF's limits, and where it
             gives none :func:`controller.home.derived_torque_limit` (an assumption, with a note:
@@ -426,6 +439,9 @@ def load_urdf(
     bad_inertia = _check_urdf_text(path)
     if floating not in FLOATING_POLICIES:
         raise ConfigError(path, f"floating={floating!r}; valid: {', '.join(FLOATING_POLICIES)}")
+    if transmissions not in TRANSMISSION_POLICIES:
+        raise ConfigError(path, f"transmissions={transmissions!r}; valid: "
+                                f"{', '.join(TRANSMISSION_POLICIES)}")
     if home is not None and q_home is not None:
         raise ConfigError(path, "give home (joint values) or q_home (a configuration), not both")
     notes: list[str] = []
@@ -498,7 +514,13 @@ def load_urdf(
             notes.append(f"{what} joint {full.names[jid]!r} ({kind}) fixed at "
                          f"{'its lock value' if full.names[jid] in lock else 'the world origin'}"
                          ": the arm is validated on a fixed base")
+    untorqued = _not_torque_controlled(path, full, arm_ids, asked,
+                                       transmissions if chain else "ignore")
+    asked |= {full.getJointId(j) for j in untorqued}
     arm = set(arm_ids) - asked
+    if untorqued:
+        notes.append(f"locked, not torque-controlled (the URDF's ros_control elements declare "
+                     f"them without an effort interface): {describe_interfaces(untorqued)}")
     for m, p in primary_of.items():
         if m in arm or p in arm:
             raise ConfigError(path, (
@@ -529,6 +551,11 @@ def load_urdf(
     if locked_mimics:
         notes.append(f"mimic joints {locked_mimics} locked (their placement follows their "
                      "locked primary)")
+    if not arm and untorqued:
+        raise ConfigError(path, f"no joint between {base or 'the root'!r} and {frame!r} takes a "
+                                f"torque command: the URDF's ros_control elements declare "
+                                f"{describe_interfaces(untorqued)} without an effort interface "
+                                "(transmissions='ignore' takes them as torque-controlled)")
     if not arm:
         raise ConfigError(path, f"no joint left to move between {base or 'the root'!r} and "
                                 f"{frame!r} (locked: {list(locked_names)})")
@@ -604,6 +631,20 @@ def _build(path: Path, root_joint: pin.JointModel | None, mimic: bool) -> pin.Mo
         return pin.buildModelFromUrdf(str(path), root_joint, mimic=mimic)
     except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
         raise UrdfError(path, f"Pinocchio cannot parse it: {exc}") from None
+
+
+def _not_torque_controlled(path: Path, model: pin.Model, arm_ids: Sequence[int],
+                           asked: set[int], policy: str) -> dict[str, tuple[str, ...]]:
+    """The chain joints (not locked otherwise) that the URDF declares without an effort
+    interface, with their interfaces (:func:`controller.transmissions.not_torque_controlled`);
+    ``{}`` with ``policy="ignore"``."""
+    if policy == "ignore":
+        return {}
+    import xml.etree.ElementTree as ET  # noqa: PLC0415 (the file passed _check_urdf_text)
+
+    declared = not_torque_controlled(ET.fromstring(path.read_bytes()))
+    return {model.names[j]: declared[model.names[j]] for j in arm_ids
+            if j not in asked and model.names[j] in declared}
 
 
 def _urdf_mimics(path: Path) -> dict[str, tuple[str, float, float]]:

@@ -51,7 +51,9 @@ def baxter():
 
 @pytest.fixture(scope="module")
 def tiago():
-    return load_urdf(TIAGO, frame="arm_7_link")
+    """TIAGo's chain as a torque-controlled one (its URDF declares the torso lift and the wrist
+    position-controlled: tests/test_transmissions.py)."""
+    return load_urdf(TIAGO, frame="arm_7_link", transmissions="ignore")
 
 
 @pytest.fixture(scope="module")
@@ -101,11 +103,15 @@ def test_tiago_arm_is_torso_and_arm_with_wheels_and_head_locked(tiago):
                                  "wheel_right_joint"}
     assert tiago.locked_values["wheel_left_joint"] == (1.0, 0.0)  # continuous: (cos, sin)
     assert tiago.nq == tiago.nv == 8
+    # By default the joints the URDF declares without an effort interface are locked too.
+    default = load_urdf(TIAGO, frame="arm_7_link")
+    assert list(default.model.names)[1:] == [f"arm_{i}_joint" for i in range(1, 5)]
+    assert {"torso_lift_joint", "arm_5_joint", "arm_6_joint", "arm_7_joint"} <= set(default.locked)
 
 
 def test_base_link_starts_the_chain_and_lock_sets_the_value():
     robot = load_urdf(TIAGO, frame="arm_7_link", base="torso_lift_link",
-                      lock={"torso_lift_joint": 0.2})
+                      lock={"torso_lift_joint": 0.2}, transmissions="ignore")
     assert robot.nv == 7 and robot.base == "torso_lift_link"
     assert "torso_lift_joint" in robot.locked
     assert robot.locked_values["torso_lift_joint"] == pytest.approx((0.2,))
@@ -178,7 +184,10 @@ def test_mimic_joints_pinocchio_cannot_build_are_locked_where_their_primary_puts
     assert arm.locked_values["gripper_left_inner_double_joint"] == (-0.5,)  # multiplier 1
     assert arm.locked_values["gripper_left_fingertip_1_joint"] == (0.5,)  # multiplier -1
     with pytest.raises(ConfigError, match="mimics 'gripper_left_joint'.*moves its primary"):
-        load_urdf(talos, frame="gripper_left_motor_double_link")
+        load_urdf(talos, frame="gripper_left_motor_double_link", transmissions="ignore")
+    # The URDF declares the gripper's drive position-controlled: by default it is locked.
+    assert "gripper_left_joint" in load_urdf(talos, frame="gripper_left_motor_double_link",
+                                             home="neutral").locked
 
 
 def test_a_locked_gripper_drive_locks_the_mimic_joints_on_the_chain_with_it():

@@ -60,6 +60,7 @@ BAD: dict[str, dict[str, tuple[str, ...]]] = {
         "--lock": ("", "=0.1", "elbow=nan", "elbow=up"),
         "--home": ("", "0,,1", "0,x", "inf"),
         "--torque-limit": ("", "10,nan", "ten"),
+        "--transmissions": ("off", ""),
         "--plant": ("bullet",),
         "--plant-variant": ("heavier",),
         "--json": ("@proc", "@under_file", "@dir"),

@@ -402,10 +402,18 @@ def test_user_urdf_path_with_frame_is_validated_like_a_registered_arm():
     assert dataclasses.replace(job, variant="payload_5kg").label == "artra2+payload_5kg"
 
 
+#: The arms of TIAGo's four URDFs whose cases these tests keep: read as torque-controlled
+#: throughout (torso lift, wrist and fingers), as the sweep read them before the loader locked
+#: the joints their ros_control elements declare position-controlled or passive
+#: (tests/test_transmissions.py).
+TORQUE_READ = ("tiago:", "tiago_dual:", "tiago_no_hand:", "tiago_pro:")
+
+
 def _erd_job(label):
     from controller.validation.discover import example_robot_data_jobs
 
-    return next(j for j in example_robot_data_jobs() if j.label == label)
+    job = next(j for j in example_robot_data_jobs() if j.label == label)
+    return dataclasses.replace(job, transmissions="ignore") if label.startswith(TORQUE_READ) else job
 
 
 def _erd_arm(label):

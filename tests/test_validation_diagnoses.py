@@ -5,6 +5,7 @@ controller.validation.battery, read at call time); the figures asserted are eith
 the code before the split or the diagnoses themselves, never the full battery's pass/fail.
 """
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -261,9 +262,11 @@ def test_a_wheel_is_refused_and_a_massless_gripper_joint_is_locked():
     erd = example_robot_data_dir()
     wheel = next(j for j in jobs_for_urdf(erd / "tiago_description/robots/tiago.urdf")
                  if j.frame == "wheel_left_link")
-    rec = battery._safe_validate(wheel)
+    rec = battery._safe_validate(dataclasses.replace(wheel, transmissions="ignore"))
     assert rec["status"] == "refused"
     assert rec["reason"].startswith("the chain cannot move frame 'wheel_left_link' at home")
+    # By default it is refused sooner: its URDF declares it velocity-controlled.
+    assert "wheel_left_joint (VelocityJointInterface)" in battery._safe_validate(wheel)["reason"]
     romeo = {j.frame: j for j in jobs_for_urdf(
         erd / "romeo_description/urdf/romeo_laas_small.urdf")}
     assert ("l_gripper_joint", None) in romeo["LArm_effector"].lock
@@ -391,6 +394,12 @@ def test_cli_sets_the_base_locks_home_and_torque_limits_of_a_urdf(capsys):
     assert "the value of 'a' must be a finite number" in capsys.readouterr().err
     with pytest.raises(Exception, match="--home set the arm of --urdf PATH"):
         jobs_from_args(parser.parse_args(["validate", "--home", "1,2"]))
+    assert job.transmissions == "lock"
+    (job,) = jobs_from_args(parser.parse_args(["validate", "--urdf", urdf, "--frame", "tool",
+                                               "--transmissions", "ignore"]))
+    assert job.transmissions == "ignore"
+    with pytest.raises(Exception, match="--transmissions set the arm of --urdf PATH"):
+        jobs_from_args(parser.parse_args(["validate", "--transmissions", "ignore"]))
 
 
 def test_a_figure_read_with_the_integral_at_its_bound_says_so(tiny_battery, pendulum):

@@ -39,6 +39,9 @@ class ArmJob:
         torque_limit: The arm's torque limits [N·m] (one, or one per joint after locking);
             default: the URDF's, and where it gives none the derived ones of
             ``load_urdf(torque_limit="gravity")`` (noted in the record).
+        transmissions: ``"lock"`` the chain joints the URDF's ros_control elements declare
+            without an effort interface (where they declare one for others), or ``"ignore"``
+            (``controller.load_urdf``'s ``transmissions``).
         refused: Why this arm cannot be validated (found before loading: a floating base, no
             movable chain, a file that is not a URDF): the battery does not run.
     """
@@ -54,6 +57,7 @@ class ArmJob:
     base: str | None = None
     lock: tuple[tuple[str, float | None], ...] = ()
     torque_limit: tuple[float, ...] | None = None
+    transmissions: str = "lock"
     refused: str | None = None
 
     @property
@@ -74,7 +78,7 @@ class ArmJob:
         # The loader takes the chain from the root (or ``base``) to the frame, locks the rest
         # and, without ``home``, picks a well-conditioned home (controller.robots.load_urdf).
         return load_urdf(self.urdf, frame=self.frame, base=self.base, home=self.home,
-                         name=self.name,
+                         name=self.name, transmissions=self.transmissions,
                          lock={j: v for j, v in self.lock if v is not None},
                          lock_joints=[j for j, v in self.lock if v is None],
                          torque_limit="gravity" if self.torque_limit is None

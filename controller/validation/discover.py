@@ -7,11 +7,15 @@ Every ``*.urdf`` under DIR (recursively, sorted) gives one :class:`ArmJob` per a
   joints (a camera and a tool on one link) are one arm, the deepest leaf named first. A
   gripper or hand is not an arm: the joints other joints mimic (its drive) and their mimic
   joints are locked at neutral (:func:`gripper_joints`), so the fingers of one hand are the
-  leaves of one arm, the arm that carries the hand;
+  leaves of one arm, the arm that carries the hand. The loader locks the chain joints the
+  URDF declares without an effort interface (TIAGo's torso lift, head and finger joints:
+  :mod:`controller.transmissions`), and refuses a chain left without a torque-controlled joint;
 * or the arms named in a small TOML file next to the URDF (``<stem>.toml``), read with
   :mod:`tomllib`: ``frame = "tool0"`` (required), ``base = "link"``, ``home = [q1, ...]``,
   ``lock = ["joint", ...]`` or ``lock = {joint = value}``, ``torque_limit = [N·m, ...]`` (or one
-  number) at the top level for one arm, or one ``[[arm]]`` table per arm.
+  number), ``transmissions = "ignore"`` (every chain joint torque-controlled, whatever the
+  URDF's ros_control elements declare: :mod:`controller.transmissions`) at the top level for
+  one arm, or one ``[[arm]]`` table per arm.
 
 A file that cannot be an arm is a job with ``refused`` set and a one-line reason (not XML, no
 ``<robot>``, a floating or planar root joint, no movable chain, a bad TOML): the sweep records
@@ -158,6 +162,11 @@ def _from_toml(path: Path, toml: Path, name: str) -> list[ArmJob]:
                 jobs.append(_refused(path, label, f"{toml.name}: 'home' must be a list of numbers"))
                 continue
             home = tuple(float(x) for x in home)
+        transmissions = arm.get("transmissions", "lock")
+        if transmissions not in ("lock", "ignore"):
+            jobs.append(_refused(path, label, f"{toml.name}: 'transmissions' must be \"lock\" "
+                                 f"or \"ignore\", not {transmissions!r}"))
+            continue
         try:
             lock = _toml_lock(arm.get("lock", ()))
             limit = _toml_limit(arm.get("torque_limit"))
@@ -165,7 +174,7 @@ def _from_toml(path: Path, toml: Path, name: str) -> list[ArmJob]:
             jobs.append(_refused(path, label, f"{toml.name}: {exc}"))
             continue
         jobs.append(ArmJob(urdf=str(path), frame=frame, name=label, base=base, home=home,
-                           lock=lock, torque_limit=limit))
+                           lock=lock, torque_limit=limit, transmissions=transmissions))
     return jobs
 
 

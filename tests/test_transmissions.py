@@ -1,0 +1,117 @@
+"""Joints a torque law cannot command: the URDF's ros_control declarations (issue 11).
+
+TIAGo's URDFs declare the arm's joints with an effort interface and the torso lift, head and
+hand drives with a position interface only (its finger joints with a state interface only):
+the loader locks those, says so, and refuses a chain that keeps no torque-controlled joint.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from controller import ConfigError
+from controller.robots import example_robot_data_dir, load_urdf
+from controller.transmissions import declared_interfaces, not_torque_controlled
+from controller.validation.arms import ArmJob
+from controller.validation.battery import _safe_validate
+from controller.validation.discover import jobs_for_urdf
+
+ERD = example_robot_data_dir()
+TIAGO_DUAL = ERD / "tiago_description/robots/tiago_dual.urdf"
+TIAGO_NO_HAND = ERD / "tiago_description/robots/tiago_no_hand.urdf"
+UR5 = ERD / "ur_description/urdf/ur5_robot.urdf"
+
+
+def _ros1(joint: str, *interfaces: str, on_actuator: bool = False) -> str:
+    names = "".join(f"<hardwareInterface>hardware_interface/{i}</hardwareInterface>"
+                    for i in interfaces)
+    if on_actuator:
+        return (f'<transmission name="t_{joint}"><type>transmission_interface/SimpleTransmission'
+                f'</type><joint name="{joint}"/><actuator name="m_{joint}">{names}'
+                "</actuator></transmission>")
+    return (f'<transmission name="t_{joint}"><joint name="{joint}">{names}</joint>'
+            f'<actuator name="m_{joint}"/></transmission>')
+
+
+def _ros2(joint: str, *commands: str) -> str:
+    return (f'<ros2_control name="s_{joint}" type="system"><joint name="{joint}">'
+            + "".join(f'<command_interface name="{c}"/>' for c in commands)
+            + '<state_interface name="position"/></joint></ros2_control>')
+
+
+def _root(*elements: str) -> ET.Element:
+    return ET.fromstring(f'<robot name="r">{"".join(elements)}</robot>')
+
+
+def test_ros1_and_ros2_declarations_are_read():
+    root = _root(_ros1("a", "EffortJointInterface", "JointStateInterface"),
+                 _ros1("b", "PositionJointInterface", on_actuator=True),
+                 _ros1("c", "JointStateInterface"), _ros2("d", "effort"), _ros2("e", "position"))
+    assert declared_interfaces(root) == {"a": ("EffortJointInterface",),
+                                         "b": ("PositionJointInterface",), "c": (),
+                                         "d": ("effort",), "e": ("position",)}
+    assert not_torque_controlled(root) == {"b": ("PositionJointInterface",), "c": (),
+                                           "e": ("position",)}
+
+
+@pytest.mark.parametrize("elements", [
+    (),  # no declaration: nothing said about torque
+    (_ros1("a", "PositionJointInterface"), _ros1("b", "VelocityJointInterface")),
+    (_ros2("a", "position"),),
+])
+def test_a_urdf_that_declares_no_effort_interface_locks_nothing(elements):
+    """UR, xArm7 and SO-100 declare position interfaces only (a Gazebo set-up): their joints
+    stay the arm's."""
+    assert not_torque_controlled(_root(*elements)) == {}
+
+
+def test_tiago_dual_fingertip_is_its_arm_with_torso_and_fingers_locked():
+    robot = load_urdf(TIAGO_DUAL, frame="hand_left_index_flex_3_link", torque_limit="gravity")
+    assert list(robot.model.names)[1:] == [f"arm_left_{i}_joint" for i in range(1, 8)]
+    assert {"torso_lift_joint", "hand_left_index_joint",
+            "hand_left_index_flex_3_joint"} <= set(robot.locked)
+    note = next(n for n in robot.notes if "not torque-controlled" in n)
+    assert "torso_lift_joint (PositionJointInterface)" in note
+    assert "hand_left_index_flex_3_joint (state only)" in note
+    kept = load_urdf(TIAGO_DUAL, frame="hand_left_index_flex_3_link", torque_limit="gravity",
+                     transmissions="ignore")
+    assert kept.nv == 15 and "torso_lift_joint" in kept.model.names
+
+
+def test_tiago_head_has_no_torque_controlled_joint_and_is_refused_naming_them():
+    with pytest.raises(ConfigError, match=r"takes a torque command.*torso_lift_joint "
+                                          r"\(PositionJointInterface\).*head_2_joint"):
+        load_urdf(TIAGO_DUAL, frame="xtion_depth_optical_frame", torque_limit="gravity")
+    with pytest.raises(ConfigError, match="transmissions='locked'; valid: lock, ignore"):
+        load_urdf(TIAGO_DUAL, frame="xtion_depth_optical_frame", transmissions="locked")
+
+
+def test_a_position_only_urdf_keeps_its_joints():
+    assert load_urdf(UR5, frame="tool0").nv == 6
+
+
+def test_the_sweep_refuses_the_head_with_the_reason():
+    jobs = {j.frame: j for j in jobs_for_urdf(TIAGO_NO_HAND)}
+    out = _safe_validate(jobs["xtion_depth_optical_frame"])
+    assert out["status"] == "refused"
+    assert "takes a torque command" in out["reason"] and "head_1_joint" in out["reason"]
+
+
+def test_the_transmissions_policy_reaches_the_loader_through_a_job():
+    job = ArmJob(urdf=str(TIAGO_NO_HAND), frame="wrist_ft_tool_link", transmissions="ignore")
+    assert "torso_lift_joint" in job.load().model.names
+    assert "torso_lift_joint" not in ArmJob(urdf=str(TIAGO_NO_HAND),
+                                           frame="wrist_ft_tool_link").load().model.names
+
+
+def test_a_toml_next_to_the_urdf_sets_the_policy(tmp_path):
+    urdf = tmp_path / "tiago.urdf"
+    urdf.write_bytes(TIAGO_NO_HAND.read_bytes())
+    urdf.with_suffix(".toml").write_text('frame = "wrist_ft_tool_link"\ntransmissions = "ignore"\n')
+    (job,) = jobs_for_urdf(urdf)
+    assert job.transmissions == "ignore" and job.refused is None
+    urdf.with_suffix(".toml").write_text('frame = "wrist_ft_tool_link"\ntransmissions = "off"\n')
+    (job,) = jobs_for_urdf(urdf)
+    assert "'transmissions' must be \"lock\" or \"ignore\", not 'off'" in job.refused
