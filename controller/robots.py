@@ -484,6 +484,11 @@ def load_urdf(
     # The arm: the joints supporting the control frame, after the base.
     arm_ids = _chain_joints(path, full, frame, base) if chain else list(range(1, full.njoints))
     asked = {full.getJointId(j) for j in [*lock, *lock_joints]}
+    # Joints the URDF declares without a torque command are locked as if asked (a gripper's
+    # position-controlled drive then holds its mimic joints, as lock_joints does).
+    untorqued = _not_torque_controlled(path, full, arm_ids, asked,
+                                       transmissions if chain else "ignore")
+    asked |= {full.getJointId(j) for j in untorqued}
     primary_of = {full.getJointId(m): full.getJointId(p) for m, (p, _, _) in unbuilt.items()}
     for jid in arm_ids:
         if jid in asked:
@@ -514,9 +519,6 @@ def load_urdf(
             notes.append(f"{what} joint {full.names[jid]!r} ({kind}) fixed at "
                          f"{'its lock value' if full.names[jid] in lock else 'the world origin'}"
                          ": the arm is validated on a fixed base")
-    untorqued = _not_torque_controlled(path, full, arm_ids, asked,
-                                       transmissions if chain else "ignore")
-    asked |= {full.getJointId(j) for j in untorqued}
     arm = set(arm_ids) - asked
     if untorqued:
         notes.append(f"locked, not torque-controlled (the URDF's ros_control elements declare "

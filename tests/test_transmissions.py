@@ -115,3 +115,15 @@ def test_a_toml_next_to_the_urdf_sets_the_policy(tmp_path):
     urdf.with_suffix(".toml").write_text('frame = "wrist_ft_tool_link"\ntransmissions = "off"\n')
     (job,) = jobs_for_urdf(urdf)
     assert "'transmissions' must be \"lock\" or \"ignore\", not 'off'" in job.refused
+
+
+def test_ros2_declarations_lock_tiago_pros_torso_and_its_gripper_before_the_mimic_check():
+    """TIAGo Pro declares in ROS 2 form. Its fingertip hangs on a mimic joint declared
+    read-only: locked as declared, the chain loads without a lock_joints of the gripper's drive
+    (read before the mimic check, which would refuse a mimic joint on the chain)."""
+    robot = load_urdf(ERD / "tiago_pro_description/robots/tiago_pro.urdf",
+                      frame="gripper_right_fingertip_left_link", torque_limit="gravity")
+    assert list(robot.model.names)[1:] == [f"arm_right_{i}_joint" for i in range(1, 8)]
+    note = next(n for n in robot.notes if "not torque-controlled" in n)
+    assert "torso_lift_joint (position)" in note
+    assert "gripper_right_inner_finger_left_joint (state only)" in note
