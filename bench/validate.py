@@ -36,6 +36,7 @@ from bench.pool import PoolInterrupted, run_pool
 from controller import robot_names
 from controller.analysis import _jacobian  # noqa: F401  (re-exported: tests use val._jacobian)
 from controller.errors import ConfigError
+from controller.transmissions import POLICIES
 from controller.validation.arms import ALL_ARMS, VARIANT_ARMS, ArmJob, all_jobs  # noqa: F401
 from controller.validation.battery import (  # noqa: F401  (the old names of bench.validate)
     FORCE_S,
@@ -419,7 +420,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--torque-limit", metavar="T[,T2,...]", type=float_list(unit="N·m"),
                    help="--urdf: torque limits, one or one per joint (default: the URDF's; "
                    "where it has none, 2 × each joint's largest gravity torque, noted)")
-    p.add_argument("--transmissions", choices=("lock", "ignore"), default=None,
+    p.add_argument("--transmissions", choices=POLICIES, default=None,
                    help="--urdf: 'lock' (default) the chain joints the URDF's ros_control "
                    "elements declare without an effort interface, where they declare one "
                    "for other joints (position-controlled or passive on the robot); 'ignore' "

@@ -40,13 +40,16 @@ import dataclasses
 import os
 import sysconfig
 import types
+import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from controller.errors import ConfigError, FrameNotFoundError, RobotNotFoundError, UrdfError
+from controller.transmissions import POLICIES as TRANSMISSION_POLICIES
 from controller.transmissions import describe as describe_interfaces
 from controller.transmissions import not_torque_controlled
 from controller.urdf_check import MAX_EFFORT, MAX_URDF_BYTES, check_urdf_tree
@@ -360,7 +363,6 @@ def _check_inertias(path: Path, model: pin.Model) -> None:
 
 #: What the ``floating=`` argument of :func:`load_urdf` accepts.
 FLOATING_POLICIES = ("fix", "refuse")
-TRANSMISSION_POLICIES = ("lock", "ignore")
 
 _FLOATING_KINDS = {"JointModelFreeFlyer": "floating", "JointModelPlanar": "planar"}
 
@@ -484,52 +486,12 @@ def load_urdf(
     # The arm: the joints supporting the control frame, after the base.
     arm_ids = _chain_joints(path, full, frame, base) if chain else list(range(1, full.njoints))
     asked = {full.getJointId(j) for j in [*lock, *lock_joints]}
-    # Joints the URDF declares without a torque command are locked as if asked (a gripper's
-    # position-controlled drive then holds its mimic joints, as lock_joints does).
-    untorqued = _not_torque_controlled(path, full, arm_ids, asked,
-                                       transmissions if chain else "ignore")
-    asked |= {full.getJointId(j) for j in untorqued}
+    user_locked = [full.names[j] for j in arm_ids if j in asked]
+    untorqued = _untorqued_chain_joints(path, full, arm_ids, asked,
+                                        transmissions if chain else "ignore")
     primary_of = {full.getJointId(m): full.getJointId(p) for m, (p, _, _) in unbuilt.items()}
-    for jid in arm_ids:
-        if jid in asked:
-            continue
-        if jid in primary_of and (primary_of[jid] in asked or primary_of[jid] not in arm_ids):
-            asked.add(jid)  # an unbuilt mimic joint with its primary locked: locked too
-            continue
-        if jid in mimics and _primary(full, jid) in asked:
-            asked.add(jid)  # a locked primary holds its mimic: both are locked
-            continue
-        if jid in mimics:
-            raise ConfigError(path, (
-                f"joint {full.names[jid]!r} mimics another joint and lies on the chain to "
-                f"{frame!r}: Pinocchio {pin.__version__} has no ABA nor computeMinverse for mimic "
-                "joints (the simulated plant, the QP allocation) and its Jacobians get nvExtended "
-                f"columns; lock its primary {full.names[_primary(full, jid)]!r} "
-                "(lock_joints), choose a frame before it, or load with mimic=False "
-                "(independent joints)"))
-        kind = kinds[jid]
-        if kind in _FLOATING_KINDS or full.joints[jid].nv > 1:
-            what = _FLOATING_KINDS.get(kind, "multi-DOF")
-            if floating == "refuse":
-                raise ConfigError(path, (
-                    f"joint {full.names[jid]!r} ({kind}) is a {what} joint on the chain to "
-                    f"{frame!r}: an unactuated base is not an arm; load with floating='fix' to "
-                    "fix it, or base=LINK to start the arm after it"))
-            asked.add(jid)
-            notes.append(f"{what} joint {full.names[jid]!r} ({kind}) fixed at "
-                         f"{'its lock value' if full.names[jid] in lock else 'the world origin'}"
-                         ": the arm is validated on a fixed base")
-    arm = set(arm_ids) - asked
-    if untorqued:
-        notes.append(f"locked, not torque-controlled (the URDF's ros_control elements declare "
-                     f"them without an effort interface): {describe_interfaces(untorqued)}")
-    for m, p in primary_of.items():
-        if m in arm or p in arm:
-            raise ConfigError(path, (
-                f"joint {full.names[m]!r} mimics {full.names[p]!r}, and the chain to {frame!r} "
-                f"moves {'it' if m in arm else 'its primary'}: Pinocchio {pin.__version__} "
-                f"cannot build this URDF's mimic joints; lock {full.names[p]!r} (lock_joints) "
-                "or load with mimic=False (independent joints)"))
+    arm = _arm_joints(path, full, frame, arm_ids, asked, untorqued, primary_of, mimics, floating,
+                      lock, notes)
     locked_ids = sorted(set(range(1, full.njoints)) - arm)
     moving_bad = _moving_links(full, arm, bad_inertia)
     if moving_bad:
@@ -553,14 +515,8 @@ def load_urdf(
     if locked_mimics:
         notes.append(f"mimic joints {locked_mimics} locked (their placement follows their "
                      "locked primary)")
-    if not arm and untorqued:
-        raise ConfigError(path, f"no joint between {base or 'the root'!r} and {frame!r} takes a "
-                                f"torque command: the URDF's ros_control elements declare "
-                                f"{describe_interfaces(untorqued)} without an effort interface "
-                                "(transmissions='ignore' takes them as torque-controlled)")
     if not arm:
-        raise ConfigError(path, f"no joint left to move between {base or 'the root'!r} and "
-                                f"{frame!r} (locked: {list(locked_names)})")
+        _refuse_an_empty_arm(path, full, base, frame, untorqued, user_locked, locked_names)
     if locked_ids:
         _disambiguate_joint_names(full, locked_names)
         renamed = _unique_frame_names(full)
@@ -581,27 +537,7 @@ def load_urdf(
         notes.append(limit_note)
     model.name = name or path.stem
 
-    if q_home is not None:
-        q = np.asarray(q_home, dtype=float)
-        if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
-            raise ConfigError(path, f"q_home must be {model.nq} finite values, got {q_home!r}")
-        source = "given"
-        notes.append("home given (q_home)")
-    elif isinstance(home, str):
-        if home != "neutral":
-            raise ConfigError(path, f"home={home!r}; valid: joint values, 'neutral' or None")
-        q, source = pin.neutral(model), "neutral"
-        notes.append("home: the neutral configuration")
-    elif home is not None:
-        q = _home_from_values(path, model, home)
-        source = "given"
-        notes.append("home given")
-    else:
-        from controller.home import automatic_home  # noqa: PLC0415 (home imports checks, not us)
-
-        found = automatic_home(model, frame_id, limit, seed=home_seed)
-        q, source = found.q, "automatic"
-        notes.append(found.note)
+    q, source = _home(path, model, frame_id, limit, home, q_home, home_seed, notes)
     robot = Robot(
         name=name or path.stem,
         model=model,
@@ -635,25 +571,128 @@ def _build(path: Path, root_joint: pin.JointModel | None, mimic: bool) -> pin.Mo
         raise UrdfError(path, f"Pinocchio cannot parse it: {exc}") from None
 
 
-def _not_torque_controlled(path: Path, model: pin.Model, arm_ids: Sequence[int],
-                           asked: set[int], policy: str) -> dict[str, tuple[str, ...]]:
+def _home(path: Path, model: pin.Model, frame_id: int, limit: np.ndarray,
+          home: Sequence[float] | np.ndarray | str | None,
+          q_home: Sequence[float] | np.ndarray | None, home_seed: int,
+          notes: list[str]) -> tuple[np.ndarray, str]:
+    """The arm's home configuration and where it came from (``given``, ``neutral``,
+    ``automatic``), with its note: :func:`load_urdf`'s ``home`` / ``q_home`` / ``home_seed``."""
+    if q_home is not None:
+        q = np.asarray(q_home, dtype=float)
+        if q.shape != (model.nq,) or not np.all(np.isfinite(q)):
+            raise ConfigError(path, f"q_home must be {model.nq} finite values, got {q_home!r}")
+        notes.append("home given (q_home)")
+        return q, "given"
+    if isinstance(home, str):
+        if home != "neutral":
+            raise ConfigError(path, f"home={home!r}; valid: joint values, 'neutral' or None")
+        notes.append("home: the neutral configuration")
+        return pin.neutral(model), "neutral"
+    if home is not None:
+        notes.append("home given")
+        return _home_from_values(path, model, home), "given"
+    from controller.home import automatic_home  # noqa: PLC0415 (home imports checks, not us)
+
+    found = automatic_home(model, frame_id, limit, seed=home_seed)
+    notes.append(found.note)
+    return found.q, "automatic"
+
+
+def _refuse_an_empty_arm(path: Path, full: pin.Model, base: str | None, frame: str,
+                         untorqued: Mapping[str, tuple[str, ...]], user_locked: Sequence[str],
+                         locked_names: Sequence[str]) -> None:
+    """Raise the ConfigError of a chain left with no joint: for want of a torque-controlled
+    joint (naming the declarations and what the user locked), or because all were locked."""
+    root = next((f.name for f in full.frames if f.type == pin.FrameType.BODY), "")
+    start = f"link {base!r}" if base else f"the root link {root!r}"
+    if untorqued:
+        also = f"; {list(user_locked)} locked as asked" if user_locked else ""
+        raise ConfigError(path, f"no joint between {start} and {frame!r} takes a torque "
+                                f"command: the URDF's ros_control elements declare "
+                                f"{describe_interfaces(untorqued)} without an effort interface"
+                                f"{also} (transmissions='ignore', --transmissions ignore or "
+                                "transmissions = \"ignore\" in the arm's TOML, takes every chain "
+                                "joint as torque-controlled)")
+    raise ConfigError(path, f"no joint left to move between {start} and {frame!r} "
+                            f"(locked: {list(locked_names)})")
+
+
+def _untorqued_chain_joints(path: Path, model: pin.Model, arm_ids: Sequence[int],
+                            asked: set[int], policy: str) -> dict[str, tuple[str, ...]]:
     """The chain joints (not locked otherwise) that the URDF declares without an effort
     interface, with their interfaces (:func:`controller.transmissions.not_torque_controlled`);
-    ``{}`` with ``policy="ignore"``."""
+    ``{}`` with ``policy="ignore"``. The file passed :func:`_check_urdf_text`."""
     if policy == "ignore":
         return {}
-    import xml.etree.ElementTree as ET  # noqa: PLC0415 (the file passed _check_urdf_text)
-
     declared = not_torque_controlled(ET.fromstring(path.read_bytes()))
     return {model.names[j]: declared[model.names[j]] for j in arm_ids
             if j not in asked and model.names[j] in declared}
 
 
+def _arm_joints(path: Path, full: pin.Model, frame: str, arm_ids: Sequence[int], asked: set[int],
+                untorqued: Mapping[str, tuple[str, ...]], primary_of: Mapping[int, int],
+                mimics: set[int], floating: str, lock: Mapping[str, Any],
+                notes: list[str]) -> set[int]:
+    """The joint ids of the arm: ``arm_ids`` less those locked (asked, declared without a
+    torque command, mimics held by a locked primary, fixed floating joints), with the notes;
+    ``asked`` grows by the locked ones. Raises ConfigError for a mimic joint on the chain
+    that would move with its primary, or not follow it (module docstring)."""
+    asked |= {full.getJointId(j) for j in untorqued}
+    for jid in arm_ids:
+        if jid in asked:
+            continue
+        if jid in primary_of and (primary_of[jid] in asked or primary_of[jid] not in arm_ids):
+            asked.add(jid)  # an unbuilt mimic joint with its primary locked: locked too
+            continue
+        if jid in mimics and _primary(full, jid) in asked:
+            asked.add(jid)  # a locked primary holds its mimic: both are locked
+            continue
+        if jid in mimics:
+            raise ConfigError(path, (
+                f"joint {full.names[jid]!r} mimics another joint and lies on the chain to "
+                f"{frame!r}: Pinocchio {pin.__version__} has no ABA nor computeMinverse for mimic "
+                "joints (the simulated plant, the QP allocation) and its Jacobians get nvExtended "
+                f"columns; lock its primary {full.names[_primary(full, jid)]!r} "
+                "(lock_joints), choose a frame before it, or load with mimic=False "
+                "(independent joints)"))
+        kind = full.joints[jid].shortname()
+        if kind in _FLOATING_KINDS or full.joints[jid].nv > 1:
+            what = _FLOATING_KINDS.get(kind, "multi-DOF")
+            if floating == "refuse":
+                raise ConfigError(path, (
+                    f"joint {full.names[jid]!r} ({kind}) is a {what} joint on the chain to "
+                    f"{frame!r}: an unactuated base is not an arm; load with floating='fix' to "
+                    "fix it, or base=LINK to start the arm after it"))
+            asked.add(jid)
+            notes.append(f"{what} joint {full.names[jid]!r} ({kind}) fixed at "
+                         f"{'its lock value' if full.names[jid] in lock else 'the world origin'}"
+                         ": the arm is validated on a fixed base")
+    arm = set(arm_ids) - asked
+    for m, p in primary_of.items():
+        if m in arm or p in arm:
+            raise ConfigError(path, (
+                f"joint {full.names[m]!r} mimics {full.names[p]!r}, and the chain to {frame!r} "
+                f"moves {'it' if m in arm else 'its primary'}: Pinocchio {pin.__version__} "
+                f"cannot build this URDF's mimic joints; lock {full.names[p]!r} (lock_joints) "
+                "or load with mimic=False (independent joints)"))
+    for jid in arm_ids:  # a locked mimic joint whose primary moves would no longer follow it
+        if jid in mimics and jid in asked and _primary(full, jid) in arm:
+            why = ("its URDF declares it without an effort interface"
+                   if full.names[jid] in untorqued else "asked")
+            raise ConfigError(path, (
+                f"joint {full.names[jid]!r} mimics {full.names[_primary(full, jid)]!r}, which "
+                f"the chain to {frame!r} moves: locked ({why}), it would no longer follow it; "
+                f"lock {full.names[_primary(full, jid)]!r} too (lock_joints), or load with "
+                "mimic=False (independent joints)"))
+    if untorqued:
+        notes.append(f"locked, not torque-controlled (the URDF's ros_control elements declare "
+                     f"them without an effort interface): {describe_interfaces(untorqued)}")
+    return arm
+
+
 def _urdf_mimics(path: Path) -> dict[str, tuple[str, float, float]]:
     """``{mimic joint: (primary, multiplier, offset)}`` from the URDF's ``<mimic>`` elements
     (the file passed :func:`_check_urdf_text`; defaults 1 and 0 as in the URDF spec)."""
-    import xml.etree.ElementTree as ET  # noqa: PLC0415 (only for this fallback)
-
     out = {}
     for j in ET.fromstring(path.read_bytes()).findall("joint"):
         m = j.find("mimic")

@@ -20,8 +20,18 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-#: ROS 1 interfaces that read and command nothing (a joint listed with these alone is passive).
+#: What ``load_urdf(transmissions=)``, ``--transmissions`` and the TOML key accept: lock the
+#: joints declared without a torque command, or take every chain joint as torque-controlled.
+POLICIES = ("lock", "ignore")
+#: ROS 1 interfaces that command nothing (they read the joint's state): a joint listed with
+#: these alone is passive.
 STATE_ONLY = ("JointStateInterface",)
+
+
+def _interface(name: str) -> str:
+    """``hardware_interface/EffortJointInterface`` or ``hardware_interface::…`` → the last
+    component, stripped."""
+    return name.strip().replace("::", "/").rsplit("/", 1)[-1].strip()
 
 
 def declared_interfaces(root: ET.Element) -> dict[str, tuple[str, ...]]:
@@ -30,20 +40,25 @@ def declared_interfaces(root: ET.Element) -> dict[str, tuple[str, ...]]:
     ROS 1: the ``<hardwareInterface>`` names of each ``<transmission>``'s ``<joint>`` (or, where
     the joint names none, of its ``<actuator>``), their last path component
     (``hardware_interface/EffortJointInterface`` → ``EffortJointInterface``), state-only ones
-    left out. ROS 2: each ``<ros2_control>`` joint's ``<command_interface>`` names. A joint
-    declared with state interfaces alone maps to ``()``; a joint not declared is absent.
+    left out; a transmission that names no interface at all (PR2's ``pr2_mechanism_model``
+    ones, actuators only) declares nothing. ROS 2: each ``<ros2_control>`` joint's
+    ``<command_interface>`` names. A joint declared with state interfaces alone maps to ``()``;
+    a joint not declared is absent.
     """
     out: dict[str, list[str]] = {}
     for t in root.iter("transmission"):
-        actuator = [h.text or "" for a in t.findall("actuator") for h in a.iter("hardwareInterface")]
+        actuator = [_interface(h.text or "") for a in t.findall("actuator")
+                    for h in a.iter("hardwareInterface")]
         for j in t.findall("joint"):
-            names = [h.text or "" for h in j.iter("hardwareInterface")] or actuator
-            kinds = [n.strip().rsplit("/", 1)[-1] for n in names if n.strip()]
-            out.setdefault(j.get("name", ""), []).extend(k for k in kinds if k not in STATE_ONLY)
+            kinds = [_interface(h.text or "") for h in j.iter("hardwareInterface")] or actuator
+            kinds = [k for k in kinds if k]
+            if kinds:  # none named (PR2's pr2_mechanism transmissions): not declared
+                out.setdefault(j.get("name", "").strip(), []).extend(
+                    k for k in kinds if k not in STATE_ONLY)
     for block in root.iter("ros2_control"):
         for j in block.findall("joint"):
-            out.setdefault(j.get("name", ""), []).extend(
-                c.get("name", "") for c in j.findall("command_interface"))
+            out.setdefault(j.get("name", "").strip(), []).extend(
+                k for c in j.findall("command_interface") if (k := c.get("name", "").strip()))
     return {name: tuple(dict.fromkeys(kinds)) for name, kinds in out.items() if name}
 
 

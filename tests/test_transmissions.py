@@ -127,3 +127,56 @@ def test_ros2_declarations_lock_tiago_pros_torso_and_its_gripper_before_the_mimi
     note = next(n for n in robot.notes if "not torque-controlled" in n)
     assert "torso_lift_joint (position)" in note
     assert "gripper_right_inner_finger_left_joint (state only)" in note
+
+
+def test_a_transmission_that_names_no_interface_declares_nothing():
+    """PR2's pr2_mechanism transmissions name an actuator only: the joint is undeclared (not
+    "state only"), so nothing is locked beside an effort-declared joint."""
+    root = _root(_ros1("a", "EffortJointInterface"),
+                 '<transmission name="t_b" type="SimpleTransmission"><actuator name="m_b"/>'
+                 '<joint name="b"/><mechanicalReduction>10</mechanicalReduction></transmission>',
+                 _ros1(" c ", " hardware_interface::JointStateInterface "),
+                 _ros2("d", "effort", " "))
+    assert declared_interfaces(root) == {"a": ("EffortJointInterface",), "c": (),
+                                         "d": ("effort",)}
+    assert not_torque_controlled(root) == {"c": ()}
+
+
+def _mimic_urdf(tmp_path, finger_interface):
+    link = ('<link name="{0}"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" '
+            'iyy="0.01" iyz="0" izz="0.01"/></inertial></link>')
+    joint = ('<joint name="{0}" type="revolute"><parent link="{1}"/><child link="{2}"/>'
+             '<origin xyz="0 0 0.2"/><axis xyz="0 1 0"/>'
+             '<limit lower="-2" upper="2" effort="50" velocity="2"/>{3}</joint>')
+    text = ('<robot name="m">' + "".join(link.format(n) for n in ("base", "l1", "l2", "tip"))
+            + joint.format("j1", "base", "l1", "") + joint.format("drive", "l1", "l2", "")
+            + joint.format("finger", "l2", "tip", '<mimic joint="drive" multiplier="1"/>')
+            + _ros1("j1", "EffortJointInterface") + _ros1("drive", "EffortJointInterface")
+            + _ros1("finger", finger_interface) + "</robot>")
+    path = tmp_path / "mimic.urdf"
+    path.write_text(text)
+    return path
+
+
+def test_a_passive_mimic_joint_whose_drive_moves_is_refused_not_frozen(tmp_path):
+    """A mimic finger declared read-only on a chain whose drive takes effort: locking it would
+    leave it behind its drive (the note would say it follows a locked primary), so the loader
+    refuses it, naming the drive to lock."""
+    path = _mimic_urdf(tmp_path, "JointStateInterface")
+    with pytest.raises(ConfigError, match=r"'finger' mimics 'drive', which the chain to 'tip' "
+                                          r"moves: locked \(its URDF declares it without an "
+                                          r"effort interface\).*lock 'drive' too"):
+        load_urdf(path, frame="tip", home="neutral")
+    robot = load_urdf(path, frame="tip", home="neutral", lock_joints=["drive"])
+    assert list(robot.model.names)[1:] == ["j1"]
+    assert {"drive", "finger"} <= set(robot.locked)
+
+
+def test_the_refusal_names_the_root_link_and_what_the_user_locked():
+    with pytest.raises(ConfigError, match=r"between the root link 'base_footprint' and "
+                                          r"'xtion_depth_optical_frame'.*--transmissions ignore"):
+        load_urdf(TIAGO_NO_HAND, frame="xtion_depth_optical_frame", torque_limit="gravity")
+    with pytest.raises(ConfigError, match=r"head_1_joint \(PositionJointInterface\).*"
+                                          r"\['head_2_joint'\] locked as asked"):
+        load_urdf(TIAGO_NO_HAND, frame="xtion_depth_optical_frame", torque_limit="gravity",
+                  lock_joints=["head_2_joint"])

@@ -30,6 +30,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from controller.robots import example_robot_data_dir
+from controller.transmissions import POLICIES
 from controller.validation.arms import ArmJob
 
 MOVING = ("revolute", "continuous", "prismatic")
@@ -163,9 +164,10 @@ def _from_toml(path: Path, toml: Path, name: str) -> list[ArmJob]:
                 continue
             home = tuple(float(x) for x in home)
         transmissions = arm.get("transmissions", "lock")
-        if transmissions not in ("lock", "ignore"):
-            jobs.append(_refused(path, label, f"{toml.name}: 'transmissions' must be \"lock\" "
-                                 f"or \"ignore\", not {transmissions!r}"))
+        if transmissions not in POLICIES:
+            valid = " or ".join('"' + k + '"' for k in POLICIES)
+            jobs.append(_refused(path, label, f"{toml.name}: 'transmissions' must be {valid}, "
+                                 f"not {transmissions!r}"))
             continue
         try:
             lock = _toml_lock(arm.get("lock", ()))
