@@ -476,8 +476,7 @@ def load_urdf(
     if unknown:
         raise ConfigError(path, f"cannot lock unknown joints {unknown}; joints: {joint_names}")
 
-    kinds = {j: full.joints[j].shortname() for j in range(1, full.njoints)}
-    mimics = {j for j, k in kinds.items() if k == "JointModelMimic"}
+    mimics = {j for j in range(1, full.njoints) if full.joints[j].shortname() == "JointModelMimic"}
     for jname in lock:
         if full.getJointId(jname) in mimics:
             raise ConfigError(path, f"joint {jname!r} is a mimic joint: it follows its primary "
